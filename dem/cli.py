@@ -1,0 +1,138 @@
+"""The `dem` command line: `dem run CONFIG.toml --out DIR` runs a silo discharge, `dem check CONFIG.toml`
+validates a config and prints it resolved.
+
+Exit codes: 0 success, 1 a run that ended with status "failed" (the reason is printed), 2 bad input
+(a config error, a missing or unreadable file, bad arguments), reported as one `dem: error: ...` line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+
+from dem import __version__
+from dem.config import (
+    ConfigError,
+    SiloConfig,
+    config_to_dict,
+    config_to_toml,
+    fill_z_range_m,
+    hopper_height_m,
+    load_config,
+    particle_count,
+    with_overrides,
+)
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `dem` console script; returns the exit code."""
+    args = _parser().parse_args(argv)
+    try:
+        return args.command(args)
+    except ConfigError as exc:
+        return _bad_input(str(exc))
+    except tomllib.TOMLDecodeError as exc:
+        return _bad_input(f"{args.config}: invalid TOML: {exc}")
+    except OSError as exc:  # FileNotFoundError, IsADirectoryError, PermissionError, ...
+        return _bad_input(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dem", description="Numba DEM of a silo discharge.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    commands = parser.add_subparsers(title="commands", required=True, metavar="COMMAND")
+
+    run = commands.add_parser("run", help="settle a fill, open the outlet, measure the discharge rate")
+    run.add_argument("config", type=Path, metavar="CONFIG.toml")
+    run.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
+    run.add_argument(
+        "--threads", type=_int_at_least(1), metavar="N", help="Numba threads (default: all cores)"
+    )
+    run.add_argument("--seed", type=_int_at_least(0), metavar="S", help="overrides run.seed")
+    run.add_argument(
+        "--vtk-every",
+        type=_int_at_least(0),
+        default=0,
+        metavar="N",
+        help="write VTK particle files every N steps (default 0: none)",
+    )
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.set_defaults(command=_cmd_run)
+
+    check = commands.add_parser("check", help="validate a config and print it with every default filled in")
+    check.add_argument("config", type=Path, metavar="CONFIG.toml")
+    check.add_argument("--json", action="store_true", help="print JSON instead of TOML")
+    check.set_defaults(command=_cmd_check)
+    return parser
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    if args.seed is not None:
+        cfg = with_overrides(cfg, {"run.seed": args.seed})
+    from dem.silo import run_silo  # imported here: it compiles the Numba kernels
+
+    result = run_silo(
+        cfg,
+        out_dir=args.out,
+        threads=args.threads,
+        seed=cfg.run.seed,
+        vtk_every=args.vtk_every,
+        progress=not args.no_progress,
+    )
+    if result.status != "ok":
+        print(f"dem: run failed: {result.reason} (see {args.out / 'summary.json'})", file=sys.stderr)
+        return EXIT_FAILED
+    summary = result.summary
+    print(f"rate = {summary['rate_kg_s']:.4g} ± {summary['rate_stderr_kg_s']:.2g} kg/s")
+    print(f"outputs in {args.out}")
+    return EXIT_OK
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    if args.json:
+        print(json.dumps(config_to_dict(cfg), indent=2))
+    else:
+        print(_describe(cfg))
+        print(config_to_toml(cfg), end="")
+    return EXIT_OK
+
+
+def _describe(cfg: SiloConfig) -> str:
+    """TOML comment lines with the quantities the config implies."""
+    z_min, z_max = fill_z_range_m(cfg)
+    return (
+        f"# config OK: {particle_count(cfg)} particles, hopper height {hopper_height_m(cfg.geometry):.4g} m, "
+        f"fill region z = {z_min:.4g} .. {z_max:.4g} m\n"
+    )
+
+
+def _bad_input(message: str) -> int:
+    print("dem: error: " + " ".join(message.split()), file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _int_at_least(minimum: int):
+    """An argparse type: an integer >= `minimum`."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
+        return value
+
+    return parse
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,146 @@
+"""Contact laws as pure compiled kernels over scalars (one contact at a time).
+
+Hertz-Mindlin no-slip with tangential history (EDEM "Hertz-Mindlin (no slip)", LIGGGHTS
+`model hertz tangential history`), following Tsuji, Tanaka & Ishida (1992) for the damping and
+Mindlin & Deresiewicz (1953) for the tangential stiffness, as written out in ``shared/docs/physics.md``:
+
+    kn = 4/3 E* sqrt(R* d),  Sn = 2 E* sqrt(R* d),  St = 8 G* sqrt(R* d)
+    gamma_n = -2 sqrt(5/6) beta sqrt(Sn m*),  gamma_t = -2 sqrt(5/6) beta sqrt(St m*)
+    Fn = kn d - gamma_n vn                         (no clamp: gives the input restitution exactly)
+    Ft = -St xi - gamma_t vt, |Ft| <= mu |Fn|      (xi reset to -Ft/St while sliding)
+
+Rolling resistance: constant directional torque (CDT, EDEM "type A", LIGGGHTS `cdt`; Zhou et al. 1999)
+and the elastic-plastic spring-dashpot EPSD (Ai, Chen, Rotter & Ooi 2011, model type C).
+
+Sign convention: n points from the partner to this particle; the relative velocity is this particle's
+contact point minus the partner's, so forces returned act on this particle (the partner gets minus).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from dem.materials import P_BETA, P_E_EFF, P_G_EFF, P_MU, P_MU_ROLL, P_ROLL_DAMP, P_ROLL_MODEL, ROLL_CDT, ROLL_EPSD
+
+# fastmath without 'nnan'/'ninf' so NaN blow-ups stay detectable, and without reassociation so
+# results do not depend on vectorisation choices.
+FASTMATH = {"contract", "afn", "arcp", "nsz"}
+SQRT_5_6 = math.sqrt(5.0 / 6.0)
+
+
+@njit(fastmath=FASTMATH, cache=True)
+def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt):
+    """Normal and tangential force of one Hertz-Mindlin contact, and the updated tangential spring.
+
+    delta: overlap (m, > 0); n: unit normal; v: relative contact-point velocity; s: tangential spring
+    displacement from the previous step (m). Returns (fn, fn_elastic, ftx, fty, ftz, sx, sy, sz) with fn
+    the signed normal force magnitude along n (N).
+    """
+    e_eff = law[P_E_EFF]
+    g_eff = law[P_G_EFF]
+    beta = law[P_BETA]
+    mu = law[P_MU]
+    sqrt_rd = math.sqrt(r_eff * delta)
+    kn = 4.0 / 3.0 * e_eff * sqrt_rd
+    sn = 2.0 * e_eff * sqrt_rd
+    st = 8.0 * g_eff * sqrt_rd
+    gamma_n = -2.0 * SQRT_5_6 * beta * math.sqrt(sn * m_eff)
+    gamma_t = -2.0 * SQRT_5_6 * beta * math.sqrt(st * m_eff)
+
+    vn = vx * nx + vy * ny + vz * nz
+    fn_elastic = kn * delta
+    fn = fn_elastic - gamma_n * vn
+
+    vtx = vx - vn * nx
+    vty = vy - vn * ny
+    vtz = vz - vn * nz
+    # Keep the spring in the current tangent plane: drop its normal part, restore its length
+    # (the contact plane rotates as the pair rolls).
+    s_len2 = sx * sx + sy * sy + sz * sz
+    if s_len2 > 0.0:
+        sdn = sx * nx + sy * ny + sz * nz
+        sx -= sdn * nx
+        sy -= sdn * ny
+        sz -= sdn * nz
+        p_len2 = sx * sx + sy * sy + sz * sz
+        if p_len2 > 0.0:
+            scale = math.sqrt(s_len2 / p_len2)
+            sx *= scale
+            sy *= scale
+            sz *= scale
+    sx += vtx * dt
+    sy += vty * dt
+    sz += vtz * dt
+
+    ftx = -st * sx - gamma_t * vtx
+    fty = -st * sy - gamma_t * vty
+    ftz = -st * sz - gamma_t * vtz
+    ft_max = mu * abs(fn)
+    ft2 = ftx * ftx + fty * fty + ftz * ftz
+    if ft2 > ft_max * ft_max:
+        if ft2 > 0.0:
+            scale = ft_max / math.sqrt(ft2)
+            ftx *= scale
+            fty *= scale
+            ftz *= scale
+        if st > 0.0:
+            sx = -ftx / st
+            sy = -fty / st
+            sz = -ftz / st
+    return fn, fn_elastic, ftx, fty, ftz, sx, sy, sz
+
+
+@njit(fastmath=FASTMATH, cache=True)
+def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inertia_eff, law, hist, k, dt):
+    """Rolling-resistance torque on this particle for relative angular velocity w (rad/s).
+
+    CDT: M = -mu_r |Fn,el| R* w_t/|w_t| (w_t: w projected on the tangent plane); it cannot hold a sphere
+    at rest, which is the documented behaviour of EDEM type A / LIGGGHTS cdt.
+    EPSD: spring M_k+1 = M_k - k_r w_t dt, k_r = 2.25 kn mu_r^2 R*^2, capped at mu_r R* |Fn,el|, plus an
+    optional dashpot 2 eta sqrt(I* k_r) w_t while not fully mobilised (Ai et al. 2011). Its spring is kept
+    in hist[k, 3:6], projected on the tangent plane each step like the tangential spring.
+    """
+    model = int(law[P_ROLL_MODEL])
+    mu_r = law[P_MU_ROLL]
+    if mu_r == 0.0 or model == 0:
+        return 0.0, 0.0, 0.0
+    wn = wx * nx + wy * ny + wz * nz
+    wtx = wx - wn * nx
+    wty = wy - wn * ny
+    wtz = wz - wn * nz
+    m_max = mu_r * abs(fn_elastic) * r_eff
+    if model == ROLL_CDT:
+        w_len = math.sqrt(wtx * wtx + wty * wty + wtz * wtz)
+        if w_len == 0.0:
+            return 0.0, 0.0, 0.0
+        f = -m_max / w_len
+        return f * wtx, f * wty, f * wtz
+    if model != ROLL_EPSD:
+        return 0.0, 0.0, 0.0
+    kn = 4.0 / 3.0 * law[P_E_EFF] * math.sqrt(r_eff * delta)
+    k_r = 2.25 * kn * mu_r * mu_r * r_eff * r_eff
+    mx = hist[k, 3]
+    my = hist[k, 4]
+    mz = hist[k, 5]
+    mdn = mx * nx + my * ny + mz * nz
+    mx -= mdn * nx
+    my -= mdn * ny
+    mz -= mdn * nz
+    mx -= k_r * wtx * dt
+    my -= k_r * wty * dt
+    mz -= k_r * wtz * dt
+    m_len = math.sqrt(mx * mx + my * my + mz * mz)
+    damp = 0.0
+    if m_len > m_max:
+        scale = m_max / m_len
+        mx *= scale
+        my *= scale
+        mz *= scale
+    else:
+        damp = 2.0 * law[P_ROLL_DAMP] * math.sqrt(inertia_eff * k_r)
+    hist[k, 3] = mx
+    hist[k, 4] = my
+    hist[k, 5] = mz
+    return mx - damp * wtx, my - damp * wty, mz - damp * wtz

@@ -1,0 +1,436 @@
+"""The compiled time loop: contact forces, wall forces, integration, neighbour upkeep, exits.
+
+One call of `advance` runs many steps without returning to Python. Parallelism is over fixed
+contiguous chunks of particles (`numba.prange`): each chunk adds its pair forces into its own force
+buffer (the half list writes to both partners), and the buffers are summed in chunk order, so the
+numbers depend only on the chunk count, which `Simulation` ties to the thread count: same inputs and
+thread count give the same bits.
+
+Integration is velocity Verlet in its kick-drift form, as LIGGGHTS `fix nve/sphere` does it: forces
+are evaluated at x(t) with the half-step velocity v(t - dt/2), then v(t + dt/2) = v(t - dt/2) + dt F/m
+and x(t + dt) = x(t) + dt v(t + dt/2); the same for the spin with I = 2/5 m R^2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from dem.contact import FASTMATH, hertz_mindlin, rolling_torque
+from dem.neighbors import bin_spheres, count_neighbours, fill_neighbours, grid_shape
+from dem.walls import wall_contact
+
+# particle activity codes
+REMOVED, ACTIVE, EXITED = 0, 1, 2
+# status codes returned by advance
+OK, GROW_LIST, FAIL_NAN, FAIL_OVERLAP, FAIL_OUTSIDE = 0, 1, 2, 3, 4
+STATUS_TEXT = {
+    FAIL_NAN: "NaN in particle positions or velocities (numerical blow-up)",
+    FAIL_OVERLAP: "overlap above 5 % of a particle diameter (time step too large or stiffness too low)",
+    FAIL_OUTSIDE: "a particle left the domain through a wall (time step too large or walls too thin)",
+}
+# exit handling
+EXIT_REMOVE, EXIT_RECIRCULATE = 0, 1
+# columns of the per-chunk statistics
+(S_MAX_OVERLAP, S_MAX_DISP2, S_NAN, S_OUTSIDE, S_SUM_CONTACT_F, S_N_CONTACTS, S_SUM_NET_F, S_KINETIC, S_EXITS,
+ S_EXIT_MASS) = range(10)
+N_STATS = 10
+# counters carried across calls
+C_REMOVED, C_EXIT_MASS, C_EXITS, C_STEPS, C_PENDING = range(5)
+N_COUNTERS = 5
+MAX_OVERLAP_RATIO = 0.05
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, nbr, hist, law, dt,
+                chunk_bounds, fbuf, tbuf, stats, diag):
+    """Hertz-Mindlin + rolling forces of every listed pair into the chunk buffers fbuf/tbuf."""
+    n_chunks = chunk_bounds.shape[0] - 1
+    for c in prange(n_chunks):
+        f = fbuf[c]  # zeroed by update_particles after it has read them
+        t = tbuf[c]
+        max_ratio = 0.0
+        sum_f = 0.0
+        n_contacts = 0.0
+        for i in range(chunk_bounds[c], chunk_bounds[c + 1]):
+            if active[i] != 1:
+                continue
+            ri = radius[i]
+            for k in range(row_start[i], row_start[i + 1]):
+                j = nbr[k]
+                rj = radius[j]
+                dx = pos[i, 0] - pos[j, 0]
+                dy = pos[i, 1] - pos[j, 1]
+                dz = pos[i, 2] - pos[j, 2]
+                r2 = dx * dx + dy * dy + dz * dz
+                rs = ri + rj
+                if active[j] != 1 or r2 >= rs * rs:
+                    for w in range(hist.shape[1]):
+                        hist[k, w] = 0.0
+                    continue
+                r = math.sqrt(r2)
+                delta = rs - r
+                inv_r = 1.0 / r
+                nx = dx * inv_r
+                ny = dy * inv_r
+                nz = dz * inv_r
+                r_eff = ri * rj / rs
+                m_eff = 1.0 / (inv_mass[i] + inv_mass[j])
+                cri = ri - 0.5 * delta
+                crj = rj - 0.5 * delta
+                wsx = cri * omega[i, 0] + crj * omega[j, 0]
+                wsy = cri * omega[i, 1] + crj * omega[j, 1]
+                wsz = cri * omega[i, 2] + crj * omega[j, 2]
+                vx = vel[i, 0] - vel[j, 0] - (wsy * nz - wsz * ny)
+                vy = vel[i, 1] - vel[j, 1] - (wsz * nx - wsx * nz)
+                vz = vel[i, 2] - vel[j, 2] - (wsx * ny - wsy * nx)
+                fn, fn_el, ftx, fty, ftz, sx, sy, sz = hertz_mindlin(
+                    delta, nx, ny, nz, vx, vy, vz, hist[k, 0], hist[k, 1], hist[k, 2], r_eff, m_eff, law, dt)
+                hist[k, 0] = sx
+                hist[k, 1] = sy
+                hist[k, 2] = sz
+                fx = fn * nx + ftx
+                fy = fn * ny + fty
+                fz = fn * nz + ftz
+                f[i, 0] += fx
+                f[i, 1] += fy
+                f[i, 2] += fz
+                f[j, 0] -= fx
+                f[j, 1] -= fy
+                f[j, 2] -= fz
+                # torque of Ft applied at the contact point: -cr (n x Ft) on both spheres
+                qx = ny * ftz - nz * fty
+                qy = nz * ftx - nx * ftz
+                qz = nx * fty - ny * ftx
+                t[i, 0] -= cri * qx
+                t[i, 1] -= cri * qy
+                t[i, 2] -= cri * qz
+                t[j, 0] -= crj * qx
+                t[j, 1] -= crj * qy
+                t[j, 2] -= crj * qz
+                inertia_eff = 1.0 / (inv_inertia[i] + inv_inertia[j])
+                mx, my, mz = rolling_torque(omega[i, 0] - omega[j, 0], omega[i, 1] - omega[j, 1],
+                                            omega[i, 2] - omega[j, 2], nx, ny, nz, fn_el, delta, r_eff,
+                                            inertia_eff, law, hist, k, dt)
+                t[i, 0] += mx
+                t[i, 1] += my
+                t[i, 2] += mz
+                t[j, 0] -= mx
+                t[j, 1] -= my
+                t[j, 2] -= mz
+                ratio = delta / rs
+                if ratio > max_ratio:
+                    max_ratio = ratio
+                if diag:
+                    sum_f += math.sqrt(fx * fx + fy * fy + fz * fz)
+                    n_contacts += 1.0
+        stats[c, S_MAX_OVERLAP] = max_ratio
+        stats[c, S_SUM_CONTACT_F] = sum_f
+        stats[c, S_N_CONTACTS] = n_contacts
+
+
+@njit(parallel=True, fastmath=FASTMATH, cache=True)
+def update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,
+                     law_wall, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r, domain_z_top,
+                     diag):
+    """Sum the chunk buffers, add wall contacts and gravity, kick and drift, flag exits and blow-ups."""
+    n_chunks = chunk_bounds.shape[0] - 1
+    n_walls = walls.shape[0]
+    hw = wall_hist.shape[1]
+    for c in prange(n_chunks):
+        max_disp2 = 0.0
+        max_ratio = stats[c, S_MAX_OVERLAP]
+        bad_nan = 0.0
+        outside = 0.0
+        sum_wall_f = 0.0
+        n_wall = 0.0
+        sum_net = 0.0
+        kinetic = 0.0
+        exits = 0.0
+        exit_mass = 0.0
+        for i in range(chunk_bounds[c], chunk_bounds[c + 1]):
+            if active[i] != 1:
+                continue
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            tx = 0.0
+            ty = 0.0
+            tz = 0.0
+            for cc in range(c + 1):  # only chunks that start at or before i can write to it (j > i)
+                fx += fbuf[cc, i, 0]
+                fy += fbuf[cc, i, 1]
+                fz += fbuf[cc, i, 2]
+                tx += tbuf[cc, i, 0]
+                ty += tbuf[cc, i, 1]
+                tz += tbuf[cc, i, 2]
+                for d in range(3):
+                    fbuf[cc, i, d] = 0.0
+                    tbuf[cc, i, d] = 0.0
+            ri = radius[i]
+            mi = mass[i]
+            for w in range(n_walls):
+                k = i * n_walls + w
+                delta, nx, ny, nz = wall_contact(walls[w], pos[i, 0], pos[i, 1], pos[i, 2], ri)
+                if delta <= 0.0:
+                    for h in range(hw):
+                        wall_hist[k, h] = 0.0
+                    continue
+                cr = ri - 0.5 * delta
+                vx = vel[i, 0] - cr * (omega[i, 1] * nz - omega[i, 2] * ny)
+                vy = vel[i, 1] - cr * (omega[i, 2] * nx - omega[i, 0] * nz)
+                vz = vel[i, 2] - cr * (omega[i, 0] * ny - omega[i, 1] * nx)
+                fn, fn_el, ftx, fty, ftz, sx, sy, sz = hertz_mindlin(
+                    delta, nx, ny, nz, vx, vy, vz, wall_hist[k, 0], wall_hist[k, 1], wall_hist[k, 2],
+                    ri, mi, law_wall, dt)
+                wall_hist[k, 0] = sx
+                wall_hist[k, 1] = sy
+                wall_hist[k, 2] = sz
+                wfx = fn * nx + ftx
+                wfy = fn * ny + fty
+                wfz = fn * nz + ftz
+                fx += wfx
+                fy += wfy
+                fz += wfz
+                tx -= cr * (ny * ftz - nz * fty)
+                ty -= cr * (nz * ftx - nx * ftz)
+                tz -= cr * (nx * fty - ny * ftx)
+                mx, my, mz = rolling_torque(omega[i, 0], omega[i, 1], omega[i, 2], nx, ny, nz, fn_el, delta,
+                                            ri, 1.0 / inv_inertia[i], law_wall, wall_hist, k, dt)
+                tx += mx
+                ty += my
+                tz += mz
+                ratio = 0.5 * delta / ri
+                if ratio > max_ratio:
+                    max_ratio = ratio
+                if diag:
+                    sum_wall_f += math.sqrt(wfx * wfx + wfy * wfy + wfz * wfz)
+                    n_wall += 1.0
+            fx += mi * gravity[0]
+            fy += mi * gravity[1]
+            fz += mi * gravity[2]
+            if diag:
+                sum_net += math.sqrt(fx * fx + fy * fy + fz * fz)
+            im = inv_mass[i]
+            ii = inv_inertia[i]
+            vel[i, 0] += dt * fx * im
+            vel[i, 1] += dt * fy * im
+            vel[i, 2] += dt * fz * im
+            omega[i, 0] += dt * tx * ii
+            omega[i, 1] += dt * ty * ii
+            omega[i, 2] += dt * tz * ii
+            pos[i, 0] += dt * vel[i, 0]
+            pos[i, 1] += dt * vel[i, 1]
+            pos[i, 2] += dt * vel[i, 2]
+            if diag:
+                kinetic += 0.5 * mi * (vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2) + 0.5 / ii * (
+                    omega[i, 0] ** 2 + omega[i, 1] ** 2 + omega[i, 2] ** 2)
+            x = pos[i, 0]
+            y = pos[i, 1]
+            z = pos[i, 2]
+            if not (abs(x) + abs(y) + abs(z) + abs(vel[i, 0]) + abs(vel[i, 1]) + abs(vel[i, 2]) < 1e300):
+                bad_nan = 1.0
+                continue
+            if x * x + y * y > domain_r * domain_r or z > domain_z_top:
+                outside = 1.0
+            if z < exit_z:
+                active[i] = EXITED
+                exits += 1.0
+                exit_mass += mi
+                continue
+            ddx = x - pos_ref[i, 0]
+            ddy = y - pos_ref[i, 1]
+            ddz = z - pos_ref[i, 2]
+            disp2 = ddx * ddx + ddy * ddy + ddz * ddz
+            if disp2 > max_disp2:
+                max_disp2 = disp2
+        stats[c, S_MAX_OVERLAP] = max_ratio
+        stats[c, S_MAX_DISP2] = max_disp2
+        stats[c, S_NAN] = bad_nan
+        stats[c, S_OUTSIDE] = outside
+        stats[c, S_SUM_CONTACT_F] += sum_wall_f
+        stats[c, S_N_CONTACTS] += n_wall
+        stats[c, S_SUM_NET_F] = sum_net
+        stats[c, S_KINETIC] = kinetic
+        stats[c, S_EXITS] = exits
+        stats[c, S_EXIT_MASS] = exit_mass
+
+
+@njit(cache=True)
+def _free_spot(x, y, z, r, pos, radius, active, lo, dims, cell_size, cell_start, cell_items, placed, n_placed):
+    """True if a sphere at (x, y, z) of radius r overlaps none of the binned spheres nor `placed`."""
+    inv_cell = 1.0 / cell_size
+    cx = min(max(int((x - lo[0]) * inv_cell), 0), dims[0] - 1)
+    cy = min(max(int((y - lo[1]) * inv_cell), 0), dims[1] - 1)
+    cz = min(max(int((z - lo[2]) * inv_cell), 0), dims[2] - 1)
+    for gz in range(max(cz - 1, 0), min(cz + 2, dims[2])):
+        for gy in range(max(cy - 1, 0), min(cy + 2, dims[1])):
+            for gx in range(max(cx - 1, 0), min(cx + 2, dims[0])):
+                c = (gz * dims[1] + gy) * dims[0] + gx
+                for s in range(cell_start[c], cell_start[c + 1]):
+                    j = cell_items[s]
+                    if active[j] != 1:
+                        continue
+                    gap = r + radius[j]
+                    if (x - pos[j, 0]) ** 2 + (y - pos[j, 1]) ** 2 + (z - pos[j, 2]) ** 2 < gap * gap:
+                        return False
+    for m in range(n_placed):
+        j = placed[m]
+        gap = r + radius[j]
+        if (x - pos[j, 0]) ** 2 + (y - pos[j, 1]) ** 2 + (z - pos[j, 2]) ** 2 < gap * gap:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _reinsert(pos, vel, omega, radius, active, wall_hist, n_walls, reinsert_box, lo, dims, cell_size,
+              cell_start, cell_items):
+    """Put every EXITED sphere back at a random free spot of the top band (recirculating silo).
+
+    reinsert_box = (r_max, z_lo, z_hi). Spheres that find no free spot in 100 tries stay EXITED and are
+    retried next step. Returns the number re-inserted.
+    """
+    placed = np.empty(64, dtype=np.int64)
+    n_placed = 0
+    r_max, z_lo, z_hi = reinsert_box[0], reinsert_box[1], reinsert_box[2]
+    for i in range(pos.shape[0]):
+        if active[i] != EXITED or n_placed == placed.shape[0]:
+            continue
+        rad = radius[i]
+        for _ in range(100):
+            rr = (r_max - rad) * math.sqrt(np.random.random())
+            phi = 2.0 * math.pi * np.random.random()
+            x = rr * math.cos(phi)
+            y = rr * math.sin(phi)
+            z = z_lo + rad + (z_hi - z_lo - 2.0 * rad) * np.random.random()
+            if _free_spot(x, y, z, rad, pos, radius, active, lo, dims, cell_size, cell_start, cell_items,
+                          placed, n_placed):
+                pos[i, 0] = x
+                pos[i, 1] = y
+                pos[i, 2] = z
+                for d in range(3):
+                    vel[i, d] = 0.0
+                    omega[i, d] = 0.0
+                for k in range(i * n_walls, (i + 1) * n_walls):
+                    wall_hist[k, :] = 0.0
+                placed[n_placed] = i
+                n_placed += 1
+                active[i] = ACTIVE
+                break
+    return n_placed
+
+
+@njit(cache=True)
+def seed_rng(seed):
+    np.random.seed(seed)
+
+
+@njit(cache=True)
+def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref,
+            row_start, nbr, hist, spare_nbr, spare_hist, walls, wall_hist, law_pp, law_pw, gravity,
+            skin, domain_lo, domain_hi, chunk_bounds, fbuf, tbuf, stats, exit_z, exit_mode, reinsert_box,
+            counters, record_every, records, n_records, diag_last):
+    """Run up to n_steps steps. Returns (status, steps_done, n_records, list_pairs_needed).
+
+    records[k] = (time_s, mass above z = 0, mass below z = 0 still simulated, cumulative mass that left
+    below exit_z, cumulative number that left).
+    On GROW_LIST the state is untouched since the last full step: enlarge nbr/hist and call again.
+    The list in (row_start, nbr, hist) is always the current one on return.
+    """
+    n = pos.shape[0]
+    n_walls = walls.shape[0]
+    domain_r = domain_hi[0]
+    cell_size = 2.0 * radius.max() + skin
+    half_skin2 = (0.5 * skin) ** 2
+    old_row_start = row_start.copy()
+    # Rebuild on entry: the list content does not change the forces (pairs out of reach add nothing and
+    # rows are sorted), so results do not depend on how a run is split into calls.
+    need_rebuild = True
+    lo = domain_lo.copy()
+    dims = np.ones(3, dtype=np.int64)
+    cell_start = np.zeros(2, dtype=np.int64)
+    cell_items = np.zeros(0, dtype=np.int64)
+    swapped = False
+    cur_nbr = nbr
+    cur_hist = hist
+    alt_nbr = spare_nbr
+    alt_hist = spare_hist
+    status = OK
+    steps_done = 0
+    for step in range(n_steps):
+        if need_rebuild:
+            lo, dims = grid_shape(pos, active, domain_lo, domain_hi, cell_size)
+            cell_start, cell_items = bin_spheres(pos, active, lo, dims, cell_size)
+            old_row_start[:] = row_start
+            needed = count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
+                                      row_start)
+            if needed > alt_nbr.shape[0]:
+                row_start[:] = old_row_start
+                status = GROW_LIST
+                if swapped:
+                    nbr[: cur_nbr.shape[0]] = cur_nbr
+                    hist[: cur_hist.shape[0]] = cur_hist
+                return status, steps_done, n_records, needed
+            fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,
+                            alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
+            cur_nbr, alt_nbr = alt_nbr, cur_nbr
+            cur_hist, alt_hist = alt_hist, cur_hist
+            swapped = not swapped
+            pos_ref[:] = pos
+            need_rebuild = False
+        diag = diag_last and step == n_steps - 1
+        pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr, cur_hist, law_pp,
+                    dt, chunk_bounds, fbuf, tbuf, stats, diag)
+        update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,
+                         law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r, domain_hi[2],
+                         diag)
+        steps_done += 1
+        counters[C_STEPS] += 1
+        if stats[:, S_NAN].max() > 0.0:
+            status = FAIL_NAN
+        elif stats[:, S_MAX_OVERLAP].max() > MAX_OVERLAP_RATIO:
+            status = FAIL_OVERLAP
+        elif stats[:, S_OUTSIDE].max() > 0.0:
+            status = FAIL_OUTSIDE
+        if status != OK:
+            break
+        n_exits = stats[:, S_EXITS].sum()
+        if n_exits > 0.0:
+            counters[C_EXITS] += n_exits
+            counters[C_EXIT_MASS] += stats[:, S_EXIT_MASS].sum()
+            if exit_mode == EXIT_REMOVE:
+                for i in range(n):
+                    if active[i] == EXITED:
+                        active[i] = REMOVED
+                        counters[C_REMOVED] += 1.0
+            else:
+                counters[C_PENDING] += n_exits
+        if counters[C_PENDING] > 0.0:
+            placed = _reinsert(pos, vel, omega, radius, active, wall_hist, n_walls, reinsert_box, lo, dims,
+                               cell_size, cell_start, cell_items)
+            if placed > 0:
+                counters[C_PENDING] -= placed
+                need_rebuild = True
+        if stats[:, S_MAX_DISP2].max() > half_skin2:
+            need_rebuild = True
+        if record_every > 0 and counters[C_STEPS] % record_every == 0 and n_records < records.shape[0]:
+            above = 0.0
+            below = 0.0
+            for i in range(n):
+                if active[i] == ACTIVE:
+                    if pos[i, 2] > 0.0:
+                        above += mass[i]
+                    else:
+                        below += mass[i]
+            records[n_records, 0] = counters[C_STEPS] * dt
+            records[n_records, 1] = above
+            records[n_records, 2] = below
+            records[n_records, 3] = counters[C_EXIT_MASS]
+            records[n_records, 4] = counters[C_EXITS]
+            n_records += 1
+    if swapped:
+        nbr[: cur_nbr.shape[0]] = cur_nbr
+        hist[: cur_hist.shape[0]] = cur_hist
+    return status, steps_done, n_records, 0

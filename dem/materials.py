@@ -1,0 +1,136 @@
+"""Effective contact properties and time-step limits for Hertz-Mindlin spheres.
+
+Formulas follow the EDEM theory reference and LIGGGHTS' `model hertz` (summarised with the checked
+numbers in ``shared/docs/physics.md``):
+
+* 1/E* = (1-nu_i^2)/E_i + (1-nu_j^2)/E_j
+* 1/G* = 2(2-nu_i)(1+nu_i)/E_i + 2(2-nu_j)(1+nu_j)/E_j
+* beta = ln e / sqrt(ln^2 e + pi^2)
+* Rayleigh time T_R = pi R sqrt(rho/G) / (0.1631 nu + 0.8766)  (Li et al. 2005, EDEM's time-step guide)
+* Hertz contact time t_H = 2.868 (m*^2 / (R* E*^2 v))^(1/5)  (Johnson, Contact Mechanics, eq. 11.24)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# Parameter vector layout shared by the compiled kernels (dem.contact / dem.engine).
+P_E_EFF, P_G_EFF, P_BETA, P_MU, P_MU_ROLL, P_ROLL_MODEL, P_ROLL_DAMP = range(7)
+N_PAIR_PARAMS = 7
+ROLL_NONE, ROLL_CDT, ROLL_EPSD = 0, 1, 2
+ROLLING_MODEL_CODES = {"none": ROLL_NONE, "cdt": ROLL_CDT, "epsd": ROLL_EPSD}
+
+
+def effective_youngs_modulus(e_i: float, nu_i: float, e_j: float, nu_j: float) -> float:
+    """E* of a Hertz contact between materials i and j (Pa)."""
+    return 1.0 / ((1.0 - nu_i**2) / e_i + (1.0 - nu_j**2) / e_j)
+
+
+def effective_shear_modulus(e_i: float, nu_i: float, e_j: float, nu_j: float) -> float:
+    """G* of a Mindlin contact between materials i and j (Pa)."""
+    return 1.0 / (2.0 * (2.0 - nu_i) * (1.0 + nu_i) / e_i + 2.0 * (2.0 - nu_j) * (1.0 + nu_j) / e_j)
+
+
+def damping_beta(restitution: float) -> float:
+    """beta = ln e / sqrt(ln^2 e + pi^2) (<= 0; 0 for e = 1, i.e. no dashpot)."""
+    if restitution >= 1.0:
+        return 0.0
+    log_e = math.log(restitution)
+    return log_e / math.sqrt(log_e**2 + math.pi**2)
+
+
+def shear_modulus(youngs_modulus_pa: float, poisson_ratio: float) -> float:
+    return youngs_modulus_pa / (2.0 * (1.0 + poisson_ratio))
+
+
+def rayleigh_time_s(radius_m: float, density_kg_m3: float, youngs_modulus_pa: float, poisson_ratio: float) -> float:
+    """Rayleigh-wave crossing time of a sphere, the usual DEM step scale."""
+    g = shear_modulus(youngs_modulus_pa, poisson_ratio)
+    return math.pi * radius_m * math.sqrt(density_kg_m3 / g) / (0.1631 * poisson_ratio + 0.8766)
+
+
+def hertz_contact_time_s(m_eff_kg: float, r_eff_m: float, e_eff_pa: float, impact_speed_m_s: float) -> float:
+    """Duration of an elastic Hertz impact at the given normal speed."""
+    return 2.868 * (m_eff_kg**2 / (r_eff_m * e_eff_pa**2 * impact_speed_m_s)) ** 0.2
+
+
+@dataclass(frozen=True)
+class PairLaw:
+    """Constants of one interaction (particle-particle or particle-wall) for the compiled kernels."""
+
+    e_eff_pa: float
+    g_eff_pa: float
+    restitution: float
+    static_friction: float
+    rolling_friction: float
+    rolling_model: str = "cdt"
+    rolling_damping_ratio: float = 0.0
+
+    def as_array(self) -> np.ndarray:
+        p = np.zeros(N_PAIR_PARAMS)
+        p[P_E_EFF] = self.e_eff_pa
+        p[P_G_EFF] = self.g_eff_pa
+        p[P_BETA] = damping_beta(self.restitution)
+        p[P_MU] = self.static_friction
+        p[P_MU_ROLL] = self.rolling_friction
+        p[P_ROLL_MODEL] = ROLLING_MODEL_CODES[self.rolling_model]
+        p[P_ROLL_DAMP] = self.rolling_damping_ratio
+        return p
+
+
+def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_friction,
+             rolling_model="cdt", rolling_damping_ratio=0.0) -> PairLaw:
+    return PairLaw(
+        e_eff_pa=effective_youngs_modulus(e_i, nu_i, e_j, nu_j),
+        g_eff_pa=effective_shear_modulus(e_i, nu_i, e_j, nu_j),
+        restitution=restitution,
+        static_friction=static_friction,
+        rolling_friction=rolling_friction,
+        rolling_model=rolling_model,
+        rolling_damping_ratio=rolling_damping_ratio,
+    )
+
+
+@dataclass(frozen=True)
+class TimeStepLimits:
+    """Why a time step is (or is not) acceptable. All times in seconds."""
+
+    rayleigh_s: float
+    contact_time_s: float  # shortest Hertz contact time at the reference impact speed
+    impact_speed_m_s: float
+    default_dt_s: float
+    max_dt_s: float
+
+    def check(self, dt_s: float) -> None:
+        if dt_s > self.max_dt_s:
+            raise ValueError(
+                f"run.dt_s = {dt_s:.4g} s is above the stability limit {self.max_dt_s:.4g} s "
+                f"(min of 0.4 x Rayleigh time {self.rayleigh_s:.4g} s and 1/10 of the Hertz contact time "
+                f"{self.contact_time_s:.4g} s at {self.impact_speed_m_s:.3g} m/s): use dt_s <= {self.max_dt_s:.4g}"
+            )
+
+
+def time_step_limits(radius_min_m: float, density_kg_m3: float, youngs_modulus_pa: float, poisson_ratio: float,
+                     e_eff_pp_pa: float, e_eff_pw_pa: float, impact_speed_m_s: float,
+                     fraction_of_rayleigh: float = 0.2) -> TimeStepLimits:
+    """Default and largest acceptable dt for the smallest sphere of the run.
+
+    Default: `fraction_of_rayleigh` x T_R, but never fewer than 20 steps per contact.
+    Limit: 0.4 T_R (upper end of EDEM practice) and at least 10 steps per Hertz contact at the fastest
+    expected impact (the wall contact is the stiffest, so it sets t_H).
+    """
+    t_r = rayleigh_time_s(radius_min_m, density_kg_m3, youngs_modulus_pa, poisson_ratio)
+    mass = density_kg_m3 * 4.0 / 3.0 * math.pi * radius_min_m**3
+    t_pp = hertz_contact_time_s(mass / 2.0, radius_min_m / 2.0, e_eff_pp_pa, impact_speed_m_s)
+    t_pw = hertz_contact_time_s(mass, radius_min_m, e_eff_pw_pa, impact_speed_m_s)
+    t_c = min(t_pp, t_pw)
+    return TimeStepLimits(
+        rayleigh_s=t_r,
+        contact_time_s=t_c,
+        impact_speed_m_s=impact_speed_m_s,
+        default_dt_s=min(fraction_of_rayleigh * t_r, t_c / 20.0),
+        max_dt_s=min(0.4 * t_r, t_c / 10.0),
+    )

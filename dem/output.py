@@ -1,0 +1,141 @@
+"""Run outputs: the mass-time record (CSV), the run summary (JSON) and particle snapshots for ParaView.
+
+Files are written whole or not at all (a temporary file in the same folder, then `os.replace`), so a run
+killed mid-write never leaves a truncated CSV or JSON behind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import meshio
+import numpy as np
+
+MASS_TIME_COLUMNS = ("time_s", "mass_in_silo_kg", "discharged_kg")
+
+
+def write_mass_time_csv(path: str | Path, times_s, mass_in_silo_kg, discharged_kg) -> Path:
+    """Write the discharge record as CSV: a header `time_s,mass_in_silo_kg,discharged_kg`, then one row
+    per record. Times are seconds since the outlet opened; masses in kg. The three sequences must have
+    equal length.
+    """
+    columns = [np.asarray(c, dtype=np.float64).ravel() for c in (times_s, mass_in_silo_kg, discharged_kg)]
+    lengths = {len(c) for c in columns}
+    if len(lengths) != 1:
+        raise ValueError(f"mass-time columns differ in length: {[len(c) for c in columns]}")
+    rows = [",".join(repr(float(v)) for v in row) for row in zip(*columns)]
+    return _atomic_write_text(Path(path), "\n".join([",".join(MASS_TIME_COLUMNS), *rows]) + "\n")
+
+
+def write_summary_json(path: str | Path, summary: Mapping[str, Any]) -> Path:
+    """Write `summary` as indented JSON, atomically.
+
+    Numpy scalars and arrays become numbers and lists, tuples lists, paths strings, dataclasses dicts;
+    non-finite floats (NaN, inf) become null, so a failed run never shows a made-up number.
+    """
+    text = json.dumps(_jsonable(summary), indent=2, allow_nan=False)
+    return _atomic_write_text(Path(path), text + "\n")
+
+
+def _jsonable(obj: Any) -> Any:
+    """`obj` converted to plain JSON types (see `write_summary_json`)."""
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _jsonable(dataclasses.asdict(obj))
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj
+    raise TypeError(f"cannot write a {type(obj).__name__} to JSON: {obj!r}")
+
+
+def _atomic_write_text(path: Path, text: str) -> Path:
+    """Write `text` to `path` through a temporary file in the same folder and `os.replace`."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+class VtkSeriesWriter:
+    """Particle snapshots as VTK XML unstructured grids plus a ParaView collection that orders them in time.
+
+    Each `write` makes `particles_{step:09d}.vtu` (one vertex cell per particle; point data `velocity`,
+    `radius`, `diameter`, `id`); `close` writes `particles.pvd` listing every frame with its time. Open the
+    .pvd in ParaView and render the points with the Point Gaussian representation, scale array `radius`.
+    Use as a context manager to have `close` called at the end.
+    """
+
+    PVD_NAME = "particles.pvd"
+
+    def __init__(self, out_dir: str | Path) -> None:
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._frames: list[tuple[float, str]] = []
+
+    def write(self, step: int, time_s: float, positions_m, velocities_m_s, radius_m, ids) -> Path | None:
+        """Write one frame and return its path; an empty system (no particles left) writes nothing."""
+        positions = _array(positions_m, np.float64, (-1, 3), "positions_m")
+        n = len(positions)
+        velocities = _array(velocities_m_s, np.float64, (n, 3), "velocities_m_s")
+        radius = _array(radius_m, np.float64, (n,), "radius_m")
+        ident = _array(ids, np.int64, (n,), "ids")
+        if n == 0:
+            return None
+        mesh = meshio.Mesh(
+            points=positions,
+            cells=[("vertex", np.arange(n, dtype=np.int64).reshape(n, 1))],
+            point_data={"velocity": velocities, "radius": radius, "diameter": 2.0 * radius, "id": ident},
+        )
+        name = f"particles_{int(step):09d}.vtu"
+        meshio.write(self.out_dir / name, mesh, file_format="vtu")
+        self._frames.append((float(time_s), name))
+        return self.out_dir / name
+
+    def close(self) -> Path:
+        """Write the `particles.pvd` collection of the frames written so far; return its path."""
+        root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
+        collection = ET.SubElement(root, "Collection")
+        for time_s, name in self._frames:
+            ET.SubElement(collection, "DataSet", timestep=repr(time_s), group="", part="0", file=name)
+        ET.indent(root)
+        text = '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+        return _atomic_write_text(self.out_dir / self.PVD_NAME, text)
+
+    def __enter__(self) -> VtkSeriesWriter:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+def _array(values, dtype, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """`values` as a contiguous array of `dtype`; ValueError naming `name` unless its shape matches
+    `shape` (-1: any length)."""
+    arr = np.ascontiguousarray(values, dtype=dtype)
+    if arr.ndim != len(shape) or any(want not in (-1, got) for want, got in zip(shape, arr.shape)):
+        raise ValueError(f"{name} must have shape {shape} (-1: any length), got {arr.shape}")
+    return arr

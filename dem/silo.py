@@ -1,0 +1,351 @@
+"""The silo-discharge scenario of the seed paper: fill, settle, open, discharge, fit the rate.
+
+Geometry (z up, outlet plane at z = 0): a conical hopper from the outlet radius at z = 0 to the cylinder
+radius at the hopper height, a cylinder above it, and a plug plane at z = 0 that holds the grains until
+the outlet opens. Grains that fall below `discharge.exit_z_m` leave the simulation (emptying silo) or
+are put back at the top of the column (recirculating silo). The mass "in the silo" is the mass of grains
+above the outlet plane, as the paper's load cells weighed it, recorded at `discharge.record_hz`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import platform
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numba
+import numpy as np
+
+import dem
+from dem import analysis, engine, output, walls
+from dem.config import (ConfigError, SiloConfig, config_to_dict, fill_region_radius_m, fill_z_range_m,
+                        hopper_height_m, particle_count, validate)
+from dem.insertion import insert_spheres
+from dem.materials import pair_law, time_step_limits
+from dem.simulation import Simulation
+
+PLUG_WALL = 2  # index of the plug plane in the wall list
+
+
+@dataclass
+class SiloResult:
+    status: str  # "ok" | "failed"
+    reason: str
+    rate_kg_s: float | None
+    rate_stderr_kg_s: float | None
+    times_s: np.ndarray  # since opening
+    mass_in_silo_kg: np.ndarray
+    discharged_kg: np.ndarray
+    wall_s: float
+    summary: dict = field(default_factory=dict)
+
+
+def code_version() -> str:
+    """Package version plus the git commit of the checkout it runs from, when there is one."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
+                                capture_output=True, text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=Path(__file__).parent,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = "", ""
+    return f"{dem.__version__}+g{commit}{'.dirty' if dirty else ''}" if commit else dem.__version__
+
+
+def particle_radii_m(cfg: SiloConfig, n: int, seed: int) -> np.ndarray:
+    p = cfg.particles
+    if p.diameter_spread == 0.0:
+        return np.full(n, 0.5 * p.diameter_m)
+    rng = np.random.default_rng(seed)
+    return 0.5 * p.diameter_m * (1.0 + rng.uniform(-p.diameter_spread, p.diameter_spread, n))
+
+
+def silo_walls(cfg: SiloConfig) -> list[np.ndarray]:
+    g = cfg.geometry
+    r_cyl = 0.5 * g.cylinder_diameter_m
+    r_out = 0.5 * g.outlet_diameter_m
+    h_cone = hopper_height_m(g)
+    return [
+        walls.frustum(r_out, 0.0, r_cyl, h_cone),  # hopper cone
+        walls.frustum(r_cyl, h_cone, r_cyl, g.cylinder_height_m),  # cylinder
+        walls.plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)),  # plug over the outlet (PLUG_WALL)
+    ]
+
+
+def choose_time_step(cfg: SiloConfig, radius_min_m: float, z_top_m: float) -> tuple[float, dict]:
+    """dt from the run's own parameters, or the user's dt if it is under the stability limit."""
+    p, w = cfg.particles, cfg.wall
+    law_pp = pair_law(p.youngs_modulus_pa, p.poisson_ratio, p.youngs_modulus_pa, p.poisson_ratio, 0.5, 0, 0)
+    law_pw = pair_law(p.youngs_modulus_pa, p.poisson_ratio, w.youngs_modulus_pa, w.poisson_ratio, 0.5, 0, 0)
+    # fastest impact: free fall from the top of the fill to the outlet plane, at least 1 m/s
+    impact = max(1.0, math.sqrt(2.0 * 9.81 * max(z_top_m, 0.0)))
+    limits = time_step_limits(radius_min_m, p.density_kg_m3, p.youngs_modulus_pa, p.poisson_ratio,
+                              law_pp.e_eff_pa, law_pw.e_eff_pa, impact, cfg.run.dt_fraction_of_rayleigh)
+    info = dataclasses.asdict(limits)
+    if cfg.run.dt_s is None:
+        return limits.default_dt_s, info
+    try:
+        limits.check(cfg.run.dt_s)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return cfg.run.dt_s, info
+
+
+def build_simulation(cfg: SiloConfig, *, threads: int | None, seed: int) -> tuple[Simulation, dict]:
+    """Insert the grains above the hopper, behind the closed plug. Raises ConfigError before any compute."""
+    validate(cfg)
+    n = particle_count(cfg)
+    radii = particle_radii_m(cfg, n, seed)
+    z_min, z_max = fill_z_range_m(cfg)
+    dt, dt_info = choose_time_step(cfg, float(radii.min()), z_max)
+    try:
+        positions = insert_spheres(radii, fill_region_radius_m(cfg), z_min, z_max, seed)
+    except ValueError as exc:
+        raise ConfigError(f"fill: {exc}") from None
+    p, w = cfg.particles, cfg.wall
+    c = cfg.contact
+    law_pp = pair_law(p.youngs_modulus_pa, p.poisson_ratio, p.youngs_modulus_pa, p.poisson_ratio,
+                      cfg.particle_particle.restitution, cfg.particle_particle.static_friction,
+                      cfg.particle_particle.rolling_friction, c.rolling_model, c.epsd_damping_ratio)
+    law_pw = pair_law(p.youngs_modulus_pa, p.poisson_ratio, w.youngs_modulus_pa, w.poisson_ratio,
+                      cfg.particle_wall.restitution, cfg.particle_wall.static_friction,
+                      cfg.particle_wall.rolling_friction, c.rolling_model, c.epsd_damping_ratio)
+    g = cfg.geometry
+    r_cyl = 0.5 * g.cylinder_diameter_m
+    d_max = 2.0 * float(radii.max())
+    exit_z = cfg.discharge.exit_z_m
+    sim = Simulation(
+        positions, radii, p.density_kg_m3, law_pp, law_pw, silo_walls(cfg), dt,
+        domain_lo_m=(-r_cyl - d_max, -r_cyl - d_max, exit_z - 2 * d_max),
+        domain_hi_m=(r_cyl + d_max, r_cyl + d_max, g.cylinder_height_m + d_max),
+        skin_m=cfg.run.skin_fraction * 2.0 * float(radii.mean()), exit_z_m=exit_z,
+        exit_mode="recirculate" if cfg.discharge.mode == "recirculating" else "remove",
+        threads=threads, seed=seed + 1)
+    info = {"dt_s": dt, "time_step_limits": dt_info, "fill_z_range_m": [z_min, z_max], "n_particles": n,
+            "particle_mass_kg": float(sim.mass.sum())}
+    return sim, info
+
+
+class _Phase:
+    """Runs a phase in calls of `chunk` steps, with a progress bar and VTK frames."""
+
+    def __init__(self, sim: Simulation, name: str, progress: bool, vtk: output.VtkSeriesWriter | None,
+                 vtk_every: int | None, total_time_s: float):
+        self.sim, self.vtk, self.vtk_every = sim, vtk, vtk_every
+        self.bar = None
+        if progress:
+            from tqdm.auto import tqdm
+            self.bar = tqdm(total=round(total_time_s, 6), desc=name, unit="s", unit_scale=False,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} s simulated "
+                                       "[{elapsed}<{remaining}]")
+        self.start_s = time.perf_counter()
+        self.start_ps = sim.particle_steps
+        self.steps = 0
+
+    def run(self, n_steps, **kw):
+        sim = self.sim
+        done = 0
+        report = None
+        while done < n_steps:
+            todo = n_steps - done
+            if self.vtk is not None and self.vtk_every:
+                step_now = int(sim.counters[engine.C_STEPS])
+                todo = min(todo, self.vtk_every - step_now % self.vtk_every)
+            report, n_rec = sim.run(todo, **kw)
+            done += report.steps
+            self.steps += report.steps
+            if self.bar is not None:
+                self.bar.update(report.steps * sim.dt_s)
+            if self.vtk is not None and self.vtk_every and int(sim.counters[engine.C_STEPS]) % self.vtk_every == 0:
+                write_frame(self.vtk, sim)
+            if not report.ok:
+                break
+        return report
+
+    def close(self) -> dict:
+        if self.bar is not None:
+            self.bar.close()
+        wall = time.perf_counter() - self.start_s
+        ps = self.sim.particle_steps - self.start_ps
+        return {"steps": self.steps, "wall_s": wall, "particle_steps": ps,
+                "particle_steps_per_s": ps / wall if wall > 0 else None}
+
+
+def write_frame(vtk: output.VtkSeriesWriter, sim: Simulation) -> None:
+    alive = np.flatnonzero(sim.active == engine.ACTIVE)
+    vtk.write(int(sim.counters[engine.C_STEPS]), sim.time_s, sim.pos[alive], sim.vel[alive], sim.radius[alive],
+              alive)
+
+
+def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> dict:
+    """Let the grains fall onto the plug and come to rest.
+
+    fixed_time: run settle.time_s. quasi_static: after at least settle.time_s, stop at the first check
+    (every settle.check_every_s) where YADE's unbalanced-force ratio is below the threshold and the mean
+    kinetic energy per grain is below the guard (default 1e-4 m g d: a grain moving ~1 % of sqrt(g d)).
+    """
+    s = cfg.settle
+    dt = sim.dt_s
+    mean_mass = float(sim.mass.mean())
+    ke_guard = s.kinetic_energy_per_particle_j
+    if ke_guard is None:
+        ke_guard = 1e-4 * mean_mass * 9.81 * 2.0 * float(sim.radius.mean())
+    check_steps = max(1, round(s.check_every_s / dt))
+    info = {"mode": s.mode, "ke_guard_j": ke_guard, "criterion_ratio": s.unbalanced_force_ratio}
+    t_min = s.time_s
+    t_max = s.time_s if s.mode == "fixed_time" else s.max_time_s
+    n_max = round(t_max / dt)
+    steps = 0
+    settled = s.mode == "fixed_time"
+    report = None
+    while steps < n_max:
+        n = min(check_steps, n_max - steps)
+        report = phase.run(n, diag_last=True)
+        steps += report.steps if report else 0
+        if report is None or not report.ok:
+            break
+        ratio = sim.unbalanced_force_ratio()
+        ke = sim.kinetic_energy_j() / max(1, sim.n_active)
+        info.update(unbalanced_force_ratio=ratio, kinetic_energy_per_particle_j=ke)
+        if s.mode == "quasi_static" and steps * dt >= t_min and ratio < s.unbalanced_force_ratio and ke < ke_guard:
+            settled = True
+            break
+    info.update(settled=settled, settle_time_s=steps * dt, ok=bool(report is None or report.ok),
+                reason=report.reason if report is not None and not report.ok else "")
+    if report is not None and report.ok and not settled:
+        info["reason"] = (f"bed not quasi-static after settle.max_time_s = {t_max} s (unbalanced-force ratio "
+                          f"{info.get('unbalanced_force_ratio', math.nan):.3g} > {s.unbalanced_force_ratio}): raise "
+                          "settle.max_time_s or the threshold")
+        info["ok"] = False
+    return info
+
+
+def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> tuple[np.ndarray, dict]:
+    """Remove the plug and record the mass above the outlet until the silo is empty or max_time_s."""
+    d = cfg.discharge
+    dt = sim.dt_s
+    record_every = max(1, round(1.0 / (d.record_hz * dt)))
+    n_max = round(d.max_time_s / dt)
+    records = np.zeros((n_max // record_every + 2, 5))
+    above = float(sim.mass[(sim.active == engine.ACTIVE) & (sim.pos[:, 2] > 0)].sum())
+    # the first record is the closed silo at the moment of opening
+    records[0] = (0.0, above, 0.0, 0.0, 0.0)
+    sim.n_records = 1
+    t_open = sim.counters[engine.C_STEPS] * dt
+    if d.mode == "recirculating":
+        alive = sim.active == engine.ACTIVE
+        bed_top = float(np.quantile(sim.pos[alive, 2], 0.99)) if alive.any() else 0.0
+        d_mean = 2.0 * float(sim.radius.mean())
+        sim.reinsert_box[:] = (fill_region_radius_m(cfg), bed_top + d_mean, bed_top + 4.0 * d_mean)
+    sim.set_wall_active(PLUG_WALL, False)
+    steps = 0
+    chunk = record_every * max(1, round(0.05 / (record_every * dt)))  # ~0.05 s per call
+    report = None
+    while steps < n_max:
+        report = phase.run(min(chunk, n_max - steps), record_every=record_every, records=records)
+        steps += report.steps
+        if not report.ok:
+            break
+        last = sim.n_records - 1
+        if d.mode == "empty" and records[last, 1] <= 1e-3 * above and records[last, 2] == 0.0:
+            break
+    n_rec = sim.n_records
+    rec = records[:n_rec].copy()
+    rec[1:, 0] -= t_open  # times since opening
+    info = {"mode": d.mode, "record_every_steps": record_every, "discharge_time_s": steps * dt,
+            "initial_mass_in_silo_kg": above, "ok": bool(report is None or report.ok),
+            "reason": report.reason if report is not None and not report.ok else ""}
+    if d.mode == "recirculating":
+        info["reinsert_box_m"] = sim.reinsert_box.tolist()
+    return rec, info
+
+
+def fit_rate(rec: np.ndarray, cfg: SiloConfig) -> analysis.RateFit:
+    d = cfg.discharge
+    if d.mode == "recirculating":
+        return analysis.steady_rate(rec[:, 0], rec[:, 3], d.transient_s)
+    return analysis.emptying_rate(rec[:, 0], rec[:, 1], d.fit_fraction, d.fit_time_s)
+
+
+def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int | None = None,
+             seed: int | None = None, vtk_every: int | None = None, progress: bool = False) -> SiloResult:
+    """Fill, settle, open and discharge the silo of `cfg`; fit the discharge rate.
+
+    Raises ConfigError for an invalid config (before any compute). A run that blows up or cannot settle
+    returns status "failed" with the reason and no rate. With out_dir, writes mass_time.csv,
+    summary.json and (vtk_every > 0) particles_*.vtu + particles.pvd there.
+    """
+    seed = cfg.run.seed if seed is None else int(seed)
+    t_start = time.perf_counter()
+    sim, build_info = build_simulation(cfg, threads=threads, seed=seed)
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    vtk = output.VtkSeriesWriter(out) if (out is not None and vtk_every) else None
+    if vtk is not None:
+        write_frame(vtk, sim)
+    settle_phase = _Phase(sim, "settle", progress, vtk, vtk_every,
+                          cfg.settle.time_s if cfg.settle.mode == "fixed_time" else cfg.settle.max_time_s)
+    settle_info = settle(sim, cfg, settle_phase)
+    settle_perf = settle_phase.close()
+    rec = np.zeros((0, 5))
+    discharge_info: dict = {}
+    discharge_perf: dict = {}
+    status, reason, fit = "ok", "", None
+    if settle_info["ok"]:
+        phase = _Phase(sim, "discharge", progress, vtk, vtk_every, cfg.discharge.max_time_s)
+        rec, discharge_info = discharge(sim, cfg, phase)
+        discharge_perf = phase.close()
+        if discharge_info["ok"]:
+            try:
+                fit = fit_rate(rec, cfg)
+            except analysis.RateFitError as exc:
+                status, reason = "failed", str(exc)
+        else:
+            status, reason = "failed", f"discharge: {discharge_info['reason']}"
+    else:
+        status, reason = "failed", f"settle: {settle_info['reason']}"
+    if vtk is not None:
+        vtk.close()
+    wall = time.perf_counter() - t_start
+    mass_in_silo = rec[:, 1] if len(rec) else np.zeros(0)
+    discharged = (rec[0, 1] - rec[:, 1]) if len(rec) else np.zeros(0)
+    summary = {
+        "status": status,
+        "reason": reason,
+        "rate_kg_s": fit.rate_kg_s if fit else None,
+        "rate_stderr_kg_s": fit.stderr_kg_s if fit else None,
+        "rate_fit": dataclasses.asdict(fit) if fit else None,
+        "n_particles": build_info["n_particles"],
+        "inserted_mass_kg": build_info["particle_mass_kg"],
+        "dt_s": build_info["dt_s"],
+        "time_step_limits": build_info["time_step_limits"],
+        "fill_z_range_m": build_info["fill_z_range_m"],
+        "steps": {"settle": settle_perf["steps"], "discharge": discharge_perf.get("steps", 0)},
+        "settle_time_s": settle_info["settle_time_s"],
+        "settle": settle_info,
+        "discharge": discharge_info,
+        "wall_s": wall,
+        "phases": {"settle": settle_perf, "discharge": discharge_perf},
+        "particle_steps_per_s": sim.particle_steps / wall if wall > 0 else None,
+        "threads": sim.threads,
+        "seed": seed,
+        "parameters": config_to_dict(cfg),
+        "dem_version": code_version(),
+        "package_version": dem.__version__,
+        "versions": {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
+        "host": platform.node(),
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "state_bytes_per_particle": sim.state_bytes_per_particle(),
+    }
+    if out is not None:
+        output.write_mass_time_csv(out / "mass_time.csv", rec[:, 0] if len(rec) else [], mass_in_silo, discharged)
+        output.write_summary_json(out / "summary.json", summary)
+    times = rec[:, 0] if len(rec) else np.zeros(0)
+    return SiloResult(status, reason, summary["rate_kg_s"], summary["rate_stderr_kg_s"], times, mass_in_silo,
+                      discharged, wall, summary)
+

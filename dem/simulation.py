@@ -1,0 +1,162 @@
+"""`Simulation`: the particle state and the Python side of the compiled loop.
+
+It owns the arrays, sizes the neighbour list (and grows it when the compiled loop asks), splits a
+run into calls of `dem.engine.advance` at record / output boundaries, and turns status codes into
+exceptions-free results. Scenario code (`dem.silo`) and the physics tests build on it directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from dem import engine
+from dem.materials import ROLL_EPSD, PairLaw
+
+
+@dataclass
+class StepReport:
+    status: int
+    steps: int
+    particle_steps: int
+
+    @property
+    def ok(self) -> bool:
+        return self.status == engine.OK
+
+    @property
+    def reason(self) -> str:
+        return engine.STATUS_TEXT.get(self.status, "")
+
+
+class Simulation:
+    """Spheres between analytic walls, advanced by Hertz-Mindlin DEM.
+
+    positions_m (N, 3), radii_m (N,), density_kg_m3: the spheres. law_pp / law_pw: the particle-particle
+    and particle-wall contact constants. walls: rows from `dem.walls`. The domain box bounds the cell grid
+    and defines "outside" (a sphere beyond domain_hi[0] from the axis or above domain_hi[2] is a
+    blow-up). Spheres below exit_z_m leave: removed ("remove") or put back at a random free spot of
+    reinsert_box = (r_max, z_lo, z_hi) ("recirculate").
+    """
+
+    def __init__(self, positions_m, radii_m, density_kg_m3, law_pp: PairLaw, law_pw: PairLaw, walls, dt_s,
+                 *, domain_lo_m, domain_hi_m, gravity_m_s2=(0.0, 0.0, -9.81), skin_m=None, exit_z_m=-math.inf,
+                 exit_mode="remove", reinsert_box=None, velocities_m_s=None, threads=None, seed=0):
+        pos = np.ascontiguousarray(positions_m, dtype=np.float64).reshape(-1, 3)
+        n = pos.shape[0]
+        self.n_inserted = n
+        self.pos = pos.copy()
+        self.vel = np.zeros((n, 3)) if velocities_m_s is None else np.array(velocities_m_s, dtype=np.float64)
+        self.omega = np.zeros((n, 3))
+        self.radius = np.ascontiguousarray(np.broadcast_to(radii_m, (n,)), dtype=np.float64).copy()
+        self.mass = density_kg_m3 * 4.0 / 3.0 * math.pi * self.radius**3
+        self.inv_mass = 1.0 / self.mass
+        self.inv_inertia = 1.0 / (0.4 * self.mass * self.radius**2)
+        self.active = np.ones(n, dtype=np.int8)
+        self.pos_ref = self.pos.copy()
+        self.dt_s = float(dt_s)
+        self.gravity = np.asarray(gravity_m_s2, dtype=np.float64)
+        self.skin_m = float(skin_m if skin_m is not None else 0.5 * 2.0 * self.radius.mean())
+        self.domain_lo = np.asarray(domain_lo_m, dtype=np.float64)
+        self.domain_hi = np.asarray(domain_hi_m, dtype=np.float64)
+        self.law_pp = law_pp.as_array()
+        self.law_pw = law_pw.as_array()
+        self.walls = np.ascontiguousarray(np.array(walls, dtype=np.float64).reshape(-1, 8))
+        self.exit_z_m = float(exit_z_m)
+        self.exit_mode = {"remove": engine.EXIT_REMOVE, "recirculate": engine.EXIT_RECIRCULATE}[exit_mode]
+        self.reinsert_box = np.asarray(reinsert_box if reinsert_box is not None else (0.0, 0.0, 0.0), dtype=float)
+        self.history_width = 6 if ROLL_EPSD in (int(self.law_pp[5]), int(self.law_pw[5])) else 3
+        self.wall_hist = np.zeros((n * self.walls.shape[0], self.history_width))
+        self.threads = int(threads or numba.get_num_threads())
+        numba.set_num_threads(self.threads)
+        n_chunks = self.threads if n >= 64 * self.threads else 1
+        self.chunk_bounds = np.linspace(0, n, n_chunks + 1).astype(np.int64)
+        self.fbuf = np.zeros((n_chunks, n, 3))
+        self.tbuf = np.zeros((n_chunks, n, 3))
+        self.stats = np.zeros((n_chunks, engine.N_STATS))
+        self.counters = np.zeros(engine.N_COUNTERS)
+        self.row_start = np.zeros(n + 1, dtype=np.int64)
+        self._allocate_list(max(16, 8 * n))
+        self.time_s = 0.0
+        self.particle_steps = 0
+        engine.seed_rng(int(seed))
+
+    def _allocate_list(self, capacity: int) -> None:
+        capacity = int(capacity)
+        old_pairs = int(self.row_start[-1])
+        nbr = np.zeros(capacity, dtype=np.int32)
+        hist = np.zeros((capacity, self.history_width))
+        if hasattr(self, "nbr"):
+            nbr[:old_pairs] = self.nbr[:old_pairs]
+            hist[:old_pairs] = self.hist[:old_pairs]
+        self.nbr, self.hist = nbr, hist
+        self.spare_nbr = np.zeros(capacity, dtype=np.int32)
+        self.spare_hist = np.zeros((capacity, self.history_width))
+
+    def set_wall_active(self, index: int, active: bool) -> None:
+        self.walls[index, 1] = float(active)
+
+    def run(self, n_steps: int, *, record_every: int = 0, records: np.ndarray | None = None,
+            diag_last: bool = False) -> tuple[StepReport, int]:
+        """Advance n_steps (fewer if the run fails). Appends records (see engine.advance) into `records`
+        from row `self.n_records`; returns (report, number of records now held)."""
+        if records is None:
+            records = np.zeros((0, 5))
+        n_records = getattr(self, "n_records", 0)
+        done = 0
+        status = engine.OK
+        while done < n_steps:
+            n_active = int(np.count_nonzero(self.active == engine.ACTIVE))
+            status, steps, n_records, needed = engine.advance(
+                n_steps - done, self.dt_s, self.pos, self.vel, self.omega, self.radius, self.mass, self.inv_mass,
+                self.inv_inertia, self.active, self.pos_ref, self.row_start, self.nbr, self.hist, self.spare_nbr,
+                self.spare_hist, self.walls, self.wall_hist, self.law_pp, self.law_pw, self.gravity, self.skin_m,
+                self.domain_lo, self.domain_hi, self.chunk_bounds, self.fbuf, self.tbuf, self.stats,
+                self.exit_z_m, self.exit_mode, self.reinsert_box, self.counters, int(record_every), records,
+                n_records, bool(diag_last))
+            done += steps
+            # particle-steps as LIGGGHTS counts them: spheres in the system at each step
+            self.particle_steps += steps * n_active
+            self.time_s += steps * self.dt_s
+            if status == engine.GROW_LIST:
+                self._allocate_list(int(needed * 1.25) + 64)
+                continue
+            break
+        self.n_records = n_records
+        return StepReport(status=status, steps=done, particle_steps=self.particle_steps), n_records
+
+    # -- diagnostics of the last step run with diag_last=True ---------------------------------------
+    def unbalanced_force_ratio(self) -> float:
+        """YADE's unbalancedForce: mean |net force| per sphere over mean |contact force| per contact."""
+        n_active = max(1, int(np.count_nonzero(self.active == engine.ACTIVE)))
+        n_contacts = self.stats[:, engine.S_N_CONTACTS].sum()
+        if n_contacts == 0:
+            return math.inf
+        mean_contact = self.stats[:, engine.S_SUM_CONTACT_F].sum() / n_contacts
+        if mean_contact == 0.0:
+            return math.inf
+        return float(self.stats[:, engine.S_SUM_NET_F].sum() / n_active / mean_contact)
+
+    def kinetic_energy_j(self) -> float:
+        """Translational + rotational energy at the last diagnosed step (half-step velocities)."""
+        return float(self.stats[:, engine.S_KINETIC].sum())
+
+    def contacts_per_sphere(self) -> float:
+        n_active = max(1, int(np.count_nonzero(self.active == engine.ACTIVE)))
+        return float(self.stats[:, engine.S_N_CONTACTS].sum() / n_active)
+
+    def max_overlap_ratio(self) -> float:
+        return float(self.stats[:, engine.S_MAX_OVERLAP].max())
+
+    @property
+    def n_active(self) -> int:
+        return int(np.count_nonzero(self.active == engine.ACTIVE))
+
+    def state_bytes_per_particle(self) -> float:
+        arrays = [self.pos, self.vel, self.omega, self.radius, self.mass, self.inv_mass, self.inv_inertia,
+                  self.active, self.pos_ref, self.wall_hist, self.fbuf, self.tbuf, self.row_start, self.nbr,
+                  self.hist, self.spare_nbr, self.spare_hist]
+        return sum(a.nbytes for a in arrays) / max(1, self.n_inserted)

@@ -1,0 +1,74 @@
+"""Analytic wall primitives: planes and axisymmetric frusta (cylinder, cone), no triangle mesh.
+
+Each wall is one row of a float array, so the compiled loop can hold any list of them:
+
+* PLANE:   [PLANE, active, px, py, pz, nx, ny, nz] -- point and unit normal pointing into the domain.
+  A sphere touches it when its centre is within one radius on either side of the plane (a centre
+  behind the plane means an overlap over one radius, which the blow-up guard reports).
+* FRUSTUM: [FRUSTUM, active, cx, cy, r_a, z_a, r_b, z_b] -- the surface of revolution about the
+  vertical axis through (cx, cy) of the meridian segment (r_a, z_a)-(r_b, z_b). r_a = r_b is a
+  cylinder, otherwise a cone (the hopper). The contact point is the closest point of the bounded
+  segment, so the rims (e.g. the outlet edge) act as circular edges.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from dem.contact import FASTMATH
+
+PLANE, FRUSTUM = 0.0, 1.0
+WALL_ROW = 8
+W_TYPE, W_ACTIVE = 0, 1
+
+
+def plane(point, normal, active=True) -> np.ndarray:
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    return np.array([PLANE, float(active), *np.asarray(point, dtype=float), *n])
+
+
+def frustum(r_a, z_a, r_b, z_b, center_xy=(0.0, 0.0), active=True) -> np.ndarray:
+    if r_a < 0 or r_b < 0 or (r_a == r_b and z_a == z_b):
+        raise ValueError("frustum needs non-negative radii and a segment of non-zero length")
+    return np.array([FRUSTUM, float(active), center_xy[0], center_xy[1], r_a, z_a, r_b, z_b])
+
+
+@njit(fastmath=FASTMATH, cache=True)
+def wall_contact(wall, x, y, z, radius):
+    """Overlap and unit normal (wall -> sphere centre) of a sphere against one wall row.
+
+    Returns (delta, nx, ny, nz); delta <= 0 means no contact.
+    """
+    if wall[W_ACTIVE] == 0.0:
+        return -1.0, 0.0, 0.0, 1.0
+    if wall[W_TYPE] == PLANE:
+        nx = wall[5]
+        ny = wall[6]
+        nz = wall[7]
+        dist = (x - wall[2]) * nx + (y - wall[3]) * ny + (z - wall[4]) * nz
+        if dist <= -radius:
+            return -1.0, nx, ny, nz
+        return radius - dist, nx, ny, nz
+    dx = x - wall[2]
+    dy = y - wall[3]
+    r = math.sqrt(dx * dx + dy * dy)
+    r_a = wall[4]
+    z_a = wall[5]
+    seg_r = wall[6] - r_a
+    seg_z = wall[7] - z_a
+    t = ((r - r_a) * seg_r + (z - z_a) * seg_z) / (seg_r * seg_r + seg_z * seg_z)
+    t = min(max(t, 0.0), 1.0)
+    dr = r - (r_a + t * seg_r)
+    dz = z - (z_a + t * seg_z)
+    dist2 = dr * dr + dz * dz
+    if dist2 >= radius * radius:
+        return -1.0, 0.0, 0.0, 1.0
+    dist = math.sqrt(dist2)
+    if dist == 0.0 or r == 0.0:
+        return radius, 0.0, 0.0, 1.0
+    inv = 1.0 / dist
+    return radius - dist, dr * inv * dx / r, dr * inv * dy / r, dz * inv

@@ -1,0 +1,148 @@
+"""The `dem` command line: help, version, `dem check`, and one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+import types
+from pathlib import Path
+
+import pytest
+
+from dem.cli import main
+from dem.config import config_from_dict, load_config
+
+REPO = Path(__file__).resolve().parents[1]
+EXPERIMENTS = sorted((REPO / "experiments").glob("*.toml"))
+
+
+def _python(*args: str) -> subprocess.CompletedProcess:
+    """Run `python ARGS` from the checkout, as a user would."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run(
+        [sys.executable, *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=120
+    )
+
+
+def _dem(*args: str) -> subprocess.CompletedProcess:
+    """Run the `dem` command line (`python -m dem.cli ARGS`)."""
+    return _python("-m", "dem.cli", *args)
+
+
+def _assert_one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dem: error: ")
+    for word in words:
+        assert word in lines[0]
+
+
+def test_help_exits_zero():
+    proc = _dem("--help")
+    assert proc.returncode == 0
+    assert "run" in proc.stdout and "check" in proc.stdout
+
+
+def test_python_dash_m_dem_works():
+    proc = _python("-m", "dem", "run", "--help")
+    assert proc.returncode == 0
+    for option in ("--out", "--threads", "--seed", "--vtk-every", "--no-progress"):
+        assert option in proc.stdout
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.startswith("dem ")
+
+
+@pytest.mark.parametrize("command", ["check", "run"])
+def test_bad_config_gives_one_line_naming_the_field(tmp_path, command):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[particle_particle]\nstatic_friction = -0.1\n")
+    out = tmp_path / "out"
+    args = [command, str(bad)] + (["--out", str(out)] if command == "run" else [])
+    _assert_one_line_error(_dem(*args), "particle_particle.static_friction = -0.1", "[0, 10]")
+    assert not out.exists()  # stopped before any compute
+
+
+def test_unknown_key_suggests_the_name(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[geometry]\noutlet_diamter_m = 0.035\n")
+    _assert_one_line_error(_dem("check", str(bad)), "geometry.outlet_diamter_m", "geometry.outlet_diameter_m")
+
+
+def test_missing_file_and_invalid_toml(tmp_path):
+    _assert_one_line_error(_dem("check", str(tmp_path / "nope.toml")), "nope.toml")
+    bad = tmp_path / "broken.toml"
+    bad.write_text("[particles\ncount = 10\n")
+    _assert_one_line_error(_dem("check", str(bad)), "broken.toml", "invalid TOML")
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.name)
+def test_check_prints_the_resolved_config(path, capsys):
+    assert main(["check", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("# config OK:")
+    assert config_from_dict(tomllib.loads(out)) == load_config(path)
+    assert main(["check", "--json", str(path)]) == 0
+    assert config_from_dict(json.loads(capsys.readouterr().out)) == load_config(path)
+
+
+def test_check_does_not_import_the_solver():
+    code = (
+        "import sys; from dem.cli import main; "
+        f"main(['check', {str(EXPERIMENTS[0])!r}]); "
+        "print(sorted(m for m in ('numba', 'dem.silo', 'dem.engine') if m in sys.modules))"
+    )
+    proc = _python("-c", code)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
+
+
+# --------------------------------------------------------------------------- `dem run`, stand-in solver
+
+
+def _fake_silo(monkeypatch, status: str, calls: list) -> None:
+    """Replace dem.silo by a stand-in whose run_silo records its arguments and returns `status`."""
+
+    def run_silo(cfg, **kwargs):
+        calls.append({"cfg": cfg, **kwargs})
+        if status == "ok":
+            summary = {"rate_kg_s": 0.4712, "rate_stderr_kg_s": 0.0031}
+            return types.SimpleNamespace(status="ok", reason="", summary=summary)
+        return types.SimpleNamespace(status="failed", reason="NaN in positions", summary={})
+
+    monkeypatch.setitem(sys.modules, "dem.silo", types.SimpleNamespace(run_silo=run_silo))
+
+
+def test_run_prints_the_rate_and_passes_the_options(monkeypatch, tmp_path, capsys):
+    calls: list = []
+    _fake_silo(monkeypatch, "ok", calls)
+    tiny = REPO / "experiments" / "tiny-silo.toml"
+    args = ["--out", str(tmp_path), "--threads", "2", "--seed", "7", "--vtk-every", "100", "--no-progress"]
+    code = main(["run", str(tiny), *args])
+    assert code == 0
+    assert "rate = 0.4712 ± 0.0031 kg/s" in capsys.readouterr().out
+    (call,) = calls
+    assert call["cfg"].run.seed == 7 and call["seed"] == 7
+    assert call["out_dir"] == tmp_path and call["threads"] == 2
+    assert call["vtk_every"] == 100 and call["progress"] is False
+
+
+def test_run_failed_exits_one_with_the_reason(monkeypatch, tmp_path, capsys):
+    _fake_silo(monkeypatch, "failed", [])
+    code = main(["run", str(REPO / "experiments" / "tiny-silo.toml"), "--out", str(tmp_path)])
+    assert code == 1
+    assert "NaN in positions" in capsys.readouterr().err
+
+
+def test_run_rejects_bad_thread_count(tmp_path):
+    proc = _dem("run", str(EXPERIMENTS[0]), "--out", str(tmp_path), "--threads", "0")
+    assert proc.returncode == 2
+    assert "--threads" in proc.stderr and "Traceback" not in proc.stderr
