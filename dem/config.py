@@ -129,9 +129,10 @@ class ConfigError(ValueError):
     """A config value is unknown, missing or out of range; the message names the field and the fix."""
 
 
-# Largest insertion packing fraction accepted: random sequential insertion of spheres jams well before
-# dense packing, so a fill region asked to hold more than this cannot be filled without overlaps.
-MAX_FILL_PACKING_FRACTION = 0.45
+# Largest insertion packing fraction accepted: random sequential insertion of spheres jams near 0.38 in
+# bulk, and less in a bounded region (centres keep one radius off its faces; a 400-grain region at a
+# nominal 0.35 did not fill), so a region asked to hold more than this cannot be filled without overlaps.
+MAX_FILL_PACKING_FRACTION = 0.3
 
 _DEFAULT = SiloConfig()
 _SECTION_TYPES: dict[str, type] = typing.get_type_hints(SiloConfig)

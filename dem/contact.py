@@ -22,15 +22,14 @@ import math
 
 from numba import njit
 
-from dem.materials import P_BETA, P_E_EFF, P_G_EFF, P_MU, P_MU_ROLL, P_ROLL_DAMP, P_ROLL_MODEL, ROLL_CDT, ROLL_EPSD
+from dem.jit import KERNEL
 
-# fastmath without 'nnan'/'ninf' so NaN blow-ups stay detectable, and without reassociation so
-# results do not depend on vectorisation choices.
-FASTMATH = {"contract", "afn", "arcp", "nsz"}
-SQRT_5_6 = math.sqrt(5.0 / 6.0)
+from dem.materials import (P_DAMP_N, P_DAMP_T, P_E_EFF, P_G_EFF, P_MU, P_MU_ROLL, P_ROLL_DAMP, P_ROLL_MODEL,
+                           ROLL_CDT, ROLL_EPSD)
 
 
-@njit(fastmath=FASTMATH, cache=True)
+
+@njit(**KERNEL)
 def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt):
     """Normal and tangential force of one Hertz-Mindlin contact, and the updated tangential spring.
 
@@ -38,16 +37,13 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
     displacement from the previous step (m). Returns (fn, fn_elastic, ftx, fty, ftz, sx, sy, sz) with fn
     the signed normal force magnitude along n (N).
     """
-    e_eff = law[P_E_EFF]
-    g_eff = law[P_G_EFF]
-    beta = law[P_BETA]
     mu = law[P_MU]
     sqrt_rd = math.sqrt(r_eff * delta)
-    kn = 4.0 / 3.0 * e_eff * sqrt_rd
-    sn = 2.0 * e_eff * sqrt_rd
-    st = 8.0 * g_eff * sqrt_rd
-    gamma_n = -2.0 * SQRT_5_6 * beta * math.sqrt(sn * m_eff)
-    gamma_t = -2.0 * SQRT_5_6 * beta * math.sqrt(st * m_eff)
+    kn = 4.0 / 3.0 * law[P_E_EFF] * sqrt_rd
+    st = 8.0 * law[P_G_EFF] * sqrt_rd
+    root = math.sqrt(sqrt_rd * m_eff)
+    gamma_n = law[P_DAMP_N] * root  # = -2 sqrt(5/6) beta sqrt(Sn m*)
+    gamma_t = law[P_DAMP_T] * root  # = -2 sqrt(5/6) beta sqrt(St m*)
 
     vn = vx * nx + vy * ny + vz * nz
     fn_elastic = kn * delta
@@ -56,20 +52,12 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
     vtx = vx - vn * nx
     vty = vy - vn * ny
     vtz = vz - vn * nz
-    # Keep the spring in the current tangent plane: drop its normal part, restore its length
-    # (the contact plane rotates as the pair rolls).
-    s_len2 = sx * sx + sy * sy + sz * sz
-    if s_len2 > 0.0:
-        sdn = sx * nx + sy * ny + sz * nz
-        sx -= sdn * nx
-        sy -= sdn * ny
-        sz -= sdn * nz
-        p_len2 = sx * sx + sy * sy + sz * sz
-        if p_len2 > 0.0:
-            scale = math.sqrt(s_len2 / p_len2)
-            sx *= scale
-            sy *= scale
-            sz *= scale
+    # Keep the spring in the current tangent plane (the contact plane turns as the pair rolls):
+    # drop its normal part, as physics.md and LIGGGHTS' history model do.
+    sdn = sx * nx + sy * ny + sz * nz
+    sx -= sdn * nx
+    sy -= sdn * ny
+    sz -= sdn * nz
     sx += vtx * dt
     sy += vty * dt
     sz += vtz * dt
@@ -80,26 +68,26 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
     ft_max = mu * abs(fn)
     ft2 = ftx * ftx + fty * fty + ftz * ftz
     if ft2 > ft_max * ft_max:
-        if ft2 > 0.0:
-            scale = ft_max / math.sqrt(ft2)
-            ftx *= scale
-            fty *= scale
-            ftz *= scale
-        if st > 0.0:
-            sx = -ftx / st
-            sy = -fty / st
-            sz = -ftz / st
+        scale = ft_max / math.sqrt(ft2)
+        ftx *= scale
+        fty *= scale
+        ftz *= scale
+        inv_st = 1.0 / st
+        sx = -ftx * inv_st
+        sy = -fty * inv_st
+        sz = -ftz * inv_st
     return fn, fn_elastic, ftx, fty, ftz, sx, sy, sz
 
 
-@njit(fastmath=FASTMATH, cache=True)
-def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inertia_eff, law, hist, k, dt):
+@njit(**KERNEL)
+def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inv_inertia_sum, law, hist, k, dt):
     """Rolling-resistance torque on this particle for relative angular velocity w (rad/s).
 
     CDT: M = -mu_r |Fn,el| R* w_t/|w_t| (w_t: w projected on the tangent plane); it cannot hold a sphere
     at rest, which is the documented behaviour of EDEM type A / LIGGGHTS cdt.
     EPSD: spring M_k+1 = M_k - k_r w_t dt, k_r = 2.25 kn mu_r^2 R*^2, capped at mu_r R* |Fn,el|, plus an
-    optional dashpot 2 eta sqrt(I* k_r) w_t while not fully mobilised (Ai et al. 2011). Its spring is kept
+    optional dashpot 2 eta sqrt(I* k_r) w_t while not fully mobilised (Ai et al. 2011), with
+    1/I* = inv_inertia_sum (1/I_i + 1/I_j; 1/I_i against a wall). Its spring is kept
     in hist[k, 3:6], projected on the tangent plane each step like the tangential spring.
     """
     model = int(law[P_ROLL_MODEL])
@@ -139,7 +127,7 @@ def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inertia_eff
         my *= scale
         mz *= scale
     else:
-        damp = 2.0 * law[P_ROLL_DAMP] * math.sqrt(inertia_eff * k_r)
+        damp = 2.0 * law[P_ROLL_DAMP] * math.sqrt(k_r / inv_inertia_sum)
     hist[k, 3] = mx
     hist[k, 4] = my
     hist[k, 5] = mz

@@ -18,8 +18,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dem.contact import FASTMATH, hertz_mindlin, rolling_torque
-from dem.neighbors import bin_spheres, count_neighbours, fill_neighbours, grid_shape
+from dem.contact import hertz_mindlin, rolling_torque
+from dem.jit import serial_and_parallel
+from dem.neighbors import (bin_spheres, count_neighbours_parallel, count_neighbours_serial, fill_neighbours_parallel,
+                           fill_neighbours_serial, grid_shape)
 from dem.walls import wall_contact
 
 # particle activity codes
@@ -38,13 +40,12 @@ EXIT_REMOVE, EXIT_RECIRCULATE = 0, 1
  S_EXIT_MASS) = range(10)
 N_STATS = 10
 # counters carried across calls
-C_REMOVED, C_EXIT_MASS, C_EXITS, C_STEPS, C_PENDING = range(5)
-N_COUNTERS = 5
+C_REMOVED, C_EXIT_MASS, C_EXITS, C_STEPS, C_PENDING, C_REBUILDS = range(6)
+N_COUNTERS = 6
 MAX_OVERLAP_RATIO = 0.05
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
-def pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, nbr, hist, law, dt,
+def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, nbr, hist, law, dt,
                 chunk_bounds, fbuf, tbuf, stats, diag):
     """Hertz-Mindlin + rolling forces of every listed pair into the chunk buffers fbuf/tbuf."""
     n_chunks = chunk_bounds.shape[0] - 1
@@ -57,16 +58,25 @@ def pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_star
         for i in range(chunk_bounds[c], chunk_bounds[c + 1]):
             if active[i] != 1:
                 continue
+            # sphere i's state in locals and its force summed in registers: the compiler cannot know
+            # that the stores to sphere j (j > i) leave them untouched
             ri = radius[i]
+            xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+            vxi, vyi, vzi = vel[i, 0], vel[i, 1], vel[i, 2]
+            wxi, wyi, wzi = omega[i, 0], omega[i, 1], omega[i, 2]
+            inv_mi = inv_mass[i]
+            inv_ii = inv_inertia[i]
+            fxi = fyi = fzi = 0.0
+            txi = tyi = tzi = 0.0
             for k in range(row_start[i], row_start[i + 1]):
                 j = nbr[k]
                 rj = radius[j]
-                dx = pos[i, 0] - pos[j, 0]
-                dy = pos[i, 1] - pos[j, 1]
-                dz = pos[i, 2] - pos[j, 2]
+                dx = xi - pos[j, 0]
+                dy = yi - pos[j, 1]
+                dz = zi - pos[j, 2]
                 r2 = dx * dx + dy * dy + dz * dz
                 rs = ri + rj
-                if active[j] != 1 or r2 >= rs * rs:
+                if r2 >= rs * rs or active[j] != 1:
                     for w in range(hist.shape[1]):
                         hist[k, w] = 0.0
                     continue
@@ -76,16 +86,20 @@ def pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_star
                 nx = dx * inv_r
                 ny = dy * inv_r
                 nz = dz * inv_r
-                r_eff = ri * rj / rs
-                m_eff = 1.0 / (inv_mass[i] + inv_mass[j])
+                # R* = ri rj / rs and m* = 1 / (1/mi + 1/mj) from one division
+                inv_m_sum = inv_mi + inv_mass[j]
+                inv_den = 1.0 / (rs * inv_m_sum)
+                r_eff = ri * rj * inv_m_sum * inv_den
+                m_eff = rs * inv_den
                 cri = ri - 0.5 * delta
                 crj = rj - 0.5 * delta
-                wsx = cri * omega[i, 0] + crj * omega[j, 0]
-                wsy = cri * omega[i, 1] + crj * omega[j, 1]
-                wsz = cri * omega[i, 2] + crj * omega[j, 2]
-                vx = vel[i, 0] - vel[j, 0] - (wsy * nz - wsz * ny)
-                vy = vel[i, 1] - vel[j, 1] - (wsz * nx - wsx * nz)
-                vz = vel[i, 2] - vel[j, 2] - (wsx * ny - wsy * nx)
+                wxj, wyj, wzj = omega[j, 0], omega[j, 1], omega[j, 2]
+                wsx = cri * wxi + crj * wxj
+                wsy = cri * wyi + crj * wyj
+                wsz = cri * wzi + crj * wzj
+                vx = vxi - vel[j, 0] - (wsy * nz - wsz * ny)
+                vy = vyi - vel[j, 1] - (wsz * nx - wsx * nz)
+                vz = vzi - vel[j, 2] - (wsx * ny - wsy * nx)
                 fn, fn_el, ftx, fty, ftz, sx, sy, sz = hertz_mindlin(
                     delta, nx, ny, nz, vx, vy, vz, hist[k, 0], hist[k, 1], hist[k, 2], r_eff, m_eff, law, dt)
                 hist[k, 0] = sx
@@ -94,45 +108,42 @@ def pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_star
                 fx = fn * nx + ftx
                 fy = fn * ny + fty
                 fz = fn * nz + ftz
-                f[i, 0] += fx
-                f[i, 1] += fy
-                f[i, 2] += fz
-                f[j, 0] -= fx
-                f[j, 1] -= fy
-                f[j, 2] -= fz
                 # torque of Ft applied at the contact point: -cr (n x Ft) on both spheres
                 qx = ny * ftz - nz * fty
                 qy = nz * ftx - nx * ftz
                 qz = nx * fty - ny * ftx
-                t[i, 0] -= cri * qx
-                t[i, 1] -= cri * qy
-                t[i, 2] -= cri * qz
-                t[j, 0] -= crj * qx
-                t[j, 1] -= crj * qy
-                t[j, 2] -= crj * qz
-                inertia_eff = 1.0 / (inv_inertia[i] + inv_inertia[j])
-                mx, my, mz = rolling_torque(omega[i, 0] - omega[j, 0], omega[i, 1] - omega[j, 1],
-                                            omega[i, 2] - omega[j, 2], nx, ny, nz, fn_el, delta, r_eff,
-                                            inertia_eff, law, hist, k, dt)
-                t[i, 0] += mx
-                t[i, 1] += my
-                t[i, 2] += mz
-                t[j, 0] -= mx
-                t[j, 1] -= my
-                t[j, 2] -= mz
+                mx, my, mz = rolling_torque(wxi - wxj, wyi - wyj, wzi - wzj, nx, ny, nz, fn_el, delta, r_eff,
+                                            inv_ii + inv_inertia[j], law, hist, k, dt)
+                fxi += fx
+                fyi += fy
+                fzi += fz
+                txi += mx - cri * qx
+                tyi += my - cri * qy
+                tzi += mz - cri * qz
+                f[j, 0] -= fx
+                f[j, 1] -= fy
+                f[j, 2] -= fz
+                t[j, 0] -= mx + crj * qx
+                t[j, 1] -= my + crj * qy
+                t[j, 2] -= mz + crj * qz
                 ratio = delta / rs
                 if ratio > max_ratio:
                     max_ratio = ratio
                 if diag:
                     sum_f += math.sqrt(fx * fx + fy * fy + fz * fz)
                     n_contacts += 1.0
+            f[i, 0] += fxi
+            f[i, 1] += fyi
+            f[i, 2] += fzi
+            t[i, 0] += txi
+            t[i, 1] += tyi
+            t[i, 2] += tzi
         stats[c, S_MAX_OVERLAP] = max_ratio
         stats[c, S_SUM_CONTACT_F] = sum_f
         stats[c, S_N_CONTACTS] = n_contacts
 
 
-@njit(parallel=True, fastmath=FASTMATH, cache=True)
-def update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,
+def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,
                      law_wall, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r, domain_z_top,
                      diag):
     """Sum the chunk buffers, add wall contacts and gravity, kick and drift, flag exits and blow-ups."""
@@ -198,7 +209,7 @@ def update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, activ
                 ty -= cr * (nz * ftx - nx * ftz)
                 tz -= cr * (nx * fty - ny * ftx)
                 mx, my, mz = rolling_torque(omega[i, 0], omega[i, 1], omega[i, 2], nx, ny, nz, fn_el, delta,
-                                            ri, 1.0 / inv_inertia[i], law_wall, wall_hist, k, dt)
+                                            ri, inv_inertia[i], law_wall, wall_hist, k, dt)
                 tx += mx
                 ty += my
                 tz += mz
@@ -256,6 +267,10 @@ def update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, activ
         stats[c, S_KINETIC] = kinetic
         stats[c, S_EXITS] = exits
         stats[c, S_EXIT_MASS] = exit_mass
+
+
+pair_forces_serial, pair_forces_parallel = serial_and_parallel(_pair_forces)
+update_particles_serial, update_particles_parallel = serial_and_parallel(_update_particles)
 
 
 @njit(cache=True)
@@ -331,7 +346,7 @@ def seed_rng(seed):
 def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref,
             row_start, nbr, hist, spare_nbr, spare_hist, walls, wall_hist, law_pp, law_pw, gravity,
             skin, domain_lo, domain_hi, chunk_bounds, fbuf, tbuf, stats, exit_z, exit_mode, reinsert_box,
-            counters, record_every, records, n_records, diag_last):
+            counters, record_every, records, n_records, diag_last, parallel):
     """Run up to n_steps steps. Returns (status, steps_done, n_records, list_pairs_needed).
 
     records[k] = (time_s, mass above z = 0, mass below z = 0 still simulated, cumulative mass that left
@@ -364,8 +379,12 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
             lo, dims = grid_shape(pos, active, domain_lo, domain_hi, cell_size)
             cell_start, cell_items = bin_spheres(pos, active, lo, dims, cell_size)
             old_row_start[:] = row_start
-            needed = count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
-                                      row_start)
+            if parallel:
+                needed = count_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start,
+                                                   cell_items, row_start)
+            else:
+                needed = count_neighbours_serial(pos, radius, active, skin, lo, dims, cell_size, cell_start,
+                                                 cell_items, row_start)
             if needed > alt_nbr.shape[0]:
                 row_start[:] = old_row_start
                 status = GROW_LIST
@@ -373,19 +392,31 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
                     nbr[: cur_nbr.shape[0]] = cur_nbr
                     hist[: cur_hist.shape[0]] = cur_hist
                 return status, steps_done, n_records, needed
-            fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,
-                            alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
+            if parallel:
+                fill_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
+                                         row_start, alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
+            else:
+                fill_neighbours_serial(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
+                                       row_start, alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
             cur_nbr, alt_nbr = alt_nbr, cur_nbr
             cur_hist, alt_hist = alt_hist, cur_hist
             swapped = not swapped
             pos_ref[:] = pos
             need_rebuild = False
+            counters[C_REBUILDS] += 1
         diag = diag_last and step == n_steps - 1
-        pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr, cur_hist, law_pp,
-                    dt, chunk_bounds, fbuf, tbuf, stats, diag)
-        update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,
-                         law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r, domain_hi[2],
-                         diag)
+        if parallel:
+            pair_forces_parallel(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr,
+                                 cur_hist, law_pp, dt, chunk_bounds, fbuf, tbuf, stats, diag)
+            update_particles_parallel(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls,
+                                      wall_hist, law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z,
+                                      domain_r, domain_hi[2], diag)
+        else:
+            pair_forces_serial(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr,
+                               cur_hist, law_pp, dt, chunk_bounds, fbuf, tbuf, stats, diag)
+            update_particles_serial(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls,
+                                    wall_hist, law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z,
+                                    domain_r, domain_hi[2], diag)
         steps_done += 1
         counters[C_STEPS] += 1
         if stats[:, S_NAN].max() > 0.0:

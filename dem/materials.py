@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 # Parameter vector layout shared by the compiled kernels (dem.contact / dem.engine).
-P_E_EFF, P_G_EFF, P_BETA, P_MU, P_MU_ROLL, P_ROLL_MODEL, P_ROLL_DAMP = range(7)
-N_PAIR_PARAMS = 7
+P_E_EFF, P_G_EFF, P_BETA, P_MU, P_MU_ROLL, P_ROLL_MODEL, P_ROLL_DAMP, P_DAMP_N, P_DAMP_T = range(9)
+N_PAIR_PARAMS = 9
 ROLL_NONE, ROLL_CDT, ROLL_EPSD = 0, 1, 2
 ROLLING_MODEL_CODES = {"none": ROLL_NONE, "cdt": ROLL_CDT, "epsd": ROLL_EPSD}
 
@@ -78,6 +78,11 @@ class PairLaw:
         p[P_MU_ROLL] = self.rolling_friction
         p[P_ROLL_MODEL] = ROLLING_MODEL_CODES[self.rolling_model]
         p[P_ROLL_DAMP] = self.rolling_damping_ratio
+        # gamma_n = -2 sqrt(5/6) beta sqrt(Sn m*) with Sn = 2 E* sqrt(R* d): the constant part, so the
+        # kernel needs one square root, of sqrt(R* d) m*, for both dashpots
+        c = -2.0 * math.sqrt(5.0 / 6.0) * p[P_BETA]
+        p[P_DAMP_N] = c * math.sqrt(2.0 * self.e_eff_pa)
+        p[P_DAMP_T] = c * math.sqrt(8.0 * self.g_eff_pa)
         return p
 
 

@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from dem.jit import serial_and_parallel
+
 
 @njit(cache=True)
 def grid_shape(pos, active, lo_bound, hi_bound, cell_size):
@@ -93,8 +95,7 @@ def _scan_row(i, pos, radius, skin, lo, dims, inv_cell, cell_start, cell_items, 
     return count
 
 
-@njit(parallel=True, cache=True)
-def count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start):
+def _count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start):
     """Fill row_start (CSR offsets) for the half list; returns the number of pairs."""
     n = pos.shape[0]
     inv_cell = 1.0 / cell_size
@@ -110,8 +111,7 @@ def count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start,
     return row_start[n]
 
 
-@njit(parallel=True, cache=True)
-def fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,
+def _fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,
                     nbr, old_row_start, old_nbr, old_hist, hist):
     """Store the half list rows (sorted by j) and carry each surviving pair's history from the old list."""
     n = pos.shape[0]
@@ -144,3 +144,7 @@ def fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, 
             else:
                 for w in range(width):
                     hist[k, w] = 0.0
+
+
+count_neighbours_serial, count_neighbours_parallel = serial_and_parallel(_count_neighbours)
+fill_neighbours_serial, fill_neighbours_parallel = serial_and_parallel(_fill_neighbours)

@@ -116,7 +116,7 @@ class Simulation:
                 self.spare_hist, self.walls, self.wall_hist, self.law_pp, self.law_pw, self.gravity, self.skin_m,
                 self.domain_lo, self.domain_hi, self.chunk_bounds, self.fbuf, self.tbuf, self.stats,
                 self.exit_z_m, self.exit_mode, self.reinsert_box, self.counters, int(record_every), records,
-                n_records, bool(diag_last))
+                n_records, bool(diag_last), self.chunk_bounds.shape[0] > 2)
             done += steps
             # particle-steps as LIGGGHTS counts them: spheres in the system at each step
             self.particle_steps += steps * n_active

@@ -16,7 +16,9 @@ from dem.cli import main
 from dem.config import config_from_dict, load_config
 
 REPO = Path(__file__).resolve().parents[1]
-EXPERIMENTS = sorted((REPO / "experiments").glob("*.toml"))
+# DEM run configs; calibration experiment configs (with an [experiment] table) are bayescal's
+EXPERIMENTS = [p for p in sorted((REPO / "experiments").glob("*.toml"))
+               if "experiment" not in tomllib.loads(p.read_text())]
 
 
 def _python(*args: str) -> subprocess.CompletedProcess:

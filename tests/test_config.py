@@ -27,7 +27,9 @@ from dem.config import (
     with_overrides,
 )
 
-EXPERIMENTS = sorted((Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"))
+# DEM run configs; calibration experiment configs (with an [experiment] table) are bayescal's
+EXPERIMENTS = [p for p in sorted((Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"))
+               if "experiment" not in tomllib.loads(p.read_text())]
 
 
 def _error(d: dict) -> str:
@@ -211,8 +213,8 @@ BAD = [
     ({"run": {"skin_fraction": 0.0}}, "run.skin_fraction", "(0, 2]"),
     ({"run": {"skin_fraction": 2.5}}, "run.skin_fraction", "(0, 2]"),
     ({"run": {"seed": -1}}, "run.seed", ">= 0"),
-    ({"fill": {"packing_fraction": 0.5}}, "fill.packing_fraction", "(0, 0.45]"),
-    ({"fill": {"packing_fraction": 0.0}}, "fill.packing_fraction", "(0, 0.45]"),
+    ({"fill": {"packing_fraction": 0.5}}, "fill.packing_fraction", "(0, 0.3]"),
+    ({"fill": {"packing_fraction": 0.0}}, "fill.packing_fraction", "(0, 0.3]"),
     ({"fill": {"radial_margin_m": -0.001}}, "fill.radial_margin_m", ">= 0"),
     ({"fill": {"radial_margin_m": 0.053}}, "fill.radial_margin_m", "cylinder radius"),
     ({"fill": {"z_min_m": 0.01}}, "fill.z_min_m", "top of the hopper"),
@@ -233,7 +235,7 @@ def test_bad_input_names_the_field(document, field, words):
 def test_overfull_fill_gives_the_needed_height():
     message = _error({"fill": {"z_min_m": 0.023, "z_max_m": 0.04}})
     solids = 8000 * math.pi / 6 * 0.003**3
-    needed = 0.023 + solids / (0.45 * math.pi * 0.052**2)
+    needed = 0.023 + solids / (0.3 * math.pi * 0.052**2)
     assert f"must be >= {needed:.4g} m" in message
 
 
@@ -241,7 +243,7 @@ GOOD_EDGES = [
     {"particle_particle": {"restitution": 1.0, "static_friction": 0.0, "rolling_friction": 0.0}},
     {"particle_wall": {"static_friction": 10.0, "rolling_friction": 1.0}},
     {"particles": {"diameter_spread": 0.0}},
-    {"fill": {"packing_fraction": 0.45}},
+    {"fill": {"packing_fraction": 0.3}},
     {"discharge": {"fit_fraction": [0.0, 1.0], "fit_time_s": [0.0, 5.0]}},
     {"run": {"dt_fraction_of_rayleigh": 1.0, "skin_fraction": 2.0, "seed": 0}},
     {"geometry": {"outlet_diameter_m": 0.009}},  # exactly 3 diameters of 3 mm

@@ -1,0 +1,239 @@
+"""``bayescal`` command line: design / export / fit / plot.
+
+    bayescal design CONFIG [--n N] [--out CAMPAIGN] [--replicates R] [--workers W] [--threads-per-run T]
+                           [--scheduler ADDRESS]
+    bayescal design CAMPAIGN --status
+    bayescal export CAMPAIGN --csv FILE | --netcdf FILE
+    bayescal fit CAMPAIGN_OR_CONFIG [--out posterior.nc]
+    bayescal plot posterior.nc --out DIR
+
+Errors a user can cause print one line, ``bayescal: error: ...``, and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import socket
+import sys
+import time
+from pathlib import Path
+
+from bayescal import __version__
+from bayescal.errors import BayescalError
+
+SIMULATOR_HELP = ("simulator for the design runs: 'dem' (default, the project's DEM silo) or "
+                  "'package.module:callable' for tests and what-if studies with a cheap model "
+                  "(e.g. bayescal.testing:beverloo_ridge); a campaign keeps the simulator it was made with")
+
+
+def _is_config(target: str) -> bool:
+    return target.lower().endswith(".toml")
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _campaign_for(target: str, need_match: bool = True):
+    """(store, experiment) from a campaign path or an experiment TOML (whose [design] store is used)."""
+    from bayescal.experiment import load_experiment
+    from bayescal.store import CampaignStore
+
+    if _is_config(target):
+        exp = load_experiment(target)
+        path = exp.store_path()
+        if path is not None and not path.exists():
+            raise BayescalError(f"campaign store not found: {path} (the [design] store of {target}); run "
+                                f"`bayescal design {target}` first")
+        store = CampaignStore.open(path)
+        if need_match:
+            store.check_experiment(exp)
+        return store, exp
+    store = CampaignStore.open(target)
+    return store, store.experiment()
+
+
+def cmd_design(a: argparse.Namespace) -> int:
+    from bayescal.experiment import load_experiment
+    from bayescal.runner import available_cores, resolve_simulator, run_campaign
+    from bayescal.store import CampaignStore, utc_now
+
+    if a.status:
+        store, _ = _campaign_for(a.target, need_match=False)
+        print(store.status_text())
+        hist = store.history()
+        if hist:
+            h = hist[-1]
+            print(f"  last design command: {h.get('command')} ({h.get('finished_at', '?')}, {h.get('host', '?')}, "
+                  f"{h.get('wall_s', 0):.0f} s)")
+        return 0
+    if not _is_config(a.target):
+        raise BayescalError(f"design needs an experiment config (.toml), not {a.target!r} (use --status to "
+                            f"summarise a campaign)")
+    exp = load_experiment(a.target)
+    out = Path(a.out) if a.out else exp.store_path()
+    n = a.n if a.n is not None else exp.design.n
+    if n < 1:
+        raise BayescalError(f"--n must be >= 1 (got {n})")
+    reps = a.replicates if a.replicates is not None else exp.design.replicates
+    if reps < 1:
+        raise BayescalError(f"--replicates must be >= 1 (got {reps})")
+    rpoints = a.replicated_points if a.replicated_points is not None else exp.design.replicated_points
+    spec = a.simulator or "dem"
+    sim = resolve_simulator(spec, exp)
+    if hasattr(sim, "check"):
+        sim.check()
+    store = CampaignStore.create(out, exp, simulator=spec)
+    added = store.ensure_design(exp, n, reps, rpoints)
+    if added["points"] > n:
+        _log(f"note: the campaign already has {added['points']} points; a design never shrinks, --n {n} keeps them all")
+    if added["new_points"] or added["new_runs"]:
+        _log(f"design: {added['points']} points ({added['new_points']} new), {added['new_runs']} new run(s) queued")
+    started, t0 = utc_now(), time.perf_counter()
+    res = run_campaign(store, sim, workers=a.workers, threads_per_run=a.threads_per_run, scheduler=a.scheduler,
+                       progress=not a.no_progress, retry_failed=a.retry_failed, log=_log)
+    entry = {"command": "bayescal " + " ".join(a.argv), "started_at": started, "finished_at": utc_now(),
+             "wall_s": time.perf_counter() - t0, "host": socket.gethostname(), "platform": platform.platform(),
+             "cpu": platform.processor() or platform.machine(), "cores": available_cores(),
+             "python": platform.python_version(), "bayescal_version": __version__, "simulator": spec, **res}
+    done_versions = sorted({r.dem_version or "?" for r in store.runs("done")})
+    entry["dem_versions"] = done_versions
+    store.append_history(entry)
+    print(store.status_text())
+    counts = store.counts()
+    return 0 if counts["pending"] == 0 and counts["running"] == 0 else 1
+
+
+def cmd_export(a: argparse.Namespace) -> int:
+    from bayescal.store import CampaignStore
+
+    store = CampaignStore.open(a.campaign)
+    if a.csv:
+        n = store.export_csv(a.csv)
+        _log(f"wrote {n} run(s) to {a.csv}")
+    if a.netcdf:
+        n = store.export_netcdf(a.netcdf)
+        _log(f"wrote {n} run(s) to {a.netcdf}")
+    return 0
+
+
+def cmd_fit(a: argparse.Namespace) -> int:
+    import dataclasses
+
+    from bayescal.posterior import fit_campaign, summary_table
+
+    store, exp = _campaign_for(a.target)
+    fs = exp.fit
+    over = {k: v for k, v in (("walkers", a.walkers), ("max_steps", a.max_steps), ("seed", a.seed),
+                              ("block_steps", a.block_steps)) if v is not None}
+    if over:
+        fs = dataclasses.replace(fs, **over)
+        if fs.walkers < 2 * exp.ndim + 2 or fs.walkers % 2:
+            raise BayescalError(f"--walkers must be even and >= {2 * exp.ndim + 2} (got {fs.walkers})")
+        if fs.block_steps > fs.max_steps:
+            fs = dataclasses.replace(fs, block_steps=fs.max_steps)
+    out = Path(a.out)
+    if out.parent and not out.parent.exists():
+        raise BayescalError(f"--out {out}: folder {out.parent} does not exist")
+    t0 = time.perf_counter()
+    idata, res = fit_campaign(store, exp, out, progress=False, log=_log, settings=fs)
+    table = summary_table(idata, exp.names)
+    import pandas as pd
+
+    with pd.option_context("display.width", 120, "display.max_columns", 20):
+        print(table.to_string())
+    print(res.status_line())
+    _log(f"wrote {out} and {out.with_suffix('.surrogate.joblib')} in {time.perf_counter() - t0:.1f} s")
+    return 0 if res.converged else 1
+
+
+def cmd_plot(a: argparse.Namespace) -> int:
+    from bayescal.plots import plot_all
+
+    files = plot_all(a.posterior, a.out, which=a.only.split(",") if a.only else None)
+    for f in files:
+        print(f)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bayescal", description="Bayesian calibration of DEM contact parameters "
+                                "against a measured silo discharge rate.")
+    p.add_argument("--version", action="version", version=f"bayescal {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{design,export,fit,plot}")
+
+    d = sub.add_parser("design", help="run (or resume / extend) a Latin-hypercube design of simulator runs",
+                       description="Run a design campaign; rerunning the same command resumes it, a larger --n "
+                                   "extends it. With --status, summarise a campaign.")
+    d.add_argument("target", metavar="CONFIG|CAMPAIGN", help="experiment TOML (or, with --status, a campaign store)")
+    d.add_argument("--n", type=int, metavar="N", help="number of design points (default: [design] n)")
+    d.add_argument("--out", metavar="CAMPAIGN", help="campaign store (default: [design] store of the config)")
+    d.add_argument("--replicates", type=int, metavar="R",
+                   help="runs with different seeds at each replicated point (default: [design] replicates)")
+    d.add_argument("--replicated-points", type=int, metavar="K",
+                   help="the first K points get the replicates (default: [design] replicated_points, else all)")
+    d.add_argument("--workers", type=int, metavar="W", help="parallel runs (default: cores / threads per run)")
+    d.add_argument("--threads-per-run", type=int, metavar="T", help="threads given to each run (default: cores / workers)")
+    d.add_argument("--scheduler", metavar="ADDRESS", help="send runs to this Dask distributed scheduler")
+    d.add_argument("--status", action="store_true", help="summarise the campaign and exit")
+    d.add_argument("--retry-failed", action="store_true", help="run failed runs again")
+    d.add_argument("--no-progress", action="store_true", help="no progress bar")
+    d.add_argument("--simulator", metavar="SPEC", help=SIMULATOR_HELP)
+    d.set_defaults(func=cmd_design)
+
+    e = sub.add_parser("export", help="export a campaign's runs to CSV or netCDF")
+    e.add_argument("campaign", metavar="CAMPAIGN")
+    e.add_argument("--csv", metavar="FILE")
+    e.add_argument("--netcdf", metavar="FILE")
+    e.set_defaults(func=cmd_export)
+
+    f = sub.add_parser("fit", help="fit the surrogate and sample the posterior",
+                       description="Fit the GP surrogate on a campaign's done runs and sample the posterior "
+                                   "against the measurement (an experiment TOML uses its [design] store and its "
+                                   "own measurement / priors).")
+    f.add_argument("target", metavar="CAMPAIGN_OR_CONFIG")
+    f.add_argument("--out", default="posterior.nc", metavar="posterior.nc", help="netCDF output (default: %(default)s)")
+    f.add_argument("--walkers", type=int)
+    f.add_argument("--block-steps", type=int)
+    f.add_argument("--max-steps", type=int)
+    f.add_argument("--seed", type=int)
+    f.set_defaults(func=cmd_fit)
+
+    pl = sub.add_parser("plot", help="draw the figures of a posterior file (PNG and PDF)")
+    pl.add_argument("posterior", metavar="posterior.nc")
+    pl.add_argument("--out", required=True, metavar="DIR")
+    pl.add_argument("--only", metavar="NAMES", help="comma-separated subset: corner,marginals,predictive,parity,"
+                                                     "trace,solution_bands")
+    pl.set_defaults(func=cmd_plot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    a.argv = argv
+    if a.command == "export" and not (a.csv or a.netcdf):
+        parser.error("export needs --csv FILE and/or --netcdf FILE")
+    try:
+        return a.func(a)
+    except BayescalError as e:
+        print(f"bayescal: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("bayescal: interrupted (completed runs are kept; rerun the same command to resume)", file=sys.stderr)
+        return 130
+    except Exception as e:
+        if type(e).__name__ == "ConfigError":  # dem.config.ConfigError: a bad DEM config
+            print(f"bayescal: error: DEM config: {e}", file=sys.stderr)
+            return 2
+        if isinstance(e, OSError):
+            print(f"bayescal: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

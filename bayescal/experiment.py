@@ -1,0 +1,535 @@
+"""The experiment config: what is calibrated, against what, with which DEM model.
+
+An experiment TOML (``experiments/proppant_silo.toml`` is the seed paper's) has these tables:
+
+``[experiment]``
+    ``name``, ``description`` (free text).
+``[dem]``
+    ``config``: path of a DEM config TOML (relative to the experiment file) used for every design run, and/or
+    ``[dem.overrides]``: nested tables merged over it (e.g. ``[dem.overrides.discharge] mode = "recirculating"``).
+    The merged model is stored in the campaign, so a campaign is self-contained.
+``[parameters.NAME]`` (one table per calibrated parameter, in order)
+    ``dem_field`` (dotted DEM field, e.g. ``particle_particle.static_friction``), ``low`` < ``high`` (the design
+    box, which is also the prior's support), ``prior`` = ``"uniform"`` (default) or ``"normal"`` with ``mean``
+    and ``sd`` (truncated to the box), ``tie_wall`` (true: the particle-wall value follows the parameter;
+    false: it stays fixed, at ``wall_value`` when given, else at the DEM config's value), optional
+    ``wall_field`` (default: ``dem_field`` with ``particle_particle`` replaced by ``particle_wall``),
+    ``label`` (matplotlib text) and ``unit`` for plots.
+``[measurement]``
+    ``rate_kg_s``, ``sigma_kg_s``, ``repeats`` and ``sigma_is``. With ``sigma_is = "mean"`` (the default) the
+    quoted sigma is taken as the standard uncertainty of the measured *mean* rate and enters the likelihood
+    as it is; the seed paper's 0.47 +- 0.02 kg/s over 5 repeats is read this way (the paper does not say
+    which it is; this is the conservative reading). With ``sigma_is = "repeat"`` sigma is the standard
+    deviation of one repeat and the likelihood uses ``sigma / sqrt(repeats)``.
+``[correction]``
+    Model-to-experiment correction of the rate: the measured rate is compared with ``factor`` times the
+    model rate; ``sigma`` is the *relative* standard uncertainty of that factor. Default 1 +- 0.
+``[design]``
+    ``n`` (points), ``replicates`` (runs with different seeds at each replicated point), ``replicated_points``
+    (how many of the points get replicates; default all), ``seed``, ``store`` (default campaign path,
+    relative to the experiment file).
+``[fit]``
+    Sampler / surrogate settings: ``walkers``, ``block_steps``, ``max_steps``, ``autocorr_multiple``,
+    ``seed``, ``gp_restarts``, ``prior_draws``.
+``[references.KEY]``
+    Parameter sets to mark on the plots (the paper's EDEM initial / modified sets): ``label`` plus values for
+    any of the parameter names.
+
+Every validation error is an :class:`ExperimentConfigError` whose one-line message names the field.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bayescal.errors import ExperimentConfigError
+
+_TOP_KEYS = {"experiment", "dem", "parameters", "measurement", "correction", "design", "fit", "references"}
+_DOTTED = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+$")
+
+
+def _err(where: str, msg: str) -> ExperimentConfigError:
+    return ExperimentConfigError(f"{where}: {msg}")
+
+
+def _check_keys(table: Any, allowed: set[str], where: str) -> dict:
+    if not isinstance(table, dict):
+        raise _err(where, f"must be a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise _err(f"{where}.{unknown[0]}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    return table
+
+
+def _number(table: dict, key: str, where: str, default: Any = ..., lo: float | None = None,
+            hi: float | None = None, lo_open: bool = False, hi_open: bool = False) -> float:
+    if key not in table:
+        if default is ...:
+            raise _err(f"{where}.{key}", "missing (a number is required)")
+        return default
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise _err(f"{where}.{key}", f"must be a finite number, got {v!r}")
+    v = float(v)
+    rng = f"{'(' if lo_open else '['}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{')' if hi_open else ']'}"
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise _err(f"{where}.{key}", f"{v!r} is out of range {rng}")
+    if hi is not None and (v > hi or (hi_open and v == hi)):
+        raise _err(f"{where}.{key}", f"{v!r} is out of range {rng}")
+    return v
+
+
+def _integer(table: dict, key: str, where: str, default: Any = ..., lo: int | None = None) -> int:
+    if key not in table:
+        if default is ...:
+            raise _err(f"{where}.{key}", "missing (an integer is required)")
+        return default
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise _err(f"{where}.{key}", f"must be an integer, got {v!r}")
+    if lo is not None and v < lo:
+        raise _err(f"{where}.{key}", f"{v} is out of range [{lo}, inf)")
+    return int(v)
+
+
+def _string(table: dict, key: str, where: str, default: Any = ..., choices: tuple[str, ...] | None = None) -> str:
+    if key not in table:
+        if default is ...:
+            raise _err(f"{where}.{key}", "missing (a string is required)")
+        return default
+    v = table[key]
+    if not isinstance(v, str):
+        raise _err(f"{where}.{key}", f"must be a string, got {v!r}")
+    if choices is not None and v not in choices:
+        raise _err(f"{where}.{key}", f"{v!r} is not one of {', '.join(repr(c) for c in choices)}")
+    return v
+
+
+def _bool(table: dict, key: str, where: str, default: bool) -> bool:
+    v = table.get(key, default)
+    if not isinstance(v, bool):
+        raise _err(f"{where}.{key}", f"must be true or false, got {v!r}")
+    return v
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    """Return ``base`` with the nested tables of ``over`` merged in (``over`` wins)."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def get_dotted(d: dict, dotted: str) -> Any:
+    cur: Any = d
+    for part in dotted.split("."):
+        if not isinstance(cur, dict) or part not in cur:
+            return None
+        cur = cur[part]
+    return cur
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One calibrated parameter: the DEM field it drives, its box and its prior."""
+
+    name: str
+    dem_field: str
+    low: float
+    high: float
+    prior: str = "uniform"  # "uniform" | "normal" (truncated to [low, high])
+    mean: float | None = None
+    sd: float | None = None
+    tie_wall: bool = False
+    wall_field: str | None = None
+    wall_value: float | None = None
+    label: str = ""
+    unit: str = ""
+
+    @property
+    def axis_label(self) -> str:
+        lab = self.label or self.name
+        return f"{lab} ({self.unit})" if self.unit else f"{lab} (-)"
+
+    def log_prior(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        inside = (x >= self.low) & (x <= self.high)
+        out = np.full(x.shape, -np.inf)
+        if self.prior == "uniform":
+            out[inside] = -math.log(self.high - self.low)
+        else:
+            from scipy.stats import norm
+
+            mass = norm.cdf((self.high - self.mean) / self.sd) - norm.cdf((self.low - self.mean) / self.sd)
+            z = (x[inside] - self.mean) / self.sd
+            out[inside] = -0.5 * z * z - math.log(self.sd * math.sqrt(2 * math.pi)) - math.log(mass)
+        return out
+
+    def sample_prior(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        if self.prior == "uniform":
+            return rng.uniform(self.low, self.high, size=n)
+        from scipy.stats import truncnorm
+
+        a, b = (self.low - self.mean) / self.sd, (self.high - self.mean) / self.sd
+        return truncnorm.rvs(a, b, loc=self.mean, scale=self.sd, size=n, random_state=rng)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    rate_kg_s: float = 0.47
+    sigma_kg_s: float = 0.02
+    repeats: int = 5
+    sigma_is: str = "mean"  # "mean": sigma is the std uncertainty of the mean; "repeat": sd of one repeat
+
+    @property
+    def sigma_eff_kg_s(self) -> float:
+        """Standard uncertainty of the measured mean rate, as used in the likelihood."""
+        if self.sigma_is == "repeat":
+            return self.sigma_kg_s / math.sqrt(self.repeats)
+        return self.sigma_kg_s
+
+
+@dataclass(frozen=True)
+class Correction:
+    factor: float = 1.0
+    sigma: float = 0.0  # relative standard uncertainty of the factor
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    n: int = 40
+    replicates: int = 1
+    replicated_points: int | None = None  # None: every point
+    seed: int = 0
+    store: str | None = None
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    walkers: int = 32
+    block_steps: int = 1000
+    max_steps: int = 20000
+    autocorr_multiple: float = 50.0
+    seed: int = 1
+    gp_restarts: int = 4
+    prior_draws: int = 4000
+
+
+@dataclass(frozen=True)
+class ReferenceSet:
+    key: str
+    label: str
+    values: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    parameters: tuple[ParameterSpec, ...]
+    measurement: Measurement
+    correction: Correction
+    design: DesignSpec
+    fit: FitSettings
+    references: tuple[ReferenceSet, ...] = ()
+    description: str = ""
+    dem_model: dict | None = None  # merged DEM config dict (file + overrides); None: no DEM model
+    dem_config: str | None = None  # the DEM config path as written (provenance only)
+    source: str | None = None  # the experiment file it was loaded from, if any
+    base_dir: str | None = None
+
+    # ---- parameter space -------------------------------------------------------------------------
+    @property
+    def names(self) -> list[str]:
+        return [p.name for p in self.parameters]
+
+    @property
+    def ndim(self) -> int:
+        return len(self.parameters)
+
+    @property
+    def lows(self) -> np.ndarray:
+        return np.array([p.low for p in self.parameters])
+
+    @property
+    def highs(self) -> np.ndarray:
+        return np.array([p.high for p in self.parameters])
+
+    def to_physical(self, unit: np.ndarray) -> np.ndarray:
+        unit = np.asarray(unit, dtype=float)
+        return self.lows + unit * (self.highs - self.lows)
+
+    def to_unit(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        return (x - self.lows) / (self.highs - self.lows)
+
+    def log_prior(self, theta: np.ndarray) -> np.ndarray:
+        """Joint log prior of rows of ``theta`` (n, d); -inf outside the box."""
+        theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        lp = np.zeros(theta.shape[0])
+        for j, p in enumerate(self.parameters):
+            lp = lp + p.log_prior(theta[:, j])
+        return lp
+
+    def sample_prior(self, n: int, seed: int | np.random.Generator = 0) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        return np.column_stack([p.sample_prior(n, rng) for p in self.parameters])
+
+    # ---- DEM mapping -----------------------------------------------------------------------------
+    def dem_overrides(self, params: dict[str, float]) -> dict[str, float]:
+        """Dotted DEM overrides for one parameter set (tied / fixed wall values included)."""
+        out: dict[str, float] = {}
+        for p in self.parameters:
+            v = float(params[p.name])
+            out[p.dem_field] = v
+            if p.wall_field is not None:
+                if p.tie_wall:
+                    out[p.wall_field] = v
+                elif p.wall_value is not None:
+                    out[p.wall_field] = float(p.wall_value)
+        return out
+
+    # ---- identity --------------------------------------------------------------------------------
+    def run_identity(self) -> dict:
+        """What determines the runs of a campaign (and nothing else): DEM model, parameter mapping and
+        box, design seed. Priors, the measurement, n and replicates can change without a new campaign."""
+        return {
+            "dem_model": self.dem_model,
+            "dem_config": None if self.dem_model is not None else self.dem_config,
+            "parameters": [
+                {"name": p.name, "dem_field": p.dem_field, "low": p.low, "high": p.high, "tie_wall": p.tie_wall,
+                 "wall_field": p.wall_field, "wall_value": p.wall_value}
+                for p in self.parameters
+            ],
+            "design_seed": self.design.seed,
+        }
+
+    def config_hash(self) -> str:
+        blob = json.dumps(self.run_identity(), sort_keys=True, separators=(",", ":"), default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def to_dict(self) -> dict:
+        """A resolved, JSON-able experiment document (the DEM model inlined) that :func:`experiment_from_dict`
+        reads back into an equal experiment; this is what a campaign store keeps."""
+        d: dict[str, Any] = {"experiment": {"name": self.name, "description": self.description}}
+        if self.dem_model is not None:
+            d["dem"] = {"overrides": copy.deepcopy(self.dem_model)}
+        d["parameters"] = {}
+        for p in self.parameters:
+            t: dict[str, Any] = {"dem_field": p.dem_field, "low": p.low, "high": p.high, "prior": p.prior,
+                                 "tie_wall": p.tie_wall, "label": p.label, "unit": p.unit}
+            if p.prior == "normal":
+                t["mean"], t["sd"] = p.mean, p.sd
+            if p.wall_field is not None:
+                t["wall_field"] = p.wall_field
+            if p.wall_value is not None:
+                t["wall_value"] = p.wall_value
+            d["parameters"][p.name] = t
+        m = self.measurement
+        d["measurement"] = {"rate_kg_s": m.rate_kg_s, "sigma_kg_s": m.sigma_kg_s, "repeats": m.repeats,
+                            "sigma_is": m.sigma_is}
+        d["correction"] = {"factor": self.correction.factor, "sigma": self.correction.sigma}
+        ds = self.design
+        d["design"] = {"n": ds.n, "replicates": ds.replicates, "seed": ds.seed}
+        if ds.replicated_points is not None:
+            d["design"]["replicated_points"] = ds.replicated_points
+        f = self.fit
+        d["fit"] = {"walkers": f.walkers, "block_steps": f.block_steps, "max_steps": f.max_steps,
+                    "autocorr_multiple": f.autocorr_multiple, "seed": f.seed, "gp_restarts": f.gp_restarts,
+                    "prior_draws": f.prior_draws}
+        d["references"] = {r.key: {"label": r.label, **r.values} for r in self.references}
+        return d
+
+    def store_path(self) -> Path | None:
+        """The default campaign store of this experiment (``[design] store``), if it has a file."""
+        if self.design.store is None or self.base_dir is None:
+            return None
+        return Path(self.base_dir) / self.design.store
+
+
+# ---- parsing -------------------------------------------------------------------------------------
+def _parse_parameter(name: str, t: Any) -> ParameterSpec:
+    where = f"parameters.{name}"
+    allowed = {"dem_field", "low", "high", "prior", "mean", "sd", "tie_wall", "wall_field", "wall_value",
+               "label", "unit", "description"}
+    _check_keys(t, allowed, where)
+    dem_field = _string(t, "dem_field", where)
+    if not _DOTTED.match(dem_field):
+        raise _err(f"{where}.dem_field", f"{dem_field!r} is not a dotted DEM field like 'particle_particle.static_friction'")
+    low = _number(t, "low", where)
+    high = _number(t, "high", where)
+    if not high > low:
+        raise _err(f"{where}.high", f"must be greater than low ({high!r} <= {low!r})")
+    prior = _string(t, "prior", where, "uniform", ("uniform", "normal"))
+    mean = sd = None
+    if prior == "normal":
+        mean = _number(t, "mean", where)
+        sd = _number(t, "sd", where, lo=0.0, lo_open=True)
+    else:
+        for k in ("mean", "sd"):
+            if k in t:
+                raise _err(f"{where}.{k}", "only allowed with prior = \"normal\"")
+    tie_wall = _bool(t, "tie_wall", where, False)
+    wall_field = t.get("wall_field")
+    if wall_field is not None:
+        wall_field = _string(t, "wall_field", where)
+        if not _DOTTED.match(wall_field):
+            raise _err(f"{where}.wall_field", f"{wall_field!r} is not a dotted DEM field")
+    elif dem_field.startswith("particle_particle."):
+        wall_field = "particle_wall." + dem_field.split(".", 1)[1]
+    wall_value = None
+    if "wall_value" in t:
+        wall_value = _number(t, "wall_value", where)
+        if tie_wall:
+            raise _err(f"{where}.wall_value", "cannot be set with tie_wall = true (the wall value follows the parameter)")
+    if (tie_wall or wall_value is not None) and wall_field is None:
+        raise _err(f"{where}.tie_wall", f"{dem_field!r} has no particle-wall counterpart; set wall_field or drop tie_wall/wall_value")
+    label = _string(t, "label", where, "")
+    unit = _string(t, "unit", where, "")
+    return ParameterSpec(name=name, dem_field=dem_field, low=low, high=high, prior=prior, mean=mean, sd=sd,
+                         tie_wall=tie_wall, wall_field=wall_field, wall_value=wall_value, label=label, unit=unit)
+
+
+def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: str | None = None,
+                         resolve_dem: bool = True) -> Experiment:
+    """Validate an experiment document (a parsed TOML) and build an :class:`Experiment`.
+
+    ``base_dir`` resolves relative paths (``dem.config``, ``design.store``). With ``resolve_dem=False`` a
+    ``dem.config`` file is not read (its absence is not an error; the experiment then has no DEM model).
+    """
+    _check_keys(doc, _TOP_KEYS, "experiment file")
+    base = Path(base_dir) if base_dir is not None else None
+
+    ex = _check_keys(doc.get("experiment", {}), {"name", "description"}, "experiment")
+    name = _string(ex, "name", "experiment", Path(source).stem if source else "experiment")
+    description = _string(ex, "description", "experiment", "")
+
+    # DEM model
+    dem = _check_keys(doc.get("dem", {}), {"config", "overrides"}, "dem")
+    dem_config = None
+    dem_model: dict | None = None
+    if "config" in dem:
+        dem_config = _string(dem, "config", "dem")
+        if resolve_dem:
+            p = Path(dem_config)
+            if not p.is_absolute():
+                if base is None:
+                    raise _err("dem.config", f"relative path {dem_config!r} but no base directory to resolve it")
+                p = base / p
+            if not p.is_file():
+                raise _err("dem.config", f"DEM config file not found: {p}")
+            try:
+                with open(p, "rb") as fh:
+                    dem_model = tomllib.load(fh)
+            except (tomllib.TOMLDecodeError, OSError) as e:
+                raise _err("dem.config", f"cannot read DEM config {p}: {e}") from None
+    if "overrides" in dem:
+        over = dem["overrides"]
+        if not isinstance(over, dict):
+            raise _err("dem.overrides", "must be a table of DEM config tables")
+        dem_model = deep_merge(dem_model or {}, over)
+
+    # parameters
+    params_t = doc.get("parameters")
+    if not params_t:
+        raise _err("parameters", "missing: at least one [parameters.NAME] table is required")
+    if not isinstance(params_t, dict):
+        raise _err("parameters", "must be tables [parameters.NAME]")
+    params = []
+    seen_fields: dict[str, str] = {}
+    for pname, t in params_t.items():
+        if not re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", pname):
+            raise _err(f"parameters.{pname}", "a parameter name must be an identifier")
+        p = _parse_parameter(pname, t)
+        for f in (p.dem_field, p.wall_field if (p.tie_wall or p.wall_value is not None) else None):
+            if f is None:
+                continue
+            if f in seen_fields:
+                raise _err(f"parameters.{pname}.dem_field", f"{f!r} is already driven by parameters.{seen_fields[f]}")
+            seen_fields[f] = pname
+        params.append(p)
+
+    m = _check_keys(doc.get("measurement", {}), {"rate_kg_s", "sigma_kg_s", "repeats", "sigma_is"}, "measurement")
+    measurement = Measurement(
+        rate_kg_s=_number(m, "rate_kg_s", "measurement", lo=0.0, lo_open=True),
+        sigma_kg_s=_number(m, "sigma_kg_s", "measurement", lo=0.0, lo_open=True),
+        repeats=_integer(m, "repeats", "measurement", 1, lo=1),
+        sigma_is=_string(m, "sigma_is", "measurement", "mean", ("mean", "repeat")),
+    )
+
+    c = _check_keys(doc.get("correction", {}), {"factor", "sigma"}, "correction")
+    correction = Correction(factor=_number(c, "factor", "correction", 1.0, lo=0.0, lo_open=True),
+                            sigma=_number(c, "sigma", "correction", 0.0, lo=0.0))
+
+    d = _check_keys(doc.get("design", {}), {"n", "replicates", "replicated_points", "seed", "store"}, "design")
+    rp = d.get("replicated_points")
+    design = DesignSpec(
+        n=_integer(d, "n", "design", 40, lo=1),
+        replicates=_integer(d, "replicates", "design", 1, lo=1),
+        replicated_points=None if rp is None else _integer(d, "replicated_points", "design", lo=0),
+        seed=_integer(d, "seed", "design", 0, lo=0),
+        store=_string(d, "store", "design", f"{name}_campaign.sqlite") if base is not None else d.get("store"),
+    )
+
+    f = _check_keys(doc.get("fit", {}), {"walkers", "block_steps", "max_steps", "autocorr_multiple", "seed",
+                                         "gp_restarts", "prior_draws"}, "fit")
+    ndim = len(params)
+    fit = FitSettings(
+        walkers=_integer(f, "walkers", "fit", max(32, 4 * ndim), lo=2 * ndim + 2),
+        block_steps=_integer(f, "block_steps", "fit", 1000, lo=50),
+        max_steps=_integer(f, "max_steps", "fit", 20000, lo=50),
+        autocorr_multiple=_number(f, "autocorr_multiple", "fit", 50.0, lo=1.0),
+        seed=_integer(f, "seed", "fit", 1, lo=0),
+        gp_restarts=_integer(f, "gp_restarts", "fit", 4, lo=0),
+        prior_draws=_integer(f, "prior_draws", "fit", 4000, lo=10),
+    )
+    if fit.walkers % 2:
+        raise _err("fit.walkers", f"must be even (got {fit.walkers})")
+    if fit.max_steps < fit.block_steps:
+        raise _err("fit.max_steps", f"must be >= fit.block_steps ({fit.max_steps} < {fit.block_steps})")
+
+    refs = []
+    refs_t = doc.get("references", {})
+    if not isinstance(refs_t, dict):
+        raise _err("references", "must be tables [references.KEY]")
+    names = {p.name for p in params}
+    for key, t in refs_t.items():
+        where = f"references.{key}"
+        _check_keys(t, names | {"label"}, where)
+        vals = {k: _number(t, k, where) for k in t if k != "label"}
+        refs.append(ReferenceSet(key=key, label=_string(t, "label", where, key), values=vals))
+
+    return Experiment(name=name, description=description, parameters=tuple(params), measurement=measurement,
+                      correction=correction, design=design, fit=fit, references=tuple(refs),
+                      dem_model=dem_model, dem_config=dem_config, source=source,
+                      base_dir=str(base) if base is not None else None)
+
+
+def load_experiment(path: str | Path, resolve_dem: bool = True) -> Experiment:
+    """Read and validate an experiment TOML; relative paths in it are relative to its folder."""
+    path = Path(path)
+    if not path.is_file():
+        raise ExperimentConfigError(f"{path}: experiment config not found")
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as e:
+        raise ExperimentConfigError(f"{path}: not valid TOML: {e}") from None
+    except OSError as e:
+        raise ExperimentConfigError(f"{path}: cannot read: {e.strerror}") from None
+    try:
+        return experiment_from_dict(doc, base_dir=path.resolve().parent, source=str(path), resolve_dem=resolve_dem)
+    except ExperimentConfigError as e:
+        raise ExperimentConfigError(f"{path}: {e}") from None

@@ -1,0 +1,396 @@
+"""Figures of a posterior file (``bayescal plot posterior.nc --out DIR``), each as PNG and PDF.
+
+* ``corner``: pair plot of the parameters (posterior 2-D credible regions, 1-D marginals with the prior),
+  the reference sets (the seed paper's EDEM initial / modified parameters) marked;
+* ``marginals``: each marginal posterior over its prior, with median and 90 % interval;
+* ``predictive``: posterior predictive of the measured rate and the model rate against the measurement;
+* ``parity``: surrogate leave-one-(point-)out predictions of the design runs with 95 % bands;
+* ``trace``: walker traces of the kept draws and of the log posterior;
+* ``solution_bands``: for each parameter pair, the corrected surrogate mean rate over the pair (other
+  parameters at the posterior median) with the measured band (rate +- sigma) drawn and the design points.
+
+Everything is drawn from the netCDF alone (the surrogate maps were evaluated by ``bayescal fit``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+MARKERS = ["*", "D", "s", "^", "v", "P", "X", "o"]
+REF_COLORS = ["#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
+POST_COLOR = "#1f4e9c"
+PRIOR_COLOR = "#8a8a8a"
+
+
+def _mpl():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 9, "axes.labelsize": 9, "axes.titlesize": 9, "legend.fontsize": 7.5,
+                         "xtick.labelsize": 7.5, "ytick.labelsize": 7.5, "figure.dpi": 100, "savefig.dpi": 200,
+                         "pdf.fonttype": 42, "axes.spines.top": False, "axes.spines.right": False})
+    return plt
+
+
+class _Ctx:
+    def __init__(self, idata: Any):
+        post = idata.posterior
+        a = post.attrs
+        self.names: list[str] = json.loads(a["parameter_names"])
+        self.labels: list[str] = json.loads(a["labels"])
+        self.low = np.array(json.loads(a["bounds_low"]), dtype=float)
+        self.high = np.array(json.loads(a["bounds_high"]), dtype=float)
+        self.refs: list[dict] = json.loads(a.get("references", "[]"))
+        self.y = float(a["measurement_rate_kg_s"])
+        self.sigma = float(a["measurement_sigma_kg_s"])
+        self.converged = bool(int(a.get("converged", 0)))
+        self.post = {n: np.asarray(post[n].values) for n in self.names + ["rate_model"]}  # (chain, draw)
+        self.flat = np.column_stack([self.post[n].ravel() for n in self.names])
+        pr = idata.prior
+        self.prior = np.column_stack([np.asarray(pr[n].values).ravel() for n in self.names])
+        self.prior_rate = np.asarray(pr["rate_model"].values).ravel()
+        self.y_rep = np.asarray(idata.posterior_predictive["rate"].values).ravel()
+        self.rate_model = self.post["rate_model"].ravel()
+        self.lp = np.asarray(idata.sample_stats["lp"].values)
+        ss = idata.sample_stats.attrs
+        self.burn, self.thin = int(ss.get("burn", 0)), int(ss.get("thin", 1))
+        groups = idata.groups()
+        self.design = idata.constant_data if "constant_data" in groups else None
+        self.maps = idata.surrogate_maps if "surrogate_maps" in groups else None
+        self.d = len(self.names)
+
+    def ref_items(self):
+        for k, r in enumerate(self.refs):
+            yield r, MARKERS[k % len(MARKERS)], REF_COLORS[k % len(REF_COLORS)]
+
+
+def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
+    paths = []
+    for ext in ("png", "pdf"):
+        p = out_dir / f"{stem}.{ext}"
+        fig.savefig(p, bbox_inches="tight")
+        paths.append(p)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return paths
+
+
+def _hpd_levels(H: np.ndarray, probs: tuple[float, ...]) -> list[float]:
+    """Density thresholds enclosing the given probability masses of a 2-D histogram."""
+    flat = np.sort(H.ravel())[::-1]
+    cum = np.cumsum(flat)
+    cum /= cum[-1]
+    levels = []
+    for p in probs:
+        i = min(np.searchsorted(cum, p), flat.size - 1)
+        levels.append(flat[i])
+    return sorted(set(levels))
+
+
+def _smooth(H: np.ndarray) -> np.ndarray:
+    k = np.array([1.0, 2.0, 1.0])
+    k /= k.sum()
+    Hp = np.pad(H, 1, mode="edge")
+    Hs = sum(k[i] * Hp[i : i + H.shape[0], 1:-1] for i in range(3))
+    Hp = np.pad(Hs, ((0, 0), (1, 1)), mode="edge")
+    return sum(k[j] * Hp[:, j : j + H.shape[1]] for j in range(3))
+
+
+def _density2d(ax: Any, x: np.ndarray, y: np.ndarray, xr: tuple, yr: tuple, color: str, bins: int = 28) -> None:
+    H, xe, ye = np.histogram2d(x, y, bins=bins, range=[xr, yr])
+    H = _smooth(_smooth(H))
+    if H.max() <= 0:
+        return
+    levels = _hpd_levels(H, (0.95, 0.68, 0.393))
+    xc, yc = 0.5 * (xe[1:] + xe[:-1]), 0.5 * (ye[1:] + ye[:-1])
+    lv = sorted(levels) + [H.max() * 1.0001]
+    if len(lv) >= 2 and np.all(np.diff(lv) > 0):
+        ax.contourf(xc, yc, H.T, levels=lv, colors=[color], alpha=0.15 + 0.0, antialiased=True)
+        ax.contourf(xc, yc, H.T, levels=lv[1:], colors=[color], alpha=0.25)
+        ax.contour(xc, yc, H.T, levels=lv[:-1], colors=[color], linewidths=0.7)
+
+
+def corner_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
+    plt = _mpl()
+    d = ctx.d
+    fig, axes = plt.subplots(d, d, figsize=(1.9 * d + 0.6, 1.9 * d + 0.6), squeeze=False)
+    for i in range(d):
+        for j in range(d):
+            ax = axes[i, j]
+            if j > i:
+                ax.set_visible(False)
+                continue
+            xr = (ctx.low[j], ctx.high[j])
+            if i == j:
+                bins = np.linspace(*xr, 31)
+                ax.hist(ctx.prior[:, j], bins=bins, density=True, histtype="step", color=PRIOR_COLOR, ls="--",
+                        lw=0.9, label="prior")
+                ax.hist(ctx.flat[:, j], bins=bins, density=True, histtype="stepfilled", color=POST_COLOR, alpha=0.35,
+                        label="posterior")
+                ax.hist(ctx.flat[:, j], bins=bins, density=True, histtype="step", color=POST_COLOR, lw=1.0)
+                for r, m, c in ctx.ref_items():
+                    v = r["values"].get(ctx.names[j])
+                    if v is not None:
+                        ax.axvline(v, color=c, lw=1.0, ls=":")
+                ax.set_yticks([])
+                ax.spines["left"].set_visible(False)
+            else:
+                yr = (ctx.low[i], ctx.high[i])
+                _density2d(ax, ctx.flat[:, j], ctx.flat[:, i], xr, yr, POST_COLOR)
+                for r, m, c in ctx.ref_items():
+                    vx, vy = r["values"].get(ctx.names[j]), r["values"].get(ctx.names[i])
+                    if vx is not None and vy is not None:
+                        ax.plot(vx, vy, marker=m, color=c, ms=8 if m == "*" else 5.5, mec="k", mew=0.5, ls="none")
+                ax.set_ylim(*yr)
+            ax.set_xlim(*xr)
+            from matplotlib.ticker import MaxNLocator
+
+            ax.xaxis.set_major_locator(MaxNLocator(4))
+            if i != j:
+                ax.yaxis.set_major_locator(MaxNLocator(4))
+            if i == d - 1:
+                ax.set_xlabel(ctx.labels[j])
+                ax.tick_params(axis="x", labelrotation=40)
+            else:
+                ax.set_xticklabels([])
+            if j == 0 and i > 0:
+                ax.set_ylabel(ctx.labels[i])
+            elif j > 0 or i == 0:
+                if i != j:
+                    ax.set_yticklabels([])
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=POST_COLOR, lw=6, alpha=0.4, label="posterior (68 / 95 % regions)"),
+               Line2D([], [], color=PRIOR_COLOR, ls="--", label="prior")]
+    handles += [Line2D([], [], marker=m, color=c, mec="k", mew=0.5, ls="none", ms=7, label=r["label"])
+                for r, m, c in ctx.ref_items()]
+    fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(0.98, 0.98), frameon=False)
+    title = f"Posterior given the measured rate {ctx.y:.3g} ± {ctx.sigma:.2g} kg/s"
+    if not ctx.converged:
+        title += "  (sampler NOT converged)"
+    fig.suptitle(title, x=0.02, ha="left", y=1.0)
+    fig.subplots_adjust(hspace=0.08, wspace=0.08)
+    return _save(fig, out_dir, "corner")
+
+
+def marginals_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
+    plt = _mpl()
+    d = ctx.d
+    ncol = min(d, 4)
+    nrow = int(np.ceil(d / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2.6 * ncol, 2.2 * nrow), squeeze=False)
+    for k in range(nrow * ncol):
+        ax = axes.flat[k]
+        if k >= d:
+            ax.set_visible(False)
+            continue
+        bins = np.linspace(ctx.low[k], ctx.high[k], 41)
+        ax.hist(ctx.prior[:, k], bins=bins, density=True, color=PRIOR_COLOR, alpha=0.3, label="prior")
+        ax.hist(ctx.flat[:, k], bins=bins, density=True, histtype="step", color=POST_COLOR, lw=1.4, label="posterior")
+        med = np.median(ctx.flat[:, k])
+        lo, hi = np.quantile(ctx.flat[:, k], [0.05, 0.95])
+        ax.axvspan(lo, hi, color=POST_COLOR, alpha=0.08, label="90 % interval")
+        ax.axvline(med, color=POST_COLOR, lw=1.0, label="median")
+        for r, m, c in ctx.ref_items():
+            v = r["values"].get(ctx.names[k])
+            if v is not None:
+                ax.axvline(v, color=c, ls=":", lw=1.2, label=r["label"])
+        ax.set_xlim(ctx.low[k], ctx.high[k])
+        ax.set_xlabel(ctx.labels[k])
+        ax.set_ylabel("density")
+        ax.set_title(f"median {med:.3g}, 90 %: [{lo:.3g}, {hi:.3g}]", fontsize=7.5)
+    h, l = axes.flat[0].get_legend_handles_labels()
+    seen = dict(zip(l, h))
+    for ax in axes.flat[1:d]:
+        for hh, ll in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(ll, hh)
+    fig.legend(list(seen.values()), list(seen.keys()), loc="lower center", ncol=min(len(seen), 6), frameon=False,
+               bbox_to_anchor=(0.5, -0.06))
+    fig.tight_layout()
+    return _save(fig, out_dir, "marginals")
+
+
+def predictive_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(5.0, 3.6))
+    allv = np.concatenate([ctx.y_rep, ctx.rate_model])
+    lo, hi = np.quantile(allv, [0.001, 0.999])
+    lo, hi = min(lo, ctx.y - 4 * ctx.sigma), max(hi, ctx.y + 4 * ctx.sigma)
+    bins = np.linspace(lo, hi, 50)
+    width = bins[1] - bins[0]
+
+    def hist(v: np.ndarray, **kw: Any) -> None:  # densities normalised over all draws, not the visible ones
+        ax.hist(v, bins=bins, weights=np.full(v.size, 1.0 / (v.size * width)), **kw)
+
+    hist(ctx.prior_rate, color=PRIOR_COLOR, alpha=0.25, label="prior model rate")
+    hist(ctx.rate_model, histtype="step", color="#2ca02c", lw=1.2, label=r"posterior model rate $f\,\mu_{GP}$")
+    hist(ctx.y_rep, histtype="step", color=POST_COLOR, lw=1.4, label="posterior predictive (measured mean)")
+    ax.axvspan(ctx.y - ctx.sigma, ctx.y + ctx.sigma, color="#d62728", alpha=0.12, label="measurement ± σ")
+    ax.axvline(ctx.y, color="#d62728", lw=1.2)
+    ax.set_xlim(lo, hi)
+    ax.set_xlabel("discharge rate (kg/s)")
+    ax.set_ylabel("probability density (s/kg)")
+    q = np.quantile(ctx.y_rep, [0.05, 0.5, 0.95])
+    ax.set_title(f"predictive median {q[1]:.3f} kg/s, 90 %: [{q[0]:.3f}, {q[2]:.3f}]", fontsize=8)
+    ax.legend(frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
+    fig.tight_layout()
+    return _save(fig, out_dir, "predictive")
+
+
+def parity_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(3.8, 3.6))
+    if ctx.design is None or "loo_mean" not in ctx.design:
+        ax.text(0.5, 0.5, "no design runs / LOO data in this posterior file", ha="center", transform=ax.transAxes)
+        return _save(fig, out_dir, "parity")
+    cd = ctx.design
+    y = np.asarray(cd["design_rate"].values)
+    m = np.asarray(cd["loo_mean"].values)
+    lo = np.asarray(cd["loo_lo95"].values)
+    hi = np.asarray(cd["loo_hi95"].values)
+    inside = (y >= lo) & (y <= hi)
+    for sel, col, lab in ((inside, POST_COLOR, "inside 95 % band"), (~inside, "#d62728", "outside")):
+        if sel.any():
+            ax.errorbar(y[sel], m[sel], yerr=[m[sel] - lo[sel], hi[sel] - m[sel]], fmt="o", ms=3.5, color=col,
+                        elinewidth=0.8, capsize=1.5, label=f"{lab} ({sel.sum()})")
+    a, b = min(y.min(), lo.min()), max(y.max(), hi.max())
+    pad = 0.04 * (b - a)
+    ax.plot([a - pad, b + pad], [a - pad, b + pad], color="k", lw=0.8, ls="--", label="1:1")
+    ax.axhspan(ctx.y - ctx.sigma, ctx.y + ctx.sigma, color="#d62728", alpha=0.08)
+    ax.set_xlim(a - pad, b + pad)
+    ax.set_ylim(a - pad, b + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("design run rate, simulated (kg/s)")
+    ax.set_ylabel("surrogate held-out prediction (kg/s)")
+    cv = json.loads(cd.attrs.get("cv", "{}"))
+    if cv:
+        ax.set_title(f"{cv.get('method', 'LOO')}: RMSE {cv['rmse_kg_s']:.3g} kg/s, "
+                     f"{100 * cv['coverage95']:.0f} % in 95 % band", fontsize=8)
+    ax.legend(frameon=False, loc="upper left")
+    fig.tight_layout()
+    return _save(fig, out_dir, "parity")
+
+
+def trace_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
+    plt = _mpl()
+    d = ctx.d
+    fig, axes = plt.subplots(d + 1, 1, figsize=(6.4, 1.25 * (d + 1) + 0.4), sharex=True, squeeze=False)
+    for k, n in enumerate(ctx.names):
+        ax = axes[k, 0]
+        v = ctx.post[n]  # (chain, draw)
+        ax.plot(v.T, color=POST_COLOR, lw=0.4, alpha=0.25)
+        ax.plot(np.median(v, axis=0), color="k", lw=0.8)
+        ax.set_ylabel(ctx.labels[k])
+        ax.set_ylim(ctx.low[k], ctx.high[k])
+    ax = axes[d, 0]
+    ax.plot(ctx.lp.T, color="#2ca02c", lw=0.4, alpha=0.25)
+    ax.set_ylabel("log posterior")
+    ax.set_xlabel(f"kept draw (every {ctx.thin} step(s) after {ctx.burn} burn-in steps); one line per walker")
+    fig.align_ylabels(axes[:, 0])
+    fig.tight_layout()
+    return _save(fig, out_dir, "trace")
+
+
+def band_maps_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
+    plt = _mpl()
+    if ctx.maps is None:
+        fig, ax = plt.subplots()
+        ax.text(0.5, 0.5, "no surrogate maps in this posterior file", ha="center")
+        return _save(fig, out_dir, "solution_bands")
+    mp = ctx.maps
+    px = [str(s) for s in np.asarray(mp["pair_x"].values)]
+    py = [str(s) for s in np.asarray(mp["pair_y"].values)]
+    mean = np.asarray(mp["rate_mean"].values)
+    sd = np.asarray(mp["rate_sd"].values)
+    u = np.asarray(mp["u"].values)
+    fixed = np.asarray(mp["fixed"].values)
+    npair = len(px)
+    ncol = min(3, npair)
+    nrow = int(np.ceil(npair / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 2.9 * nrow + 0.5), squeeze=False)
+    vmin, vmax = float(np.nanmin(mean)), float(np.nanmax(mean))
+    levels = np.linspace(vmin, vmax, 21) if vmax > vmin else None
+    if ctx.design is not None:
+        Xd = np.asarray(ctx.design["design_theta"].values)
+    cf = None
+    for k in range(nrow * ncol):
+        ax = axes.flat[k]
+        if k >= npair:
+            ax.set_visible(False)
+            continue
+        i, j = ctx.names.index(px[k]), ctx.names.index(py[k])
+        xs = ctx.low[i] + u * (ctx.high[i] - ctx.low[i])
+        ys = ctx.low[j] + u * (ctx.high[j] - ctx.low[j])
+        Z = mean[k].T  # rows: y (v), columns: x (u)
+        cf = ax.contourf(xs, ys, Z, levels=levels, cmap="viridis")
+        ax.contourf(xs, ys, Z, levels=[ctx.y - ctx.sigma, ctx.y + ctx.sigma], colors="white", alpha=0.35)
+        ax.contour(xs, ys, Z, levels=[ctx.y - ctx.sigma, ctx.y + ctx.sigma], colors="white", linewidths=0.9,
+                   linestyles="--")
+        ax.contour(xs, ys, Z, levels=[ctx.y], colors="white", linewidths=1.4)
+        # where the surrogate itself is unsure by more than the measurement, hatch
+        S = sd[k].T
+        if np.nanmax(S) > ctx.sigma:
+            ax.contourf(xs, ys, S, levels=[ctx.sigma, np.nanmax(S) * 1.001], colors="none", hatches=["////"])
+        if ctx.design is not None:
+            ax.plot(Xd[:, i], Xd[:, j], "o", ms=2.6, mfc="k", mec="white", mew=0.4, ls="none")
+        ax.plot(fixed[i], fixed[j], marker="+", color="#d62728", ms=9, mew=1.6, ls="none")
+        for r, m, c in ctx.ref_items():
+            vx, vy = r["values"].get(px[k]), r["values"].get(py[k])
+            if vx is not None and vy is not None:
+                ax.plot(vx, vy, marker=m, color=c, ms=9 if m == "*" else 6, mec="k", mew=0.5, ls="none")
+        ax.set_xlim(ctx.low[i], ctx.high[i])
+        ax.set_ylim(ctx.low[j], ctx.high[j])
+        ax.set_xlabel(ctx.labels[i])
+        ax.set_ylabel(ctx.labels[j])
+        others = [f"{ctx.names[q]}={fixed[q]:.3g}" for q in range(ctx.d) if q not in (i, j)]
+        if others:
+            ax.set_title("others at posterior median: " + ", ".join(others), fontsize=6.5)
+    fig.tight_layout(rect=(0, 0.07, 0.92, 1))
+    if cf is not None:
+        cax = fig.add_axes((0.93, 0.15, 0.015, 0.7))
+        cb = fig.colorbar(cf, cax=cax, format="%.2f")
+        cb.set_label("corrected surrogate rate (kg/s)")
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [Line2D([], [], color="white", lw=1.4, label=f"measured {ctx.y:.3g} kg/s"),
+               Patch(facecolor="white", edgecolor="0.4", ls="--", alpha=0.6, label=f"± σ = {ctx.sigma:.2g} kg/s band"),
+               Patch(facecolor="none", edgecolor="0.3", hatch="////", label="surrogate sd > σ"),
+               Line2D([], [], marker="o", color="k", mec="white", ls="none", ms=4, label="design runs (projected)"),
+               Line2D([], [], marker="+", color="#d62728", ls="none", ms=8, mew=1.6, label="posterior median")]
+    handles += [Line2D([], [], marker=m, color=c, mec="k", mew=0.5, ls="none", ms=7, label=r["label"])
+                for r, m, c in ctx.ref_items()]
+    leg = fig.legend(handles=handles, loc="lower center", ncol=4, frameon=True, bbox_to_anchor=(0.46, 0.0))
+    leg.get_frame().set_facecolor("0.85")
+    return _save(fig, out_dir, "solution_bands")
+
+
+PLOTS = {"corner": corner_plot, "marginals": marginals_plot, "predictive": predictive_plot,
+         "parity": parity_plot, "trace": trace_plot, "solution_bands": band_maps_plot}
+
+
+def plot_all(posterior_path: str | Path, out_dir: str | Path, which: list[str] | None = None) -> list[Path]:
+    """Draw every figure of a posterior netCDF into ``out_dir`` (created); return the files written."""
+    from bayescal.errors import BayescalError
+    from bayescal.posterior import read_idata
+
+    idata = read_idata(posterior_path)
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BayescalError(f"--out {out_dir}: cannot create folder ({e.strerror})") from None
+    ctx = _Ctx(idata)
+    files: list[Path] = []
+    for name in which or list(PLOTS):
+        if name not in PLOTS:
+            raise BayescalError(f"unknown plot {name!r} (known: {', '.join(PLOTS)})")
+        files += PLOTS[name](ctx, out_dir)
+    return files

@@ -1,0 +1,368 @@
+"""Posterior of the calibrated parameters given the measured rate: emcee on the surrogate, ArviZ output.
+
+Model (theta = the experiment's parameters, y = measured mean rate):
+
+    log p(theta | y) = log prior(theta) + log N(y | f mu(theta), var(theta)) + const
+    var(theta)       = sigma_meas^2 + (f sigma_GP(theta))^2 + (s_f f mu(theta))^2
+
+with mu, sigma_GP the surrogate's mean rate and its latent (GP) standard deviation, f the correction factor
+and s_f its relative uncertainty (``[correction]``), sigma_meas the measurement's standard uncertainty of the
+mean (``Measurement.sigma_eff_kg_s``). Because var depends on theta, its log enters the likelihood; where
+the design is thin sigma_GP grows and the posterior widens instead of trusting an extrapolation.
+
+Sampling: ``emcee.EnsembleSampler`` with a vectorised log-probability and differential-evolution moves
+(80 % DE, 20 % DE-snooker: good on the long density-friction ridges of this problem). Walkers start inside
+the prior, drawn from it and resampled by likelihood so they start near the typical set. The chain grows in
+blocks until it is longer than ``autocorr_multiple`` (default 50) integrated autocorrelation times
+(``get_autocorr_time(tol=0)``, largest over parameters) or reaches ``max_steps``, reported as not converged.
+Burn-in of 2 tau_max is dropped and the chain thinned by tau_min / 2. Walkers become ArviZ chains (as
+``arviz.from_emcee`` does), so R-hat / ESS are indicative only: walkers of an ensemble are not independent.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import socket
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from itertools import combinations
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from bayescal import __version__
+from bayescal.experiment import Experiment
+from bayescal.store import utc_now
+
+
+def _import_arviz():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz as az
+    return az
+
+
+class PosteriorModel:
+    """Vectorised log prior / likelihood / posterior over rows of theta (n, d)."""
+
+    def __init__(self, experiment: Experiment, rate_model: Any, measurement: Any = None, correction: Any = None):
+        self.experiment = experiment
+        self.rate_model = rate_model
+        self.measurement = measurement or experiment.measurement
+        self.correction = correction or experiment.correction
+
+    def rate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Corrected model rate and its total model sd (GP and correction terms, no measurement)."""
+        theta = np.atleast_2d(theta)
+        mu, sd = self.rate_model.predict(theta, return_std=True)
+        f, sf = self.correction.factor, self.correction.sigma
+        model = f * mu
+        return model, np.sqrt((f * sd) ** 2 + (sf * model) ** 2)
+
+    def log_prob(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        lp = self.experiment.log_prior(theta)
+        ok = np.isfinite(lp)
+        if ok.any():
+            model, msd = self.rate(theta[ok])
+            var = self.measurement.sigma_eff_kg_s ** 2 + msd ** 2
+            r = self.measurement.rate_kg_s - model
+            lp[ok] += -0.5 * r * r / var - 0.5 * np.log(2.0 * math.pi * var)
+        return lp
+
+
+@dataclass
+class PosteriorResult:
+    names: list[str]
+    chain: np.ndarray  # full chain (steps, walkers, d)
+    lp: np.ndarray  # (steps, walkers)
+    acceptance_fraction: np.ndarray  # (walkers,)
+    tau: np.ndarray  # (d,)
+    converged: bool
+    n_steps: int
+    burn: int
+    thin: int
+    wall_s: float
+    seed: int
+    autocorr_multiple: float
+    history: list[dict] = field(default_factory=list)
+
+    @property
+    def samples(self) -> np.ndarray:
+        """Kept draws as (walkers, draws, d)."""
+        return np.transpose(self.chain[self.burn :: self.thin], (1, 0, 2))
+
+    @property
+    def lp_samples(self) -> np.ndarray:
+        return self.lp[self.burn :: self.thin].T
+
+    def status_line(self) -> str:
+        state = "converged" if self.converged else "NOT converged (hit max_steps)"
+        return (f"emcee: {self.n_steps} steps x {self.chain.shape[1]} walkers, tau max {np.max(self.tau):.1f} "
+                f"(chain = {self.n_steps / max(np.max(self.tau), 1e-12):.0f} tau, target {self.autocorr_multiple:g}): "
+                f"{state}; acceptance {np.mean(self.acceptance_fraction):.2f}; burn {self.burn}, thin {self.thin}; "
+                f"{self.wall_s:.1f} s")
+
+
+def initial_walkers(model: PosteriorModel, walkers: int, rng: np.random.Generator, pool_factor: int = 40) -> np.ndarray:
+    """Walkers drawn from the prior, resampled (without replacement) by likelihood: all inside the prior."""
+    exp = model.experiment
+    pool = exp.sample_prior(pool_factor * walkers, rng)
+    lp = model.log_prob(pool) - exp.log_prior(pool)
+    lp = np.where(np.isfinite(lp), lp, -np.inf)
+    w = np.exp(lp - np.max(lp))
+    w = w + 1e-12 * w.sum()  # keep every draw possible so there are enough distinct walkers
+    idx = rng.choice(pool.shape[0], size=walkers, replace=False, p=w / w.sum())
+    return pool[idx]
+
+
+def sample_posterior(model: PosteriorModel, walkers: int = 32, block_steps: int = 1000, max_steps: int = 20000,
+                     autocorr_multiple: float = 50.0, seed: int = 1, progress: bool = False,
+                     log: Callable[[str], None] | None = None) -> PosteriorResult:
+    import emcee
+
+    d = model.experiment.ndim
+    rng = np.random.default_rng(seed)
+    p0 = initial_walkers(model, walkers, rng)
+    moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+    sampler = emcee.EnsembleSampler(walkers, d, model.log_prob, vectorize=True, moves=moves)
+    sampler.random_state = np.random.RandomState(seed).get_state()
+    t0 = time.perf_counter()
+    state: Any = p0
+    steps, converged, history = 0, False, []
+    tau = np.full(d, np.inf)
+    from bayescal.surrogate import _one_blas_thread
+
+    while steps < max_steps:
+        n = min(block_steps, max_steps - steps)
+        with _one_blas_thread():
+            state = sampler.run_mcmc(state, n, progress=progress)
+        steps += n
+        tau = np.asarray(sampler.get_autocorr_time(tol=0), dtype=float)
+        tau = np.where(np.isfinite(tau) & (tau > 0), tau, float(steps))
+        history.append({"steps": steps, "tau_max": float(tau.max())})
+        if log:
+            log(f"  {steps} steps: tau max {tau.max():.1f} -> chain is {steps / tau.max():.0f} tau long")
+        if steps > autocorr_multiple * tau.max():
+            converged = True
+            break
+    chain = sampler.get_chain()
+    burn = min(int(math.ceil(2 * tau.max())), steps // 2)
+    thin = max(1, int(0.5 * tau.min()))
+    return PosteriorResult(names=model.experiment.names, chain=chain, lp=sampler.get_log_prob(),
+                           acceptance_fraction=np.asarray(sampler.acceptance_fraction), tau=tau, converged=converged,
+                           n_steps=steps, burn=burn, thin=thin, wall_s=time.perf_counter() - t0, seed=seed,
+                           autocorr_multiple=autocorr_multiple, history=history)
+
+
+def credible_interval(samples: np.ndarray, prob: float = 0.9) -> tuple[float, float]:
+    a = (1.0 - prob) / 2.0
+    return float(np.quantile(samples, a)), float(np.quantile(samples, 1.0 - a))
+
+
+# ---- ArviZ ---------------------------------------------------------------------------------------
+def surrogate_maps(model: PosteriorModel, fixed: np.ndarray, n_grid: int = 41):
+    """Corrected surrogate mean rate (and total model sd) over each parameter pair on an n_grid^2 grid of the
+    box, the other parameters at ``fixed``. Returned as an xarray Dataset (dims pair, u, v)."""
+    import xarray as xr
+
+    exp = model.experiment
+    pairs = list(combinations(range(exp.ndim), 2))
+    u = np.linspace(0.0, 1.0, n_grid)
+    mean = np.empty((len(pairs), n_grid, n_grid))
+    sd = np.empty_like(mean)
+    for k, (i, j) in enumerate(pairs):
+        U, V = np.meshgrid(u, u, indexing="ij")
+        theta = np.tile(np.asarray(fixed, dtype=float), (U.size, 1))
+        theta[:, i] = exp.lows[i] + U.ravel() * (exp.highs[i] - exp.lows[i])
+        theta[:, j] = exp.lows[j] + V.ravel() * (exp.highs[j] - exp.lows[j])
+        m, s = model.rate(theta)
+        mean[k] = m.reshape(U.shape)
+        sd[k] = s.reshape(U.shape)
+    return xr.Dataset(
+        {"rate_mean": (("pair", "u", "v"), mean, {"units": "kg s-1", "long_name": "corrected surrogate mean rate"}),
+         "rate_sd": (("pair", "u", "v"), sd, {"units": "kg s-1", "long_name": "surrogate and correction sd"}),
+         "pair_x": ("pair", np.array([exp.names[i] for i, _ in pairs])),
+         "pair_y": ("pair", np.array([exp.names[j] for _, j in pairs])),
+         "fixed": ("parameter", np.asarray(fixed, dtype=float))},
+        coords={"u": u, "v": u, "parameter": exp.names},
+        attrs={"note": "u (pair_x) and v (pair_y) run over the unit box [low, high] of each parameter; the other "
+                       "parameters are held at `fixed` (the posterior median)"})
+
+
+def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surrogate: Any = None, cv: Any = None,
+                      design: dict | None = None, provenance: dict | None = None, prior_draws: int = 4000,
+                      seed: int = 0):
+    """ArviZ InferenceData: posterior (+ rate_model), prior (+ rate_model), posterior_predictive (rate),
+    observed_data, sample_stats (lp, acceptance_fraction, tau), constant_data (design runs, LOO), and the
+    non-standard group ``surrogate_maps`` (for the solution-band plots)."""
+    az = _import_arviz()
+    import xarray as xr
+
+    exp = model.experiment
+    names = exp.names
+    rng = np.random.default_rng([seed, 7])
+    S = result.samples  # (chain, draw, d)
+    nc, nd, d = S.shape
+    flat = S.reshape(-1, d)
+    model_rate, model_sd = model.rate(flat)
+    sig_m = model.measurement.sigma_eff_kg_s
+    y_rep = model_rate + np.sqrt(sig_m ** 2 + model_sd ** 2) * rng.standard_normal(model_rate.size)
+    posterior = {n: S[:, :, j] for j, n in enumerate(names)}
+    posterior["rate_model"] = model_rate.reshape(nc, nd)
+    P = exp.sample_prior(prior_draws, rng)
+    prior = {n: P[None, :, j] for j, n in enumerate(names)}
+    prior_rate, _ = model.rate(P)
+    prior["rate_model"] = prior_rate[None, :]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        idata = az.from_dict(
+            posterior=posterior,
+            prior=prior,
+            posterior_predictive={"rate": y_rep.reshape(nc, nd)},
+            observed_data={"rate": np.array([model.measurement.rate_kg_s])},
+            sample_stats={"lp": result.lp_samples},
+        )
+    ss = idata.sample_stats
+    ss["acceptance_fraction"] = xr.DataArray(result.acceptance_fraction, dims=["chain"],
+                                             coords={"chain": ss.coords["chain"]})
+    ss["tau"] = xr.DataArray(result.tau, dims=["parameter"], coords={"parameter": names},
+                             attrs={"long_name": "integrated autocorrelation time (steps)"})
+    ss.attrs.update({"converged": int(result.converged), "n_steps": result.n_steps, "burn": result.burn,
+                     "thin": result.thin, "walkers": int(result.chain.shape[1]), "sampler_seed": result.seed,
+                     "autocorr_multiple": result.autocorr_multiple, "sampling_wall_s": result.wall_s,
+                     "moves": "emcee DEMove 0.8 + DESnookerMove 0.2",
+                     "tau_history": json.dumps(result.history)})
+    # units / labels
+    for grp in (idata.posterior, idata.prior):
+        for p in exp.parameters:
+            grp[p.name].attrs.update({"units": p.unit or "1", "label": p.label or p.name, "dem_field": p.dem_field})
+        grp["rate_model"].attrs.update({"units": "kg s-1", "long_name": "corrected model rate f * mu_GP"})
+    idata.posterior_predictive["rate"].attrs.update({"units": "kg s-1", "long_name": "replicated measured mean rate"})
+    idata.observed_data["rate"].attrs.update({"units": "kg s-1", "sigma_kg_s": sig_m,
+                                              "repeats": model.measurement.repeats})
+    groups: dict[str, Any] = {}
+    if design is not None:
+        cd = xr.Dataset(
+            {"design_theta": (("run", "parameter"), np.asarray(design["X"], dtype=float)),
+             "design_rate": ("run", np.asarray(design["y"], dtype=float), {"units": "kg s-1"}),
+             "design_point": ("run", np.asarray(design.get("point", np.arange(len(design["y"]))), dtype=int))},
+            coords={"run": np.asarray(design.get("run_id", np.arange(len(design["y"]))), dtype=int), "parameter": names})
+        if cv is not None:
+            cd["loo_mean"] = ("run", cv.mean, {"units": "kg s-1"})
+            cd["loo_lo95"] = ("run", cv.lo95, {"units": "kg s-1"})
+            cd["loo_hi95"] = ("run", cv.hi95, {"units": "kg s-1"})
+            cd["loo_z"] = ("run", cv.std_residuals)
+            cd.attrs["cv"] = json.dumps(cv.as_dict())
+        groups["constant_data"] = cd
+    med = np.median(flat, axis=0)
+    groups["surrogate_maps"] = surrogate_maps(model, med)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        idata.add_groups(groups)
+    attrs = {
+        "created_at": utc_now(), "bayescal_version": __version__, "host": socket.gethostname(),
+        "python": platform.python_version(), "experiment": json.dumps(exp.to_dict()),
+        "parameter_names": json.dumps(names), "bounds_low": json.dumps(exp.lows.tolist()),
+        "bounds_high": json.dumps(exp.highs.tolist()),
+        "labels": json.dumps([p.axis_label for p in exp.parameters]),
+        "references": json.dumps([{"key": r.key, "label": r.label, "values": r.values} for r in exp.references]),
+        "measurement_rate_kg_s": model.measurement.rate_kg_s, "measurement_sigma_kg_s": sig_m,
+        "correction_factor": model.correction.factor, "correction_sigma": model.correction.sigma,
+        "converged": int(result.converged),
+        "likelihood": "N(y | f mu, sigma_meas^2 + (f sigma_GP)^2 + (s_f f mu)^2)",
+    }
+    try:
+        import emcee
+        import sklearn
+
+        attrs.update({"emcee_version": emcee.__version__, "sklearn_version": sklearn.__version__,
+                      "arviz_version": az.__version__})
+    except Exception:  # pragma: no cover
+        pass
+    if surrogate is not None:
+        attrs.update({"surrogate": surrogate.describe(), "surrogate_training_hash": surrogate.training_hash_})
+    if provenance:
+        attrs.update({k: v if isinstance(v, (int, float, str)) else json.dumps(v, default=str)
+                      for k, v in provenance.items()})
+    idata.posterior.attrs.update(attrs)
+    return idata
+
+
+def summary_table(idata: Any, names: list[str]) -> Any:
+    az = _import_arviz()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return az.summary(idata, var_names=list(names) + ["rate_model"], hdi_prob=0.94)
+
+
+def write_idata(idata: Any, path: str | Path) -> None:
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        idata.to_netcdf(str(tmp), engine="h5netcdf")
+    tmp.replace(path)
+
+
+def read_idata(path: str | Path):
+    from bayescal.errors import BayescalError
+
+    az = _import_arviz()
+    path = Path(path)
+    if not path.is_file():
+        raise BayescalError(f"posterior file not found: {path}")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            idata = az.from_netcdf(str(path), engine="h5netcdf")
+    except Exception as e:
+        raise BayescalError(f"{path}: not a readable posterior netCDF ({type(e).__name__}: {e})") from None
+    if "posterior" not in idata.groups() or "parameter_names" not in idata.posterior.attrs:
+        raise BayescalError(f"{path}: not a bayescal posterior (no posterior group with bayescal attributes)")
+    return idata
+
+
+def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progress: bool = False,
+                 log: Callable[[str], None] | None = None, settings: Any = None) -> tuple[Any, PosteriorResult]:
+    """Surrogate + posterior from a campaign's done runs; writes ``out`` (netCDF) and the surrogate
+    (``<out stem>.surrogate.joblib``). Returns (InferenceData, PosteriorResult)."""
+    from bayescal.surrogate import RateSurrogate
+
+    log = log or (lambda s: print(s, file=sys.stderr))
+    t0 = time.perf_counter()
+    fs = settings or experiment.fit
+    X, y, run_ids = store.training_data(experiment.names)
+    by_id = {r.run_id: r for r in store.runs("done")}
+    points = np.array([by_id[i].point_index for i in run_ids], dtype=int)
+    counts = store.counts()
+    log(f"fitting on {y.size} done run(s) of {store.path} ({counts['failed']} failed, "
+        f"{counts['pending'] + counts['running']} not run, excluded)")
+    sur = RateSurrogate(experiment.lows, experiment.highs, experiment.names, n_restarts_optimizer=fs.gp_restarts,
+                        random_state=fs.seed).fit(X, y, groups=points)
+    log(sur.describe())
+    for w in sur.fit_warnings_:
+        log(f"  note: {w}")
+    cv = sur.cross_validate()
+    log(cv.text())
+    model = PosteriorModel(experiment, sur)
+    res = sample_posterior(model, walkers=fs.walkers, block_steps=fs.block_steps, max_steps=fs.max_steps,
+                           autocorr_multiple=fs.autocorr_multiple, seed=fs.seed, progress=progress, log=log)
+    meta = store.meta()
+    done = list(by_id.values())
+    prov = {"campaign": str(store.path), "campaign_config_hash": meta["config_hash"],
+            "campaign_simulator": meta.get("simulator", "dem"),
+            "dem_versions": sorted({r.dem_version or "?" for r in done}), "n_runs": int(y.size),
+            "command": " ".join(sys.argv), "fit_wall_s": time.perf_counter() - t0}
+    idata = to_inference_data(res, model, surrogate=sur, cv=cv,
+                              design={"X": X, "y": y, "point": points, "run_id": run_ids},
+                              provenance=prov, prior_draws=fs.prior_draws, seed=fs.seed)
+    out = Path(out)
+    write_idata(idata, out)
+    sur.save(out.with_suffix(".surrogate.joblib"))
+    return idata, res

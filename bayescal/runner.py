@@ -1,0 +1,358 @@
+"""Running a campaign's pending runs: the simulator protocol, the DEM simulator, local and Dask execution.
+
+Simulator protocol
+    A simulator is a picklable callable ``sim(params: dict[str, float], seed: int, threads: int = 1) ->
+    RunOutcome`` (``threads`` may be left out of its signature). ``params`` maps the experiment's parameter
+    names to values. :class:`DemSimulator` is the real one; :mod:`bayescal.testing` has cheap analytic ones
+    for tests and what-if studies. :func:`resolve_simulator` turns ``"dem"`` or ``"package.module:name"``
+    into a simulator (a class found by name is instantiated with the experiment).
+
+Execution
+    :func:`run_campaign` resets runs left ``running`` by a dead process, then runs every ``pending`` run:
+    in this process when one worker is enough, in a ``ProcessPoolExecutor`` (spawned workers) otherwise,
+    or on an existing Dask distributed cluster when a scheduler address (or a ``Client``) is given. It keeps
+    only as many runs in flight as there are workers, so ``running`` rows are runs actually executing, and
+    writes each result to the store as soon as it arrives. Workers x threads per run never exceed the
+    machine's cores. A tqdm bar shows runs done, failed and the ETA.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import os
+import socket
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from bayescal.errors import BayescalError, SimulatorError
+from bayescal.experiment import Experiment
+from bayescal.store import CampaignStore, utc_now
+
+
+@dataclass
+class RunOutcome:
+    """What one simulator run returns."""
+
+    status: str  # "ok" | "failed"
+    rate_kg_s: float | None = None
+    rate_stderr_kg_s: float | None = None
+    times_s: np.ndarray | None = None
+    mass_kg: np.ndarray | None = None
+    wall_s: float | None = None
+    reason: str | None = None
+    dem_version: str | None = None
+    summary: dict = field(default_factory=dict)
+    started_at: str | None = None
+    finished_at: str | None = None
+    host: str | None = None
+
+
+class Simulator(Protocol):
+    def __call__(self, params: dict[str, float], seed: int, threads: int = 1) -> RunOutcome: ...
+
+
+class DemSimulator:
+    """Runs the project's DEM silo (``dem.silo.run_silo``) on the experiment's DEM model with a parameter set
+    applied through :meth:`Experiment.dem_overrides`. ``dem`` is imported only when a run starts."""
+
+    name = "dem"
+
+    def __init__(self, experiment: Experiment):
+        if experiment.dem_model is None:
+            raise SimulatorError("the experiment has no DEM model: set [dem] config (and/or [dem.overrides])")
+        self.experiment = experiment
+        self._base = None
+
+    def __getstate__(self) -> dict:
+        return {"experiment": self.experiment, "_base": None}
+
+    def _config(self, params: dict[str, float]):
+        from dem.config import config_from_dict, with_overrides
+
+        if self._base is None:
+            self._base = config_from_dict(self.experiment.dem_model)
+        return with_overrides(self._base, self.experiment.dem_overrides(params))
+
+    def check(self) -> None:
+        """Validate the DEM model at the corners of the box before any run (one-line error otherwise)."""
+        try:
+            from dem.config import ConfigError
+        except ImportError as e:
+            raise SimulatorError(f"cannot import the DEM package: {e}") from None
+        exp = self.experiment
+        try:
+            for corner in (exp.lows, exp.highs):
+                self._config(dict(zip(exp.names, corner)))
+        except ConfigError as e:
+            raise SimulatorError(f"DEM model rejected by dem.config: {e}") from None
+
+    def __call__(self, params: dict[str, float], seed: int, threads: int = 1) -> RunOutcome:
+        from dem.silo import run_silo
+
+        cfg = self._config(params)
+        r = run_silo(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False)
+        summary = dict(getattr(r, "summary", {}) or {})
+        version = summary.get("dem_version")
+        if version is None:
+            try:
+                import dem
+
+                version = getattr(dem, "__version__", None)
+            except ImportError:  # pragma: no cover
+                pass
+        return RunOutcome(status=r.status, rate_kg_s=r.rate_kg_s, rate_stderr_kg_s=r.rate_stderr_kg_s,
+                          times_s=np.asarray(r.times_s, dtype=float), mass_kg=np.asarray(r.mass_in_silo_kg, dtype=float),
+                          wall_s=r.wall_s, reason=r.reason, dem_version=None if version is None else str(version),
+                          summary=summary)
+
+
+def resolve_simulator(spec: str, experiment: Experiment) -> Callable[..., RunOutcome]:
+    """``"dem"`` -> :class:`DemSimulator`; ``"pkg.module:name"`` -> that callable (a class is instantiated
+    with the experiment). For tests and what-if studies with cheap models."""
+    if spec == "dem":
+        return DemSimulator(experiment)
+    if ":" not in spec:
+        raise SimulatorError(f"--simulator {spec!r}: expected 'dem' or 'package.module:callable'")
+    mod_name, attr = spec.split(":", 1)
+    try:
+        mod = importlib.import_module(mod_name)
+    except ImportError as e:
+        raise SimulatorError(f"--simulator {spec!r}: cannot import {mod_name}: {e}") from None
+    obj = getattr(mod, attr, None)
+    if obj is None:
+        raise SimulatorError(f"--simulator {spec!r}: {mod_name} has no attribute {attr!r}")
+    if inspect.isclass(obj):
+        obj = obj(experiment)
+    if not callable(obj):
+        raise SimulatorError(f"--simulator {spec!r} is not callable")
+    return obj
+
+
+def _accepts_threads(sim: Callable) -> bool:
+    try:
+        sig = inspect.signature(sim)
+    except (TypeError, ValueError):
+        return True
+    return "threads" in sig.parameters or any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values())
+
+
+def execute_run(sim: Callable, params: dict[str, float], seed: int, threads: int = 1) -> RunOutcome:
+    """Run one simulation, never raising: an exception becomes a ``failed`` outcome with its reason."""
+    started = utc_now()
+    t0 = time.perf_counter()
+    try:
+        if _accepts_threads(sim):
+            out = sim(params, seed, threads=threads)
+        else:
+            out = sim(params, seed)
+        if not isinstance(out, RunOutcome):
+            out = RunOutcome(**{k: getattr(out, k) for k in ("status", "rate_kg_s", "rate_stderr_kg_s", "times_s",
+                                                              "mass_kg", "wall_s", "reason") if hasattr(out, k)})
+    except Exception as e:  # a crashing run is recorded, not fatal to the campaign
+        tb = traceback.extract_tb(e.__traceback__)
+        where = f" at {tb[-1].filename}:{tb[-1].lineno}" if tb else ""
+        out = RunOutcome(status="failed", reason=f"{type(e).__name__}: {e}{where}")
+    if out.status not in ("ok", "failed"):
+        out.reason = f"simulator returned unknown status {out.status!r}" + (f"; {out.reason}" if out.reason else "")
+        out.status = "failed"
+    if out.wall_s is None:
+        out.wall_s = time.perf_counter() - t0
+    out.started_at = started
+    out.finished_at = utc_now()
+    out.host = socket.gethostname()
+    return out
+
+
+def available_cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover
+        return max(1, os.cpu_count() or 1)
+
+
+def plan_parallel(workers: int | None, threads: int | None, cores: int, n_runs: int) -> tuple[int, int]:
+    """Workers and threads per run with workers * threads <= cores (an explicit request above it is an
+    error). Defaults: one single-threaded run per core; fewer runs than cores give each run more threads."""
+    for name, v in (("--workers", workers), ("--threads-per-run", threads)):
+        if v is not None and v < 1:
+            raise BayescalError(f"{name} must be >= 1 (got {v})")
+    if workers is not None and threads is not None and workers * threads > cores:
+        raise BayescalError(f"--workers {workers} x --threads-per-run {threads} = {workers * threads} exceeds the "
+                            f"{cores} cores of this machine")
+    if threads is not None and threads > cores:
+        raise BayescalError(f"--threads-per-run {threads} exceeds the {cores} cores of this machine")
+    if workers is not None and workers > cores:
+        raise BayescalError(f"--workers {workers} exceeds the {cores} cores of this machine")
+    w = workers if workers is not None else (cores // threads if threads is not None else cores)
+    w = max(1, min(w, max(1, n_runs)))
+    t = threads if threads is not None else max(1, cores // w)
+    return w, t
+
+
+class _Serial:
+    """Runs a submitted job on ``wait``: in this process, one at a time."""
+
+    class _F:
+        def __init__(self, fn: Callable, args: tuple):
+            self.fn, self.args, self._r = fn, args, None
+
+        def result(self) -> Any:
+            if self._r is None:
+                self._r = self.fn(*self.args)
+            return self._r
+
+    def submit(self, fn: Callable, *args: Any) -> Any:
+        return self._F(fn, args)
+
+    def wait_first(self, futures: set) -> set:
+        f = next(iter(futures))
+        f.result()
+        return {f}
+
+    def cancel(self, futures: set) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class _Pool:
+    def __init__(self, workers: int):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+
+    def submit(self, fn: Callable, *args: Any) -> Any:
+        return self.ex.submit(fn, *args)
+
+    def wait_first(self, futures: set) -> set:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        return set(wait(futures, return_when=FIRST_COMPLETED).done)
+
+    def cancel(self, futures: set) -> None:
+        for f in futures:
+            f.cancel()
+        # an interruption must not wait for runs in flight (a DEM run can take minutes): stop the workers
+        for proc in list(getattr(self.ex, "_processes", {}).values()):
+            try:
+                proc.terminate()
+            except Exception:  # pragma: no cover
+                pass
+
+    def close(self) -> None:
+        self.ex.shutdown(wait=True, cancel_futures=True)
+
+
+class _Dask:
+    def __init__(self, scheduler: Any):
+        try:
+            from distributed import Client
+        except ImportError as e:  # pragma: no cover
+            raise BayescalError(f"--scheduler needs dask.distributed: {e}") from None
+        if isinstance(scheduler, Client):
+            self.client, self._own = scheduler, False
+        else:
+            address = getattr(scheduler, "scheduler_address", scheduler)
+            try:
+                self.client, self._own = Client(address, timeout="20s"), True
+            except (OSError, TimeoutError) as e:
+                raise BayescalError(f"--scheduler {address}: cannot connect to the Dask scheduler ({e})") from None
+
+    def slots(self) -> int:
+        return max(1, sum(self.client.nthreads().values()))
+
+    def submit(self, fn: Callable, *args: Any) -> Any:
+        return self.client.submit(fn, *args, pure=False)
+
+    def wait_first(self, futures: set) -> set:
+        from distributed import wait
+
+        return set(wait(list(futures), return_when="FIRST_COMPLETED").done)
+
+    def cancel(self, futures: set) -> None:
+        if futures:
+            self.client.cancel(list(futures))
+
+    def close(self) -> None:
+        if self._own:
+            self.client.close()
+
+
+def run_campaign(store: CampaignStore, simulator: Callable, *, workers: int | None = None,
+                 threads_per_run: int | None = None, scheduler: Any = None, progress: bool = True,
+                 retry_failed: bool = False, log: Callable[[str], None] | None = None) -> dict[str, int]:
+    """Run every pending (and interrupted) run of ``store`` with ``simulator``; return counts."""
+    log = log or (lambda s: print(s, file=sys.stderr))
+    reset = store.reset_interrupted()
+    if reset:
+        log(f"resuming: {reset} interrupted run(s) put back to pending")
+    if retry_failed:
+        n = store.requeue_failed()
+        if n:
+            log(f"retrying {n} failed run(s)")
+    todo = store.pending()
+    result = {"reset": reset, "ran": 0, "done": 0, "failed": 0, "lost": 0}
+    if not todo:
+        return result
+    if scheduler is not None:
+        backend: Any = _Dask(scheduler)
+        window = workers or backend.slots()
+        threads = threads_per_run or 1
+        where = f"Dask scheduler {backend.client.scheduler.address}, {window} in flight"
+    else:
+        window, threads = plan_parallel(workers, threads_per_run, available_cores(), len(todo))
+        backend = _Serial() if window == 1 else _Pool(window)
+        where = f"{window} worker(s) x {threads} thread(s)"
+    log(f"running {len(todo)} run(s): {where}")
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), unit="run", desc="design", file=sys.stderr, disable=not progress,
+               dynamic_ncols=True, smoothing=0.1)
+    inflight: dict[Any, int] = {}
+    queue = list(todo)
+    try:
+        while queue or inflight:
+            while queue and len(inflight) < window:
+                run = queue.pop(0)
+                if not store.claim(run.run_id):
+                    continue
+                fut = backend.submit(execute_run, simulator, run.params, run.seed, threads)
+                inflight[fut] = run.run_id
+            if not inflight:
+                break
+            for fut in backend.wait_first(set(inflight)):
+                try:
+                    out = fut.result()
+                except Exception as e:
+                    # execute_run never raises, so this is the machinery: a worker process died (killed,
+                    # out of memory) or could not start. Its runs go back to pending, to be redone.
+                    raise BayescalError(f"a worker process was lost ({type(e).__name__}: {e}); its runs are "
+                                        f"kept pending: rerun the same command to resume (--workers 1 runs "
+                                        f"in this process)") from None
+                run_id = inflight.pop(fut)
+                written = store.complete(run_id, out)
+                if written is not None:
+                    result["ran"] += 1
+                    result[written] += 1
+                else:
+                    result["lost"] += 1
+                bar.update(1)
+                bar.set_postfix(done=result["done"], failed=result["failed"], refresh=False)
+    except BaseException:
+        backend.cancel(set(inflight))
+        store.release()
+        raise
+    finally:
+        bar.close()
+        backend.close()
+    return result
+

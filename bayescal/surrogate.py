@@ -1,0 +1,307 @@
+"""Gaussian-process surrogate from calibrated parameters to discharge rate.
+
+:class:`RateSurrogate` wraps scikit-learn's ``GaussianProcessRegressor``:
+
+* inputs scaled to the unit box of the experiment;
+* kernel ``ConstantKernel * Matern(nu=2.5, one length scale per parameter) + WhiteKernel`` - the white
+  term absorbs the DEM's run-to-run scatter, so replicates at a point are fitted, not interpolated;
+* ``normalize_y=True``, ``n_restarts_optimizer`` seeded restarts of the marginal-likelihood optimiser;
+* by default the GP models ``log(rate)`` (``output="log"``): the rate is close to a product of a density
+  term and a friction term, which the log makes additive and smooth. Predictions are then returned as the
+  mean and standard deviation of the implied log-normal rate. ``output="linear"`` models the rate itself
+  (chosen automatically when a rate is <= 0).
+
+``predict(X, return_std=True)`` gives the *latent* uncertainty of the mean rate (the GP's own uncertainty,
+without the white-noise term), which is what widens the posterior where the design is thin;
+``include_noise=True`` adds the run-to-run scatter (for comparing with single held-out runs).
+
+:meth:`RateSurrogate.cross_validate` is the exact leave-one-out (or leave-one-point-out when replicates are
+grouped) predictive of Rasmussen & Williams (2006, section 5.4.2) at the fitted hyperparameters: RMSE, the
+share of held-out runs inside their 95 % predictive band and the standardised residuals.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.linalg import cho_solve, solve_triangular
+
+from bayescal import __version__
+from bayescal.errors import SurrogateError
+
+Z95 = 1.959963984540054
+
+
+def _one_blas_thread():
+    """BLAS limited to one thread: for matrices of a few hundred rows threads only cost (and oversubscribe
+    the cores the DEM runs use)."""
+    try:
+        from threadpoolctl import threadpool_limits
+
+        return threadpool_limits(limits=1)
+    except ImportError:  # pragma: no cover
+        import contextlib
+
+        return contextlib.nullcontext()
+
+
+def training_hash(X: np.ndarray, y: np.ndarray, names: list[str] | None = None) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(np.asarray(X, dtype="<f8")).tobytes())
+    h.update(np.ascontiguousarray(np.asarray(y, dtype="<f8")).tobytes())
+    h.update(",".join(names or []).encode())
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class CVReport:
+    """Held-out predictive checks (rates in kg/s)."""
+
+    method: str
+    n: int
+    rmse_kg_s: float
+    coverage95: float
+    std_residuals: np.ndarray
+    mean: np.ndarray  # held-out predictive mean rate
+    lo95: np.ndarray
+    hi95: np.ndarray
+    sd: np.ndarray  # held-out predictive sd of the rate (incl. run noise)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"method": self.method, "n": self.n, "rmse_kg_s": self.rmse_kg_s, "coverage95": self.coverage95,
+                "std_residual_mean": float(np.mean(self.std_residuals)),
+                "std_residual_sd": float(np.std(self.std_residuals, ddof=1)) if self.n > 1 else float("nan"),
+                "std_residual_max_abs": float(np.max(np.abs(self.std_residuals)))}
+
+    def text(self) -> str:
+        d = self.as_dict()
+        return (f"surrogate {self.method} check on {self.n} runs: RMSE {d['rmse_kg_s']:.4g} kg/s, "
+                f"{100 * d['coverage95']:.0f} % inside the 95 % band, standardised residuals mean "
+                f"{d['std_residual_mean']:+.2f} sd {d['std_residual_sd']:.2f} (ideal 0, 1)")
+
+
+class RateSurrogate:
+    """GP surrogate of the discharge rate over a box ``[lows, highs]``."""
+
+    def __init__(self, lows: Any, highs: Any, names: list[str] | None = None, n_restarts_optimizer: int = 4,
+                 random_state: int = 0, output: str = "log", nu: float = 2.5):
+        self.lows = np.asarray(lows, dtype=float)
+        self.highs = np.asarray(highs, dtype=float)
+        if self.lows.shape != self.highs.shape or np.any(self.highs <= self.lows):
+            raise SurrogateError("surrogate box: every high must exceed its low")
+        self.names = list(names) if names is not None else [f"x{i}" for i in range(self.lows.size)]
+        self.n_restarts_optimizer = int(n_restarts_optimizer)
+        self.random_state = int(random_state)
+        if output not in ("log", "linear"):
+            raise SurrogateError(f"surrogate output must be 'log' or 'linear', not {output!r}")
+        self.output = output
+        self.nu = nu
+        self.gp_ = None
+
+    # ---- fitting ---------------------------------------------------------------------------------
+    @property
+    def ndim(self) -> int:
+        return self.lows.size
+
+    def scale(self, X: Any) -> np.ndarray:
+        return (np.atleast_2d(np.asarray(X, dtype=float)) - self.lows) / (self.highs - self.lows)
+
+    def fit(self, X: Any, y: Any, groups: Any = None) -> "RateSurrogate":
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        y = np.asarray(y, dtype=float).ravel()
+        d = self.ndim
+        if X.shape[1] != d:
+            raise SurrogateError(f"surrogate expects {d} parameters per run, got {X.shape[1]}")
+        if X.shape[0] != y.size:
+            raise SurrogateError(f"{X.shape[0]} parameter rows but {y.size} rates")
+        if not np.all(np.isfinite(X)) or not np.all(np.isfinite(y)):
+            raise SurrogateError("surrogate training data contain NaN or inf")
+        need = d + 2
+        if y.size < need:
+            raise SurrogateError(
+                f"only {y.size} completed run(s): a Gaussian process on {d} parameters needs at least {need} "
+                f"(one length scale per parameter plus amplitude and noise level must be estimable); run more "
+                f"design points")
+        if np.ptp(y) == 0:
+            raise SurrogateError(f"all {y.size} completed runs have the same rate {y[0]!r}: nothing to fit")
+        self.output_ = self.output if (self.output == "linear" or np.all(y > 0)) else "linear"
+        t = np.log(y) if self.output_ == "log" else y
+        kernel = (ConstantKernel(1.0, (1e-3, 1e3))
+                  * Matern(length_scale=np.full(d, 0.5), length_scale_bounds=(2e-2, 1e2), nu=self.nu)
+                  + WhiteKernel(1e-3, (1e-9, 1.0)))
+        gp = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts_optimizer,
+                                      random_state=self.random_state, alpha=1e-10)
+        with warnings.catch_warnings(record=True) as caught, _one_blas_thread():
+            warnings.simplefilter("always", ConvergenceWarning)
+            gp.fit(self.scale(X), t)
+        self.gp_ = gp
+        self.X_ = X.copy()
+        self.y_ = y.copy()
+        self.groups_ = None if groups is None else np.asarray(groups).copy()
+        self.training_hash_ = training_hash(X, y, self.names)
+        self._extract()
+        self.fit_warnings_ = self._notes(len(caught))
+        return self
+
+    def _notes(self, n_warnings: int) -> list[str]:
+        """Plain-language notes on hyperparameters that ended at a bound (sklearn's ConvergenceWarnings)."""
+        notes = []
+        flat = [n for n, l in zip(self.names, self.length_scales_) if l >= 0.99 * 1e2]
+        if flat:
+            notes.append(f"length scale of {', '.join(flat)} at its upper bound: the rate varies smoothly (about "
+                         f"linearly, or not at all) along {'it' if len(flat) == 1 else 'them'}")
+        short = [n for n, l in zip(self.names, self.length_scales_) if l <= 1.01 * 2e-2]
+        if short:
+            notes.append(f"length scale of {', '.join(short)} at its lower bound: the design is too coarse for "
+                         f"how fast the rate varies with {'it' if len(short) == 1 else 'them'}")
+        if self.noise_ <= 1.01e-9:
+            notes.append("noise level at its lower bound: the runs look noise-free")
+        if n_warnings and not notes:
+            notes.append("the marginal-likelihood optimiser reported a convergence warning")
+        return notes
+
+    def _extract(self) -> None:
+        k = self.gp_.kernel_
+        self.amp_ = float(k.k1.k1.constant_value)
+        self.length_scales_ = np.atleast_1d(np.asarray(k.k1.k2.length_scale, dtype=float)) * np.ones(self.ndim)
+        self.noise_ = float(k.k2.noise_level)
+        self.U_ = self.scale(self.X_)
+        self.ymean_ = float(np.atleast_1d(self.gp_._y_train_mean)[0])
+        self.ystd_ = float(np.atleast_1d(self.gp_._y_train_std)[0])
+        n = self.U_.shape[0]
+        # L^-1 once, so a prediction is two small matrix products (a threaded BLAS triangular solve on
+        # tiny matrices can cost milliseconds per call on a busy machine)
+        self.Linv_ = solve_triangular(self.gp_.L_, np.eye(n), lower=True, check_finite=False)
+
+    def _check(self) -> None:
+        if self.gp_ is None:
+            raise SurrogateError("surrogate is not fitted")
+
+    # ---- prediction ------------------------------------------------------------------------------
+    def _matern(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        a = A / self.length_scales_
+        b = B / self.length_scales_
+        d2 = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
+        r = np.sqrt(np.clip(d2, 0.0, None))
+        if self.nu == 2.5:
+            s = np.sqrt(5.0) * r
+            return self.amp_ * (1.0 + s + s * s / 3.0) * np.exp(-s)
+        if self.nu == 1.5:
+            s = np.sqrt(3.0) * r
+            return self.amp_ * (1.0 + s) * np.exp(-s)
+        return self.amp_ * np.exp(-r)  # nu = 0.5
+
+    def predict_transformed(self, X: Any, include_noise: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and sd of the GP in its own output space (log rate or rate)."""
+        self._check()
+        U = self.scale(X)
+        Ks = self._matern(U, self.U_)
+        m = Ks @ self.gp_.alpha_
+        v = Ks @ self.Linv_.T
+        var = np.clip(self.amp_ - (v * v).sum(1), 0.0, None)
+        if include_noise:
+            var = var + self.noise_
+        return m * self.ystd_ + self.ymean_, np.sqrt(var) * self.ystd_
+
+    def _to_rate(self, m: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.output_ == "log":
+            mean = np.exp(m + 0.5 * s * s)
+            return mean, mean * np.sqrt(np.expm1(s * s))
+        return m, s
+
+    def predict(self, X: Any, return_std: bool = False, include_noise: bool = False):
+        """Predicted mean rate (kg/s) and, with ``return_std``, its standard deviation."""
+        m, s = self.predict_transformed(X, include_noise=include_noise)
+        mean, sd = self._to_rate(m, s)
+        return (mean, sd) if return_std else mean
+
+    @property
+    def noise_sd_kg_s(self) -> float:
+        """Run-to-run scatter implied by the white-noise term, at the median training rate."""
+        self._check()
+        s = np.sqrt(self.noise_) * self.ystd_
+        return float(np.median(self.y_) * s) if self.output_ == "log" else float(s)
+
+    # ---- held-out checks -------------------------------------------------------------------------
+    def cross_validate(self, groups: Any = None) -> CVReport:
+        """Exact leave-one-out predictive at the fitted hyperparameters; with ``groups`` (e.g. the design
+        point of each run) whole groups are left out together, so replicates do not predict each other."""
+        self._check()
+        groups = self.groups_ if groups is None else np.asarray(groups)
+        n = self.y_.size
+        L = self.gp_.L_
+        Kinv = cho_solve((L, True), np.eye(n), check_finite=False)
+        alpha = self.gp_.alpha_
+        tn = (np.log(self.y_) if self.output_ == "log" else self.y_ - 0.0)
+        tn = (tn - self.ymean_) / self.ystd_
+        mu = np.empty(n)
+        var = np.empty(n)
+        if groups is None or len(np.unique(groups)) == n:
+            dii = np.diag(Kinv)
+            mu = tn - alpha / dii
+            var = 1.0 / dii
+            method = "leave-one-out"
+        else:
+            for g in np.unique(groups):
+                idx = np.flatnonzero(groups == g)
+                A = np.linalg.inv(Kinv[np.ix_(idx, idx)])
+                mu[idx] = tn[idx] - A @ alpha[idx]
+                var[idx] = np.diag(A)
+            method = "leave-one-point-out"
+        m = mu * self.ystd_ + self.ymean_
+        s = np.sqrt(var) * self.ystd_
+        t = np.log(self.y_) if self.output_ == "log" else self.y_
+        z = (t - m) / s
+        inside = np.abs(z) <= Z95
+        if self.output_ == "log":
+            mean, sd = self._to_rate(m, s)
+            lo, hi = np.exp(m - Z95 * s), np.exp(m + Z95 * s)
+        else:
+            mean, sd, lo, hi = m, s, m - Z95 * s, m + Z95 * s
+        rmse = float(np.sqrt(np.mean((self.y_ - mean) ** 2)))
+        return CVReport(method=method, n=n, rmse_kg_s=rmse, coverage95=float(inside.mean()), std_residuals=z,
+                        mean=mean, lo95=lo, hi95=hi, sd=sd)
+
+    def describe(self) -> str:
+        self._check()
+        ls = ", ".join(f"{n} {l:.3g}" for n, l in zip(self.names, self.length_scales_))
+        return (f"GP on {self.y_.size} runs ({self.output_} rate): amplitude {self.amp_:.3g}, length scales "
+                f"(unit box) {ls}; run scatter ~{self.noise_sd_kg_s:.3g} kg/s")
+
+    # ---- persistence -----------------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        import joblib
+
+        self._check()
+        joblib.dump({"kind": "bayescal.RateSurrogate", "bayescal_version": __version__,
+                     "training_hash": self.training_hash_, "surrogate": self}, path)
+
+    @staticmethod
+    def load(path: str | Path, expected_hash: str | None = None) -> "RateSurrogate":
+        import joblib
+
+        path = Path(path)
+        if not path.is_file():
+            raise SurrogateError(f"surrogate file not found: {path}")
+        try:
+            blob = joblib.load(path)
+        except Exception as e:
+            raise SurrogateError(f"{path}: not a saved surrogate ({type(e).__name__}: {e})") from None
+        if not isinstance(blob, dict) or blob.get("kind") != "bayescal.RateSurrogate":
+            raise SurrogateError(f"{path}: not a saved bayescal surrogate")
+        sur = blob["surrogate"]
+        if training_hash(sur.X_, sur.y_, sur.names) != blob["training_hash"]:
+            raise SurrogateError(f"{path}: surrogate training data do not match their recorded hash")
+        if expected_hash is not None and blob["training_hash"] != expected_hash:
+            raise SurrogateError(f"{path}: surrogate was trained on other data (hash {blob['training_hash']} != "
+                                 f"{expected_hash}); refit it")
+        return sur

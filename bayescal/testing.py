@@ -1,0 +1,99 @@
+"""Cheap analytic stand-ins for the DEM, for tests and what-if studies (``--simulator bayescal.testing:NAME``).
+
+:func:`beverloo_ridge_rate` is Beverloo's law for this silo (``docs/physics.md``: W = C rho_b sqrt(g)
+(D0 - k d)^2.5, C = 0.58, k = 1.5, rho_b = 0.6 rho, d = 1 mm, D0 = 35 mm) times a made-up friction factor
+``exp(-0.8 (mu0 - 0.3) - 5 (mur - 0.01)) (1 + 0.05 (cr - 0.5))``. At the paper's EDEM parameters it gives
+0.447 kg/s at rho = 2000 and 0.760 kg/s at rho = 3400; since the rate is proportional to rho, density
+and friction trade off along a ridge, as they do in the real silo. It is not a physical model of friction.
+
+The simulators return a :class:`bayescal.runner.RunOutcome` with a synthetic 50 Hz mass-time series and a
+seeded relative noise (``NOISE`` = 1 %) standing in for the DEM's run-to-run scatter.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+
+G = 9.81
+NOISE = 0.01
+DEFAULTS = {"mu0": 0.3, "mur": 0.01, "rho": 2000.0, "cr": 0.5}
+
+
+def beverloo_ridge_rate(mu0: float = 0.3, mur: float = 0.01, rho: float = 2000.0, cr: float = 0.5,
+                        d: float = 1e-3, outlet: float = 0.035, C: float = 0.58, k: float = 1.5) -> np.ndarray:
+    """Noise-free rate (kg/s); broadcasts over array arguments."""
+    mu0, mur, rho, cr = (np.asarray(v, dtype=float) for v in (mu0, mur, rho, cr))
+    f = np.exp(-0.8 * (mu0 - 0.3) - 5.0 * (mur - 0.01)) * (1.0 + 0.05 * (cr - 0.5))
+    return C * 0.6 * rho * math.sqrt(G) * (outlet - k * d) ** 2.5 * f
+
+
+def rate_of(params: dict[str, float]) -> float:
+    p = {**DEFAULTS, **{k: v for k, v in params.items() if k in DEFAULTS}}
+    return float(beverloo_ridge_rate(**p))
+
+
+def _outcome(params: dict[str, float], seed: int, noise: float = NOISE):
+    from bayescal.runner import RunOutcome
+
+    rng = np.random.default_rng(seed)
+    rate = rate_of(params) * (1.0 + noise * rng.standard_normal())
+    m0 = 1.7
+    t = np.arange(0.0, m0 / rate + 0.2, 1.0 / 50.0)
+    mass = np.clip(m0 - rate * t, 0.0, None) + 1e-4 * rng.standard_normal(t.size)
+    stderr = 0.002 * rate
+    return RunOutcome(status="ok", rate_kg_s=float(rate), rate_stderr_kg_s=float(stderr), times_s=t, mass_kg=mass,
+                      dem_version="analytic-beverloo-ridge", summary={"simulator": "bayescal.testing", "seed": seed})
+
+
+def beverloo_ridge(params: dict[str, float], seed: int, threads: int = 1):
+    """Instant analytic run with 1 % seeded noise."""
+    return _outcome(params, seed)
+
+
+def _log(params: dict[str, float], seed: int) -> None:
+    path = os.environ.get("BAYESCAL_TEST_LOG")
+    if path:
+        with open(path, "a") as fh:  # one short line, O_APPEND: atomic enough for a test log
+            fh.write(f"{os.getpid()} {seed} {time.time():.6f}\n")
+
+
+def slow_beverloo(params: dict[str, float], seed: int, threads: int = 1):
+    """As :func:`beverloo_ridge` but sleeps ``BAYESCAL_TEST_SLEEP_S`` (default 0.5 s) and logs each call to
+    ``BAYESCAL_TEST_LOG`` (pid, seed, time) when set: for interruption / resume tests."""
+    time.sleep(float(os.environ.get("BAYESCAL_TEST_SLEEP_S", "0.5")))
+    out = _outcome(params, seed)
+    _log(params, seed)
+    return out
+
+
+def flaky_beverloo(params: dict[str, float], seed: int, threads: int = 1):
+    """As :func:`beverloo_ridge`, but a run with mu0 > 0.7 reports ``failed`` (a stand-in for a blown-up DEM
+    run) and one with rho > 5000 raises (a crashing simulator)."""
+    from bayescal.runner import RunOutcome
+
+    if params.get("rho", 0.0) > 5000.0:
+        raise RuntimeError("simulated crash")
+    if params.get("mu0", 0.0) > 0.7:
+        return RunOutcome(status="failed", reason="simulated blow-up: overlap above 5 % of a diameter")
+    return _outcome(params, seed)
+
+
+class ExactRateModel:
+    """The noise-free analytic rate as a surrogate-like object (``predict(X, return_std)``, std = 0), to test
+    the sampler apart from the Gaussian process."""
+
+    def __init__(self, names: list[str]):
+        self.names = list(names)
+
+    def predict(self, X: np.ndarray, return_std: bool = False):
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        kw = {**DEFAULTS}
+        kw = {k: np.full(X.shape[0], v) for k, v in kw.items()}
+        for j, n in enumerate(self.names):
+            kw[n] = X[:, j]
+        mu = beverloo_ridge_rate(**kw)
+        return (mu, np.zeros_like(mu)) if return_std else mu

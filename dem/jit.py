@@ -1,0 +1,33 @@
+"""Numba compilation options shared by the kernels, and serial + parallel builds of one kernel.
+
+A parallel region costs a thread wake-up per launch (tens of microseconds with the workqueue layer), which
+dominates a one-thread run of a small system, so each parallel kernel also exists as a plain serial build
+(`prange` then runs as `range`), picked at run time by the thread count. The serial build is compiled from
+a renamed copy of the same function so that Numba's on-disk cache keeps the two apart.
+"""
+
+from __future__ import annotations
+
+import types
+
+from numba import njit
+
+# fastmath without 'nnan'/'ninf' so NaN blow-ups stay detectable, and without 'reassoc' so results do not
+# depend on vectorisation choices; error_model="numpy" drops Python's zero-division checks.
+FASTMATH = {"contract", "afn", "arcp", "nsz"}
+KERNEL = dict(fastmath=FASTMATH, error_model="numpy", cache=True)
+
+
+def _renamed(func, suffix: str):
+    copy = types.FunctionType(func.__code__, func.__globals__, func.__name__ + suffix, func.__defaults__,
+                              func.__closure__)
+    copy.__qualname__ = func.__qualname__ + suffix
+    copy.__doc__ = func.__doc__
+    copy.__module__ = func.__module__
+    return copy
+
+
+def serial_and_parallel(func, **options):
+    """(serial, parallel) Numba builds of `func`, a kernel written with `prange`."""
+    opts = {**KERNEL, **options}
+    return njit(**opts)(_renamed(func, "_serial")), njit(parallel=True, **opts)(func)

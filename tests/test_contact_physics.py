@@ -1,0 +1,160 @@
+"""Single-contact physics of the Hertz-Mindlin law against analytic values (shared/docs/physics.md)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dem import walls
+from dem.materials import hertz_contact_time_s, pair_law
+from dem.simulation import Simulation
+
+E_PA, NU, RHO, D_M = 8.95e8, 0.25, 2000.0, 1e-3  # the paper's proppant, 1 mm (physics.md check values)
+E_WALL, NU_WALL = 2.08e9, 0.3
+FAR = dict(domain_lo_m=(-1.0, -1.0, -1.0), domain_hi_m=(1.0, 1.0, 1.0))
+
+
+def _collide(restitution, *, wall: bool, speed=1.0, dt=2e-9):
+    """Head-on impact at `speed` (relative); returns (rebound ratio, contact time s, peak overlap / d)."""
+    law_pp = pair_law(E_PA, NU, E_PA, NU, restitution, 0.3, 0.0)
+    law_pw = pair_law(E_PA, NU, E_WALL, NU_WALL, restitution, 0.3, 0.0)
+    gap = 2e-7
+    if wall:
+        pos = [[0.0, 0.0, 0.5 * D_M + gap]]
+        vel = [[0.0, 0.0, -speed]]
+        wall_rows = [walls.plane((0, 0, 0), (0, 0, 1))]
+    else:
+        pos = [[0.0, 0.0, 0.0], [0.0, 0.0, D_M + gap]]
+        vel = [[0.0, 0.0, 0.5 * speed], [0.0, 0.0, -0.5 * speed]]
+        wall_rows = []
+    sim = Simulation(pos, 0.5 * D_M, RHO, law_pp, law_pw, wall_rows, dt, gravity_m_s2=(0, 0, 0),
+                     velocities_m_s=vel, threads=1, **FAR)
+    steps_in_contact, peak = 0, 0.0
+    touched = False
+    for _ in range(200_000):
+        sim.run(1)
+        overlap = (0.5 * D_M - sim.pos[0, 2]) if wall else (D_M - (sim.pos[1, 2] - sim.pos[0, 2]))
+        if overlap > 0:
+            touched = True
+            steps_in_contact += 1
+            peak = max(peak, overlap)
+        elif touched:
+            break
+    v_after = sim.vel[0, 2] if wall else sim.vel[0, 2] - sim.vel[1, 2]
+    return abs(v_after) / speed, steps_in_contact * dt, peak / D_M
+
+
+@pytest.mark.parametrize("restitution", [0.3, 0.5, 0.9])
+@pytest.mark.parametrize("wall", [False, True], ids=["particle-particle", "particle-wall"])
+def test_head_on_restitution(restitution, wall):
+    # The unclamped Tsuji dashpot gives the input restitution exactly for Hertz contacts (physics.md);
+    # 0.5 % leaves room for the O(dt) integration error only.
+    rebound, _, _ = _collide(restitution, wall=wall)
+    assert rebound == pytest.approx(restitution, rel=5e-3)
+
+
+@pytest.mark.parametrize("wall", [False, True], ids=["particle-particle", "particle-wall"])
+def test_elastic_contact_time_is_hertz(wall):
+    # e = 1: no dashpot, so the contact lasts Hertz's t_H = 2.868 (m*^2/(R* E*^2 v))^(1/5) (Johnson 1985).
+    # The 2 % tolerance covers the step resolution (dt = 2 ns against ~15 us).
+    _, t_contact, _ = _collide(1.0, wall=wall)
+    m = RHO * math.pi / 6 * D_M**3
+    if wall:
+        law = pair_law(E_PA, NU, E_WALL, NU_WALL, 1.0, 0.3, 0.0)
+        t_h = hertz_contact_time_s(m, 0.5 * D_M, law.e_eff_pa, 1.0)
+    else:
+        law = pair_law(E_PA, NU, E_PA, NU, 1.0, 0.3, 0.0)
+        t_h = hertz_contact_time_s(0.5 * m, 0.25 * D_M, law.e_eff_pa, 1.0)
+    assert t_contact == pytest.approx(t_h, rel=0.02)
+
+
+def test_damped_contact_matches_reference_numbers():
+    # physics.md: e = 0.5, 1 m/s, d = 1 mm, rho = 2000: contact time ~17.1 us (t_H is 15.6 us at e = 1).
+    rebound, t_contact, _ = _collide(0.5, wall=False)
+    assert t_contact == pytest.approx(17.1e-6, rel=0.02)
+    assert rebound == pytest.approx(0.5, rel=5e-3)
+
+
+def test_energy_conserved_elastic_frictionless():
+    # e = 1, mu = 0: kinetic + gravitational + Hertz elastic energy (8/15 E* sqrt(R*) d^(5/2)) is constant.
+    # A handful of spheres bounce in a box; 1e-4 relative drift is the Verlet error at 20+ steps/contact.
+    law_pp = pair_law(E_PA, NU, E_PA, NU, 1.0, 0.0, 0.0, rolling_model="none")
+    law_pw = pair_law(E_PA, NU, E_WALL, NU_WALL, 1.0, 0.0, 0.0, rolling_model="none")
+    rng = np.random.default_rng(3)
+    n = 20
+    pos = np.column_stack([rng.uniform(-2e-3, 2e-3, n), rng.uniform(-2e-3, 2e-3, n), np.arange(n) * 1.2e-3 + 1e-3])
+    vel = rng.normal(0.0, 0.2, (n, 3))
+    box = [walls.plane((0, 0, 0), (0, 0, 1)), walls.frustum(3.5e-3, -0.01, 3.5e-3, 0.1)]
+    dt = 2e-8
+    sim = Simulation(pos, 0.5 * D_M, RHO, law_pp, law_pw, box, dt, velocities_m_s=vel, threads=1, **FAR)
+
+    def energy():
+        m = sim.mass
+        # half-step velocities: average the kick to first order by re-evaluating at the same positions
+        e = 0.5 * (m[:, None] * sim.vel**2).sum() + 0.2 * (m * sim.radius**2 * (sim.omega**2).sum(1)).sum()
+        e += (m * 9.81 * sim.pos[:, 2]).sum()
+        e_pp = law_pp.e_eff_pa
+        for i in range(n):
+            for j in range(i + 1, n):
+                delta = D_M - np.linalg.norm(sim.pos[i] - sim.pos[j])
+                if delta > 0:
+                    e += 8.0 / 15.0 * e_pp * math.sqrt(0.25 * D_M) * delta**2.5
+            delta = 0.5 * D_M - sim.pos[i, 2]
+            if delta > 0:
+                e += 8.0 / 15.0 * law_pw.e_eff_pa * math.sqrt(0.5 * D_M) * delta**2.5
+            delta = 0.5 * D_M - (3.5e-3 - math.hypot(sim.pos[i, 0], sim.pos[i, 1]))
+            if delta > 0:
+                e += 8.0 / 15.0 * law_pw.e_eff_pa * math.sqrt(0.5 * D_M) * delta**2.5
+        return e
+
+    e0 = energy()
+    sim.run(100_000)  # 2 ms: hundreds of collisions
+    assert sim.n_active == n
+    assert abs(energy() - e0) / e0 < 1e-4
+
+
+def _slide(mu_roll, v0=0.14, mu=0.25, t_end=0.2, dt=1e-6):
+    law_pw = pair_law(E_PA, NU, E_WALL, NU_WALL, 0.5, mu, mu_roll)
+    law_pp = law_pw
+    radius = 0.5 * D_M
+    # start resting on the floor at the static overlap so no bounce disturbs the slide
+    m = RHO * math.pi / 6 * D_M**3
+    delta0 = (m * 9.81 / (4.0 / 3.0 * law_pw.e_eff_pa * math.sqrt(radius))) ** (2.0 / 3.0)
+    sim = Simulation([[0.0, 0.0, radius - delta0]], radius, RHO, law_pp, law_pw,
+                     [walls.plane((0, 0, 0), (0, 0, 1))], dt, velocities_m_s=[[v0, 0.0, 0.0]], threads=1, **FAR)
+    times, vx, x = [], [], []
+    step = 50
+    for _ in range(round(t_end / dt / step)):
+        sim.run(step)
+        times.append(sim.time_s)
+        vx.append(sim.vel[0, 0])
+        x.append(sim.pos[0, 0])
+    return np.array(times), np.array(vx), np.array(x)
+
+
+def test_sliding_sphere_rolls_at_five_sevenths():
+    # Slip ends at t = 2 v0 / (7 mu g) and then v = 5/7 v0 (no rolling friction): classical rigid-body result.
+    v0, mu = 0.14, 0.25
+    t, vx, _ = _slide(0.0, v0=v0, mu=mu, t_end=0.05)
+    t_slip = 2 * v0 / (7 * mu * 9.81)
+    after = t > 1.5 * t_slip
+    assert np.allclose(vx[after], 5 / 7 * v0, rtol=5e-3)
+    # during slip the sphere decelerates at mu g
+    k = np.searchsorted(t, 0.5 * t_slip)
+    assert vx[k] == pytest.approx(v0 - mu * 9.81 * t[k], rel=5e-3)
+
+
+def test_cdt_rolling_friction_stopping_distance():
+    # v0 = 0.14 m/s, mu = 0.25, mu_r = 0.01: slip phase then rolling deceleration (5/7) mu_r g.
+    # Analytic: slip until v = w R with spin-up (5/2)(mu - mu_r) g / R, then v1^2 / (2 (5/7) mu_r g):
+    # 0.07169 m in total (physics.md: 0.0717 m, LIGGGHTS 0.07177 m). 1 % tolerance as the issue states.
+    v0, mu, mu_r, g = 0.14, 0.25, 0.01, 9.81
+    t1 = v0 / (g * (mu + 2.5 * (mu - mu_r)))
+    v1 = v0 - mu * g * t1
+    distance = v0 * t1 - 0.5 * mu * g * t1**2 + v1**2 / (2 * 5 / 7 * mu_r * g)
+    _, vx, x = _slide(mu_r, v0=v0, mu=mu, t_end=1.6)
+    stopped = np.abs(vx) < 1e-3 * v0
+    assert stopped.any(), "the sphere never stopped"
+    assert x[np.argmax(stopped)] == pytest.approx(distance, rel=0.01)
