@@ -8,9 +8,18 @@ a renamed copy of the same function so that Numba's on-disk cache keeps the two 
 
 from __future__ import annotations
 
+import os
 import types
 
+import numba
 from numba import njit
+
+# The compiled loop launches two parallel regions per time step from inside compiled code. With Numba's
+# TBB layer that leaked ~14 KB per step and slowed down as it grew (numba 0.68, tbb from PyPI); OpenMP
+# spun badly on a loaded 2-core machine. The plain workqueue layer does neither. It is not thread-safe, so
+# concurrent runs go in separate processes (as bayescal does). A user's NUMBA_THREADING_LAYER wins.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
 
 # fastmath without 'nnan'/'ninf' so NaN blow-ups stay detectable, and without 'reassoc' so results do not
 # depend on vectorisation choices; error_model="numpy" drops Python's zero-division checks.
