@@ -20,7 +20,8 @@ from numba import njit, prange
 
 from dem.contact import hertz_mindlin, rolling_torque
 from dem.jit import serial_and_parallel
-from dem.neighbors import (bin_spheres, count_neighbours_parallel, count_neighbours_serial, fill_neighbours_parallel,
+from dem.neighbors import (bin_spheres, carry_history_permuted_parallel, carry_history_permuted_serial,
+                           count_neighbours_parallel, count_neighbours_serial, fill_neighbours_parallel,
                            fill_neighbours_serial, grid_shape)
 from dem.walls import wall_contact
 
@@ -37,11 +38,16 @@ STATUS_TEXT = {
 EXIT_REMOVE, EXIT_RECIRCULATE = 0, 1
 # columns of the per-chunk statistics
 (S_MAX_OVERLAP, S_MAX_DISP2, S_NAN, S_OUTSIDE, S_SUM_CONTACT_F, S_N_CONTACTS, S_SUM_NET_F, S_KINETIC, S_EXITS,
- S_EXIT_MASS) = range(10)
-N_STATS = 10
+ S_EXIT_MASS, S_ACTIVE) = range(11)
+N_STATS = 11
 # counters carried across calls
-C_REMOVED, C_EXIT_MASS, C_EXITS, C_STEPS, C_PENDING, C_REBUILDS = range(6)
-N_COUNTERS = 6
+C_REMOVED, C_EXIT_MASS, C_EXITS, C_STEPS, C_PENDING, C_REBUILDS, C_NEED_REBUILD, C_PARTICLE_STEPS = range(8)
+N_COUNTERS = 8
+# Spatial sort: every REORDER_EVERY list rebuilds the spheres are renumbered in cell order, so that
+# neighbours sit close in memory (the pair loop's loads of sphere j then mostly hit cache). Small systems
+# fit in cache anyway and keep their numbering.
+REORDER_EVERY = 10
+REORDER_MIN_SPHERES = 1024
 MAX_OVERLAP_RATIO = 0.05
 
 
@@ -161,9 +167,11 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
         kinetic = 0.0
         exits = 0.0
         exit_mass = 0.0
+        n_active = 0.0
         for i in range(chunk_bounds[c], chunk_bounds[c + 1]):
             if active[i] != 1:
                 continue
+            n_active += 1.0
             fx = 0.0
             fy = 0.0
             fz = 0.0
@@ -267,6 +275,7 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
         stats[c, S_KINETIC] = kinetic
         stats[c, S_EXITS] = exits
         stats[c, S_EXIT_MASS] = exit_mass
+        stats[c, S_ACTIVE] = n_active
 
 
 pair_forces_serial, pair_forces_parallel = serial_and_parallel(_pair_forces)
@@ -338,12 +347,49 @@ def _reinsert(pos, vel, omega, radius, active, wall_hist, n_walls, reinsert_box,
 
 
 @njit(cache=True)
+def _renumber(cell_items, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, wall_hist, ids,
+              chunk_bounds):
+    """Renumber the spheres: binned (active) ones in cell order first, the others after them.
+
+    Returns new_to_old. Chunk bounds are reset to split the active spheres evenly.
+    """
+    n = pos.shape[0]
+    new_to_old = np.empty(n, dtype=np.int64)
+    taken = np.zeros(n, dtype=np.bool_)
+    n_binned = cell_items.shape[0]
+    new_to_old[:n_binned] = cell_items
+    for k in range(n_binned):
+        taken[cell_items[k]] = True
+    m = n_binned
+    for i in range(n):
+        if not taken[i]:
+            new_to_old[m] = i
+            m += 1
+    pos[:] = pos[new_to_old]
+    vel[:] = vel[new_to_old]
+    omega[:] = omega[new_to_old]
+    radius[:] = radius[new_to_old]
+    mass[:] = mass[new_to_old]
+    inv_mass[:] = inv_mass[new_to_old]
+    inv_inertia[:] = inv_inertia[new_to_old]
+    active[:] = active[new_to_old]
+    ids[:] = ids[new_to_old]
+    per_sphere = wall_hist.reshape((n, wall_hist.shape[0] // n * wall_hist.shape[1]))
+    per_sphere[:] = per_sphere[new_to_old]
+    n_chunks = chunk_bounds.shape[0] - 1
+    for c in range(n_chunks):
+        chunk_bounds[c] = n_binned * c // n_chunks
+    chunk_bounds[n_chunks] = n
+    return new_to_old
+
+
+@njit(cache=True)
 def seed_rng(seed):
     np.random.seed(seed)
 
 
-@njit(cache=True)
-def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref,
+@njit(cache=True, nogil=True)  # serial runs in threads (e.g. Dask thread workers) overlap
+def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, ids, pos_ref,
             row_start, nbr, hist, spare_nbr, spare_hist, walls, wall_hist, law_pp, law_pw, gravity,
             skin, domain_lo, domain_hi, chunk_bounds, fbuf, tbuf, stats, exit_z, exit_mode, reinsert_box,
             counters, record_every, records, n_records, diag_last, parallel):
@@ -360,13 +406,10 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
     cell_size = 2.0 * radius.max() + skin
     half_skin2 = (0.5 * skin) ** 2
     old_row_start = row_start.copy()
-    # Rebuild on entry: the list content does not change the forces (pairs out of reach add nothing and
-    # rows are sorted), so results do not depend on how a run is split into calls.
-    need_rebuild = True
-    lo = domain_lo.copy()
-    dims = np.ones(3, dtype=np.int64)
-    cell_start = np.zeros(2, dtype=np.int64)
-    cell_items = np.zeros(0, dtype=np.int64)
+    # The grid is rebuilt on entry (re-insertion looks up free spots in it); the list only when spheres have
+    # moved far enough, so results do not depend on how a run is split into calls.
+    lo, dims = grid_shape(pos, active, domain_lo, domain_hi, cell_size)
+    cell_start, cell_items = bin_spheres(pos, active, lo, dims, cell_size)
     swapped = False
     cur_nbr = nbr
     cur_hist = hist
@@ -375,7 +418,7 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
     status = OK
     steps_done = 0
     for step in range(n_steps):
-        if need_rebuild:
+        if counters[C_NEED_REBUILD] > 0.0:
             lo, dims = grid_shape(pos, active, domain_lo, domain_hi, cell_size)
             cell_start, cell_items = bin_spheres(pos, active, lo, dims, cell_size)
             old_row_start[:] = row_start
@@ -392,7 +435,28 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
                     nbr[: cur_nbr.shape[0]] = cur_nbr
                     hist[: cur_hist.shape[0]] = cur_hist
                 return status, steps_done, n_records, needed
-            if parallel:
+            renumber = n >= REORDER_MIN_SPHERES and counters[C_REBUILDS] % REORDER_EVERY == 0
+            if renumber:
+                new_to_old = _renumber(cell_items, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active,
+                                       wall_hist, ids, chunk_bounds)
+                cell_items[:] = np.arange(cell_items.shape[0])  # binned spheres are now 0..n_binned-1
+                if parallel:
+                    count_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start,
+                                              cell_items, row_start)
+                    fill_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start,
+                                             cell_items, row_start, alt_nbr, np.zeros_like(row_start), cur_nbr,
+                                             cur_hist, alt_hist)
+                    carry_history_permuted_parallel(row_start, alt_nbr, alt_hist, old_row_start, cur_nbr,
+                                                    cur_hist, new_to_old)
+                else:
+                    count_neighbours_serial(pos, radius, active, skin, lo, dims, cell_size, cell_start,
+                                            cell_items, row_start)
+                    fill_neighbours_serial(pos, radius, active, skin, lo, dims, cell_size, cell_start,
+                                           cell_items, row_start, alt_nbr, np.zeros_like(row_start), cur_nbr,
+                                           cur_hist, alt_hist)
+                    carry_history_permuted_serial(row_start, alt_nbr, alt_hist, old_row_start, cur_nbr,
+                                                  cur_hist, new_to_old)
+            elif parallel:
                 fill_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
                                          row_start, alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
             else:
@@ -402,7 +466,7 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
             cur_hist, alt_hist = alt_hist, cur_hist
             swapped = not swapped
             pos_ref[:] = pos
-            need_rebuild = False
+            counters[C_NEED_REBUILD] = 0.0
             counters[C_REBUILDS] += 1
         diag = diag_last and step == n_steps - 1
         if parallel:
@@ -419,6 +483,7 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
                                     domain_r, domain_hi[2], diag)
         steps_done += 1
         counters[C_STEPS] += 1
+        counters[C_PARTICLE_STEPS] += stats[:, S_ACTIVE].sum()  # spheres in the system this step
         if stats[:, S_NAN].max() > 0.0:
             status = FAIL_NAN
         elif stats[:, S_MAX_OVERLAP].max() > MAX_OVERLAP_RATIO:
@@ -443,9 +508,9 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
                                cell_size, cell_start, cell_items)
             if placed > 0:
                 counters[C_PENDING] -= placed
-                need_rebuild = True
+                counters[C_NEED_REBUILD] = 1.0
         if stats[:, S_MAX_DISP2].max() > half_skin2:
-            need_rebuild = True
+            counters[C_NEED_REBUILD] = 1.0
         if record_every > 0 and counters[C_STEPS] % record_every == 0 and n_records < records.shape[0]:
             above = 0.0
             below = 0.0

@@ -148,3 +148,37 @@ def _fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start,
 
 count_neighbours_serial, count_neighbours_parallel = serial_and_parallel(_count_neighbours)
 fill_neighbours_serial, fill_neighbours_parallel = serial_and_parallel(_fill_neighbours)
+
+
+def _carry_history_permuted(row_start, nbr, hist, old_row_start, old_nbr, old_hist, new_to_old):
+    """History of a list rebuilt after the spheres were renumbered (spatial sort).
+
+    New pair (a, b) was old pair (new_to_old[a], new_to_old[b]); the old list holds it in the row of the
+    smaller old index. If the order flipped, the relative displacement (tangential and rolling springs)
+    changes sign.
+    """
+    n = row_start.shape[0] - 1
+    width = hist.shape[1]
+    for a in prange(n):
+        oa = new_to_old[a]
+        for k in range(row_start[a], row_start[a + 1]):
+            ob = new_to_old[nbr[k]]
+            lo = min(oa, ob)
+            hi = max(oa, ob)
+            sign = 1.0 if oa < ob else -1.0
+            found = -1
+            left = old_row_start[lo]
+            right = old_row_start[lo + 1]
+            while left < right:  # old rows are sorted: binary search
+                mid = (left + right) // 2
+                if old_nbr[mid] < hi:
+                    left = mid + 1
+                else:
+                    right = mid
+            if left < old_row_start[lo + 1] and old_nbr[left] == hi:
+                found = left
+            for w in range(width):
+                hist[k, w] = sign * old_hist[found, w] if found >= 0 else 0.0
+
+
+carry_history_permuted_serial, carry_history_permuted_parallel = serial_and_parallel(_carry_history_permuted)

@@ -178,7 +178,7 @@ class _Phase:
 def write_frame(vtk: output.VtkSeriesWriter, sim: Simulation) -> None:
     alive = np.flatnonzero(sim.active == engine.ACTIVE)
     vtk.write(int(sim.counters[engine.C_STEPS]), sim.time_s, sim.pos[alive], sim.vel[alive], sim.radius[alive],
-              alive)
+              sim.ids[alive])
 
 
 def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> dict:

@@ -7,7 +7,9 @@ exceptions-free results. Scenario code (`dem.silo`) and the physics tests build 
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 from dataclasses import dataclass
 
 import numba
@@ -15,6 +17,12 @@ import numpy as np
 
 from dem import engine
 from dem.materials import ROLL_EPSD, PairLaw
+
+
+# Numba's workqueue layer must not be entered from two threads at once: parallel runs in one process take
+# turns (serial runs need no threading layer and run concurrently, the loop releases the GIL).
+_PARALLEL_LOCK = threading.Lock()
+_NO_LOCK = contextlib.nullcontext()
 
 
 @dataclass
@@ -56,6 +64,7 @@ class Simulation:
         self.inv_mass = 1.0 / self.mass
         self.inv_inertia = 1.0 / (0.4 * self.mass * self.radius**2)
         self.active = np.ones(n, dtype=np.int8)
+        self.ids = np.arange(n, dtype=np.int64)  # original numbering: the compiled loop sorts spheres in space
         self.pos_ref = self.pos.copy()
         self.dt_s = float(dt_s)
         self.gravity = np.asarray(gravity_m_s2, dtype=np.float64)
@@ -78,10 +87,11 @@ class Simulation:
         self.tbuf = np.zeros((n_chunks, n, 3))
         self.stats = np.zeros((n_chunks, engine.N_STATS))
         self.counters = np.zeros(engine.N_COUNTERS)
+        self.counters[engine.C_NEED_REBUILD] = 1.0
         self.row_start = np.zeros(n + 1, dtype=np.int64)
         self._allocate_list(max(16, 8 * n))
         self.time_s = 0.0
-        self.particle_steps = 0
+        self.n_records = 0
         engine.seed_rng(int(seed))
 
     def _allocate_list(self, capacity: int) -> None:
@@ -96,8 +106,17 @@ class Simulation:
         self.spare_nbr = np.zeros(capacity, dtype=np.int32)
         self.spare_hist = np.zeros((capacity, self.history_width))
 
+    @property
+    def particle_steps(self) -> int:
+        """Sum over steps of the spheres in the system, as LIGGGHTS counts them."""
+        return int(self.counters[engine.C_PARTICLE_STEPS])
+
     def set_wall_active(self, index: int, active: bool) -> None:
         self.walls[index, 1] = float(active)
+
+    def index_of(self, sphere_id: int) -> int:
+        """Current array row of the sphere inserted as number `sphere_id` (rows move when sorted)."""
+        return int(np.flatnonzero(self.ids == sphere_id)[0])
 
     def run(self, n_steps: int, *, record_every: int = 0, records: np.ndarray | None = None,
             diag_last: bool = False) -> tuple[StepReport, int]:
@@ -105,28 +124,25 @@ class Simulation:
         from row `self.n_records`; returns (report, number of records now held)."""
         if records is None:
             records = np.zeros((0, 5))
-        n_records = getattr(self, "n_records", 0)
         done = 0
         status = engine.OK
+        parallel = self.chunk_bounds.shape[0] > 2
         while done < n_steps:
-            n_active = int(np.count_nonzero(self.active == engine.ACTIVE))
-            status, steps, n_records, needed = engine.advance(
-                n_steps - done, self.dt_s, self.pos, self.vel, self.omega, self.radius, self.mass, self.inv_mass,
-                self.inv_inertia, self.active, self.pos_ref, self.row_start, self.nbr, self.hist, self.spare_nbr,
-                self.spare_hist, self.walls, self.wall_hist, self.law_pp, self.law_pw, self.gravity, self.skin_m,
-                self.domain_lo, self.domain_hi, self.chunk_bounds, self.fbuf, self.tbuf, self.stats,
-                self.exit_z_m, self.exit_mode, self.reinsert_box, self.counters, int(record_every), records,
-                n_records, bool(diag_last), self.chunk_bounds.shape[0] > 2)
+            with _PARALLEL_LOCK if parallel else _NO_LOCK:
+                status, steps, self.n_records, needed = engine.advance(
+                    n_steps - done, self.dt_s, self.pos, self.vel, self.omega, self.radius, self.mass,
+                    self.inv_mass, self.inv_inertia, self.active, self.ids, self.pos_ref, self.row_start, self.nbr,
+                    self.hist, self.spare_nbr, self.spare_hist, self.walls, self.wall_hist, self.law_pp,
+                    self.law_pw, self.gravity, self.skin_m, self.domain_lo, self.domain_hi, self.chunk_bounds,
+                    self.fbuf, self.tbuf, self.stats, self.exit_z_m, self.exit_mode, self.reinsert_box,
+                    self.counters, int(record_every), records, self.n_records, bool(diag_last), parallel)
             done += steps
-            # particle-steps as LIGGGHTS counts them: spheres in the system at each step
-            self.particle_steps += steps * n_active
             self.time_s += steps * self.dt_s
             if status == engine.GROW_LIST:
                 self._allocate_list(int(needed * 1.25) + 64)
                 continue
             break
-        self.n_records = n_records
-        return StepReport(status=status, steps=done, particle_steps=self.particle_steps), n_records
+        return StepReport(status=status, steps=done, particle_steps=self.particle_steps), self.n_records
 
     # -- diagnostics of the last step run with diag_last=True ---------------------------------------
     def unbalanced_force_ratio(self) -> float:

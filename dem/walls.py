@@ -53,13 +53,20 @@ def wall_contact(wall, x, y, z, radius):
         if dist <= -radius:
             return -1.0, nx, ny, nz
         return radius - dist, nx, ny, nz
+    z_a = wall[5]
+    z_b = wall[7]
+    if z > max(z_a, z_b) + radius or z < min(z_a, z_b) - radius:  # above or below the wall's band
+        return -1.0, 0.0, 0.0, 1.0
     dx = x - wall[2]
     dy = y - wall[3]
-    r = math.sqrt(dx * dx + dy * dy)
     r_a = wall[4]
-    z_a = wall[5]
+    r_in = min(r_a, wall[6]) - radius
+    r2 = dx * dx + dy * dy
+    if r_in > 0.0 and r2 < r_in * r_in and r_a == wall[6]:  # well inside a cylinder: no square root
+        return -1.0, 0.0, 0.0, 1.0
+    r = math.sqrt(r2)
     seg_r = wall[6] - r_a
-    seg_z = wall[7] - z_a
+    seg_z = z_b - z_a
     t = ((r - r_a) * seg_r + (z - z_a) * seg_z) / (seg_r * seg_r + seg_z * seg_z)
     t = min(max(t, 0.0), 1.0)
     dr = r - (r_a + t * seg_r)

@@ -158,3 +158,41 @@ def test_cdt_rolling_friction_stopping_distance():
     stopped = np.abs(vx) < 1e-3 * v0
     assert stopped.any(), "the sphere never stopped"
     assert x[np.argmax(stopped)] == pytest.approx(distance, rel=0.01)
+
+
+def _roll_on_incline(alpha_deg, mu, mu_roll, rolling_model, t_end, dt=1e-6):
+    """A sphere released at rest on a plane tilted by alpha (gravity tilted instead of the plane)."""
+    alpha = math.radians(alpha_deg)
+    g = 9.81
+    law = pair_law(E_PA, NU, E_WALL, NU_WALL, 0.5, mu, mu_roll, rolling_model=rolling_model)
+    radius = 0.5 * D_M
+    m = RHO * math.pi / 6 * D_M**3
+    delta0 = (m * g * math.cos(alpha) / (4.0 / 3.0 * law.e_eff_pa * math.sqrt(radius))) ** (2.0 / 3.0)
+    sim = Simulation([[0.0, 0.0, radius - delta0]], radius, RHO, law, law, [walls.plane((0, 0, 0), (0, 0, 1))], dt,
+                     gravity_m_s2=(g * math.sin(alpha), 0.0, -g * math.cos(alpha)), threads=1, **FAR)
+    sim.run(round(t_end / dt))
+    return sim
+
+
+def test_incline_rolls_without_slip_at_five_sevenths_g():
+    # Rolling without slip: a = (5/7) g (sin a - mu_r cos a) when mu >= (2/7) tan a + (5/7) mu_r (physics.md).
+    # 10 deg, mu 0.5, mu_r 0.01: x(t) = a t^2 / 2; 0.5 % covers the start-up of the contact.
+    alpha, mu_r, t = 10.0, 0.01, 0.05
+    sim = _roll_on_incline(alpha, 0.5, mu_r, "cdt", t)
+    a = 5 / 7 * 9.81 * (math.sin(math.radians(alpha)) - mu_r * math.cos(math.radians(alpha)))
+    assert sim.pos[0, 0] == pytest.approx(0.5 * a * t**2, rel=5e-3)
+    # no slip: contact-point speed ~0 (v = w R)
+    assert sim.vel[0, 0] == pytest.approx(sim.omega[0, 1] * 0.5 * D_M, rel=1e-3)
+
+
+def test_epsd_holds_a_sphere_on_a_gentle_slope_cdt_does_not():
+    # On a slope with tan a < mu_r the rolling resistance can hold a sphere (Ai et al. 2011): EPSD's spring
+    # torque does; CDT's constant torque only acts against an existing spin, so the sphere creeps
+    # (physics.md: "it cannot hold a sphere at rest"). 0.3 deg slope, mu_r = 0.1 (tan 0.3 deg = 0.0052).
+    t = 0.05
+    held = _roll_on_incline(0.3, 0.5, 0.1, "epsd", t)
+    crept = _roll_on_incline(0.3, 0.5, 0.1, "cdt", t)
+    free_roll = 0.5 * 5 / 7 * 9.81 * math.sin(math.radians(0.3)) * t**2  # distance with no resistance
+    assert abs(held.pos[0, 0]) < 1e-3 * free_roll
+    # CDT's chattering torque lets it creep downhill (measured ~5x EPSD's elastic deflection at 0.05 s)
+    assert crept.pos[0, 0] > 3 * abs(held.pos[0, 0])
