@@ -1,0 +1,22 @@
+#!/bin/bash
+# Speed of our DEM and LIGGGHTS 3.8 on the reference case silo-8k, one after the other on the same machine:
+# ours at 1 and 2 threads (python -m dem.bench), LIGGGHTS at 1 and 2 MPI processes (shared/bench/liggghts).
+# Run it on a quiet machine; it prints everything to stdout (about 15 minutes on 2 cores).
+# Usage: bench/side_by_side.sh [SETTLE_STEPS] [DISCHARGE_STEPS]
+set -eu
+repo=$(cd "$(dirname "$0")/.." && pwd)
+shared=${SHARED_DIR:-$repo/../shared}/bench/liggghts
+nsettle=${1:-80000} ndis=${2:-60000}
+date -u; nproc; lscpu | grep -m1 "Model name"
+liggghts_run() {  # $1 = MPI processes
+  work=$(mktemp -d); (cd "$work" && python3 "$shared/mkcone.py" >/dev/null &&
+    mpirun --allow-run-as-root --oversubscribe -np "$1" liggghts -in "$shared/in.silo" -var dp 0.003 -var ztop 0.09 \
+      -var skin 0.0015 -var dt 2.5e-6 -var rho 2500 -var np 8000 -var thstep 2000 -var nsettle "$nsettle" \
+      -var ndis "$ndis" -echo none -log log.silo >/dev/null &&
+    python3 "$repo/bench/liggghts_loop_rate.py" log.silo "$1")
+  rm -rf "$work"
+}
+for threads in 1 2; do
+  echo "# ours, $threads thread(s)"; python -m dem.bench --threads "$threads" --settle-steps "$nsettle" --discharge-steps "$ndis"
+  echo "# LIGGGHTS, $threads process(es)"; liggghts_run "$threads"
+done
