@@ -84,21 +84,47 @@ def test_dem_simulator_needs_a_model(toy_experiment):
         DemSimulator(replace(toy_experiment, dem_model=None))
 
 
-@pytest.mark.slow
-def test_real_dem_tiny_campaign_end_to_end(tmp_path):
-    """A few runs of a small silo on the real DEM, then fit and plot (needs dem.silo and design-silo.toml)."""
-    pytest.importorskip("dem.silo")
-    design = REPO / "experiments" / "design-silo.toml"
-    if not design.exists():
-        pytest.skip("experiments/design-silo.toml not shipped yet")
-    from bayescal.cli import main
+TINY_DEM = """
+[particles]
+diameter_m = 0.003
+density_kg_m3 = 2500.0
+youngs_modulus_pa = 8.95e7
+count = 200
+[geometry]
+cylinder_diameter_m = 0.040
+cylinder_height_m = 0.080
+outlet_diameter_m = 0.016
+[settle]
+mode = "fixed_time"
+time_s = 0.06
+[discharge]
+mode = "recirculating"
+max_time_s = 0.2
+record_hz = 100.0
+transient_s = 0.06
+exit_z_m = -0.02
+"""
 
+
+def test_real_dem_tiny_campaign_end_to_end(tmp_path):
+    """Smoke test of the whole product on the real DEM: a design of a few runs of a 200-grain silo, then fit
+    and plot. Checks that every run finished with a positive rate and that the posterior file and the
+    figures exist; the physics of the rate is checked in the DEM's own tests."""
+    from bayescal.cli import main
+    from bayescal.store import CampaignStore
+
+    (tmp_path / "tiny-dem.toml").write_text(TINY_DEM)
     text = (REPO / "experiments" / "proppant_silo.toml").read_text()
-    text = text.replace('config = "design-silo.toml"', f'config = "{design}"')
+    text = text.replace('config = "design-silo.toml"', 'config = "tiny-dem.toml"')
     text = text.replace('store = "proppant_silo_campaign.sqlite"', 'store = "tiny.sqlite"')
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(text)
-    assert main(["design", str(cfg), "--n", "6", "--replicates", "1", "--no-progress"]) == 0
+    assert main(["design", str(cfg), "--n", "6", "--replicates", "1", "--workers", "1", "--no-progress"]) == 0
+    with CampaignStore.open(tmp_path / "tiny.sqlite") as store:
+        runs = store.runs()
+    assert len(runs) == 6 and all(r.status == "done" for r in runs)
+    assert all(r.rate_kg_s > 0 and r.dem_version for r in runs)
     assert main(["fit", str(cfg), "--out", str(tmp_path / "p.nc"), "--walkers", "16", "--max-steps", "500",
-                 "--block-steps", "500"]) in (0, 1)
+                 "--block-steps", "500"]) in (0, 1)  # 1: chain capped before 50 tau, allowed for a smoke test
     assert main(["plot", str(tmp_path / "p.nc"), "--out", str(tmp_path / "figs")]) == 0
+    assert (tmp_path / "figs" / "corner.png").stat().st_size > 10_000
