@@ -19,10 +19,10 @@ import numpy as np
 from numba import njit, prange
 
 from dem.contact import hertz_mindlin, rolling_torque
-from dem.jit import serial_and_parallel
+from dem.jit import serial_and_parallel, with_kernels
 from dem.neighbors import (bin_spheres, carry_history_permuted_parallel, carry_history_permuted_serial,
                            count_neighbours_parallel, count_neighbours_serial, fill_neighbours_parallel,
-                           fill_neighbours_serial, grid_shape)
+                           fill_neighbours_serial, grid_shape, cell_index)
 from dem.walls import wall_contact
 
 # particle activity codes
@@ -41,8 +41,9 @@ EXIT_REMOVE, EXIT_RECIRCULATE = 0, 1
  S_EXIT_MASS, S_ACTIVE) = range(11)
 N_STATS = 11
 # counters carried across calls
-C_REMOVED, C_EXIT_MASS, C_EXITS, C_STEPS, C_PENDING, C_REBUILDS, C_NEED_REBUILD, C_PARTICLE_STEPS = range(8)
-N_COUNTERS = 8
+(C_REMOVED, C_EXIT_MASS, C_EXITS, C_STEPS, C_PENDING, C_REBUILDS, C_NEED_REBUILD, C_PARTICLE_STEPS,
+ C_RECORD_ORIGIN) = range(9)
+N_COUNTERS = 9
 # Spatial sort: every REORDER_EVERY list rebuilds the spheres are renumbered in cell order, so that
 # neighbours sit close in memory (the pair loop's loads of sphere j then mostly hit cache). Small systems
 # fit in cache anyway and keep their numbering.
@@ -285,10 +286,7 @@ update_particles_serial, update_particles_parallel = serial_and_parallel(_update
 @njit(cache=True)
 def _free_spot(x, y, z, r, pos, radius, active, lo, dims, cell_size, cell_start, cell_items, placed, n_placed):
     """True if a sphere at (x, y, z) of radius r overlaps none of the binned spheres nor `placed`."""
-    inv_cell = 1.0 / cell_size
-    cx = min(max(int((x - lo[0]) * inv_cell), 0), dims[0] - 1)
-    cy = min(max(int((y - lo[1]) * inv_cell), 0), dims[1] - 1)
-    cz = min(max(int((z - lo[2]) * inv_cell), 0), dims[2] - 1)
+    cx, cy, cz = cell_index(x, y, z, lo, dims, 1.0 / cell_size)
     for gz in range(max(cz - 1, 0), min(cz + 2, dims[2])):
         for gy in range(max(cy - 1, 0), min(cy + 2, dims[1])):
             for gx in range(max(cx - 1, 0), min(cx + 2, dims[0])):
@@ -388,11 +386,10 @@ def seed_rng(seed):
     np.random.seed(seed)
 
 
-@njit(cache=True, nogil=True)  # serial runs in threads (e.g. Dask thread workers) overlap
-def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, ids, pos_ref,
+def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, ids, pos_ref,
             row_start, nbr, hist, spare_nbr, spare_hist, walls, wall_hist, law_pp, law_pw, gravity,
             skin, domain_lo, domain_hi, chunk_bounds, fbuf, tbuf, stats, exit_z, exit_mode, reinsert_box,
-            counters, record_every, records, n_records, diag_last, parallel):
+            counters, record_every, records, n_records, diag_last):
     """Run up to n_steps steps. Returns (status, steps_done, n_records, list_pairs_needed).
 
     records[k] = (time_s, mass above z = 0, mass below z = 0 still simulated, cumulative mass that left
@@ -422,12 +419,8 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
             lo, dims = grid_shape(pos, active, domain_lo, domain_hi, cell_size)
             cell_start, cell_items = bin_spheres(pos, active, lo, dims, cell_size)
             old_row_start[:] = row_start
-            if parallel:
-                needed = count_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start,
-                                                   cell_items, row_start)
-            else:
-                needed = count_neighbours_serial(pos, radius, active, skin, lo, dims, cell_size, cell_start,
-                                                 cell_items, row_start)
+            needed = count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
+                                      row_start)
             if needed > alt_nbr.shape[0]:
                 row_start[:] = old_row_start
                 status = GROW_LIST
@@ -440,28 +433,13 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
                 new_to_old = _renumber(cell_items, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active,
                                        wall_hist, ids, chunk_bounds)
                 cell_items[:] = np.arange(cell_items.shape[0])  # binned spheres are now 0..n_binned-1
-                if parallel:
-                    count_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start,
-                                              cell_items, row_start)
-                    fill_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start,
-                                             cell_items, row_start, alt_nbr, np.zeros_like(row_start), cur_nbr,
-                                             cur_hist, alt_hist)
-                    carry_history_permuted_parallel(row_start, alt_nbr, alt_hist, old_row_start, cur_nbr,
-                                                    cur_hist, new_to_old)
-                else:
-                    count_neighbours_serial(pos, radius, active, skin, lo, dims, cell_size, cell_start,
-                                            cell_items, row_start)
-                    fill_neighbours_serial(pos, radius, active, skin, lo, dims, cell_size, cell_start,
-                                           cell_items, row_start, alt_nbr, np.zeros_like(row_start), cur_nbr,
-                                           cur_hist, alt_hist)
-                    carry_history_permuted_serial(row_start, alt_nbr, alt_hist, old_row_start, cur_nbr,
-                                                  cur_hist, new_to_old)
-            elif parallel:
-                fill_neighbours_parallel(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
-                                         row_start, alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
+                count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start)
+                fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,
+                                alt_nbr, np.zeros_like(row_start), cur_nbr, cur_hist, alt_hist)
+                carry_history_permuted(row_start, alt_nbr, alt_hist, old_row_start, cur_nbr, cur_hist, new_to_old)
             else:
-                fill_neighbours_serial(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
-                                       row_start, alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
+                fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,
+                                alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
             cur_nbr, alt_nbr = alt_nbr, cur_nbr
             cur_hist, alt_hist = alt_hist, cur_hist
             swapped = not swapped
@@ -469,18 +447,10 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
             counters[C_NEED_REBUILD] = 0.0
             counters[C_REBUILDS] += 1
         diag = diag_last and step == n_steps - 1
-        if parallel:
-            pair_forces_parallel(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr,
-                                 cur_hist, law_pp, dt, chunk_bounds, fbuf, tbuf, stats, diag)
-            update_particles_parallel(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls,
-                                      wall_hist, law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z,
-                                      domain_r, domain_hi[2], diag)
-        else:
-            pair_forces_serial(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr,
-                               cur_hist, law_pp, dt, chunk_bounds, fbuf, tbuf, stats, diag)
-            update_particles_serial(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls,
-                                    wall_hist, law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z,
-                                    domain_r, domain_hi[2], diag)
+        pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr, cur_hist, law_pp, dt,
+                    chunk_bounds, fbuf, tbuf, stats, diag)
+        update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,
+                         law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r, domain_hi[2], diag)
         steps_done += 1
         counters[C_STEPS] += 1
         counters[C_PARTICLE_STEPS] += stats[:, S_ACTIVE].sum()  # spheres in the system this step
@@ -511,7 +481,8 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
                 counters[C_NEED_REBUILD] = 1.0
         if stats[:, S_MAX_DISP2].max() > half_skin2:
             counters[C_NEED_REBUILD] = 1.0
-        if record_every > 0 and counters[C_STEPS] % record_every == 0 and n_records < records.shape[0]:
+        since_origin = counters[C_STEPS] - counters[C_RECORD_ORIGIN]
+        if record_every > 0 and since_origin % record_every == 0 and n_records < records.shape[0]:
             above = 0.0
             below = 0.0
             for i in range(n):
@@ -530,3 +501,12 @@ def advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, a
         nbr[: cur_nbr.shape[0]] = cur_nbr
         hist[: cur_hist.shape[0]] = cur_hist
     return status, steps_done, n_records, 0
+
+
+_KERNELS = ("pair_forces", "update_particles", "count_neighbours", "fill_neighbours", "carry_history_permuted")
+# The loop in two builds: one calling the serial kernels (one thread, no threading layer), one the parallel.
+# nogil: serial runs in threads (e.g. Dask thread workers) overlap.
+advance_serial = njit(cache=True, nogil=True)(
+    with_kernels(_advance, "_serial", {k: globals()[k + "_serial"] for k in _KERNELS}))
+advance_parallel = njit(cache=True, nogil=True)(
+    with_kernels(_advance, "_parallel", {k: globals()[k + "_parallel"] for k in _KERNELS}))

@@ -27,8 +27,9 @@ FASTMATH = {"contract", "afn", "arcp", "nsz"}
 KERNEL = dict(fastmath=FASTMATH, error_model="numpy", cache=True)
 
 
-def _renamed(func, suffix: str):
-    copy = types.FunctionType(func.__code__, func.__globals__, func.__name__ + suffix, func.__defaults__,
+def _renamed(func, suffix: str, global_names=None):
+    namespace = func.__globals__ if global_names is None else {**func.__globals__, **global_names}
+    copy = types.FunctionType(func.__code__, namespace, func.__name__ + suffix, func.__defaults__,
                               func.__closure__)
     copy.__qualname__ = func.__qualname__ + suffix
     copy.__doc__ = func.__doc__
@@ -40,3 +41,12 @@ def serial_and_parallel(func, **options):
     """(serial, parallel) Numba builds of `func`, a kernel written with `prange`."""
     opts = {**KERNEL, **options}
     return njit(**opts)(_renamed(func, "_serial")), njit(parallel=True, **opts)(func)
+
+
+def with_kernels(func, suffix: str, kernels: dict):
+    """A renamed copy of `func` in which the global names in `kernels` refer to the given builds.
+
+    Lets one loop body be compiled against the serial or the parallel kernels (the names it calls are
+    looked up when Numba compiles it).
+    """
+    return _renamed(func, suffix, kernels)

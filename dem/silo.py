@@ -45,11 +45,13 @@ class SiloResult:
 
 
 def code_version() -> str:
-    """Package version plus the git commit of the checkout it runs from, when there is one."""
+    """Package version plus the last git commit that changed `dem/` (so commits elsewhere in the project
+    do not change the DEM's version), with `.dirty` if `dem/` has uncommitted changes."""
+    here = Path(__file__).parent
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
+        commit = subprocess.run(["git", "log", "-1", "--format=%h", "--", "."], cwd=here,
                                 capture_output=True, text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=Path(__file__).parent,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=here,
                                capture_output=True, text=True, timeout=5).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit, dirty = "", ""
@@ -164,7 +166,8 @@ class _Phase:
                 write_frame(self.vtk, sim)
             if not report.ok:
                 break
-        return report
+        # the whole call's step count, not just that of the last chunk after a VTK frame
+        return dataclasses.replace(report, steps=done) if report is not None else None
 
     def close(self) -> dict:
         if self.bar is not None:
@@ -236,6 +239,7 @@ def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> tuple[np.ndarr
     records[0] = (0.0, above, 0.0, 0.0, 0.0)
     sim.n_records = 1
     t_open = sim.counters[engine.C_STEPS] * dt
+    sim.counters[engine.C_RECORD_ORIGIN] = sim.counters[engine.C_STEPS]  # records every 1/record_hz from here
     if d.mode == "recirculating":
         alive = sim.active == engine.ACTIVE
         bed_top = float(np.quantile(sim.pos[alive, 2], 0.99)) if alive.any() else 0.0

@@ -1,7 +1,7 @@
 """`Simulation`: the particle state and the Python side of the compiled loop.
 
 It owns the arrays, sizes the neighbour list (and grows it when the compiled loop asks), splits a
-run into calls of `dem.engine.advance` at record / output boundaries, and turns status codes into
+run into calls of the compiled loop (`dem.engine._advance`) at record / output boundaries, and turns status codes into
 exceptions-free results. Scenario code (`dem.silo`) and the physics tests build on it directly.
 """
 
@@ -120,7 +120,7 @@ class Simulation:
 
     def run(self, n_steps: int, *, record_every: int = 0, records: np.ndarray | None = None,
             diag_last: bool = False) -> tuple[StepReport, int]:
-        """Advance n_steps (fewer if the run fails). Appends records (see engine.advance) into `records`
+        """Advance n_steps (fewer if the run fails). Appends records (see engine._advance) into `records`
         from row `self.n_records`; returns (report, number of records now held)."""
         if records is None:
             records = np.zeros((0, 5))
@@ -129,13 +129,14 @@ class Simulation:
         parallel = self.chunk_bounds.shape[0] > 2
         while done < n_steps:
             with _PARALLEL_LOCK if parallel else _NO_LOCK:
-                status, steps, self.n_records, needed = engine.advance(
+                advance = engine.advance_parallel if parallel else engine.advance_serial
+                status, steps, self.n_records, needed = advance(
                     n_steps - done, self.dt_s, self.pos, self.vel, self.omega, self.radius, self.mass,
                     self.inv_mass, self.inv_inertia, self.active, self.ids, self.pos_ref, self.row_start, self.nbr,
                     self.hist, self.spare_nbr, self.spare_hist, self.walls, self.wall_hist, self.law_pp,
                     self.law_pw, self.gravity, self.skin_m, self.domain_lo, self.domain_hi, self.chunk_bounds,
                     self.fbuf, self.tbuf, self.stats, self.exit_z_m, self.exit_mode, self.reinsert_box,
-                    self.counters, int(record_every), records, self.n_records, bool(diag_last), parallel)
+                    self.counters, int(record_every), records, self.n_records, bool(diag_last))
             done += steps
             self.time_s += steps * self.dt_s
             if status == engine.GROW_LIST:

@@ -354,9 +354,9 @@ def test_dem_run_writes_the_outputs(tmp_path):
         rows = list(csv.reader(fh))
     assert rows[0] == ["time_s", "mass_in_silo_kg", "discharged_kg"]
     t, m, q = np.array(rows[1:], dtype=float).T
-    # (records fall on multiples of record_every of the global step count, so the first interval after the
-    # opening is up to one record shorter when the settle steps are not a multiple of it)
-    assert t[0] == 0.0 and np.allclose(np.diff(t)[1:], 0.01, atol=dt) and 0.0 < t[1] <= 0.01 + dt
+    # records every record_every steps counted from the opening (record_every = round(0.01 s / dt))
+    every = summary["discharge"]["record_every_steps"]
+    assert t[0] == 0.0 and np.allclose(np.diff(t), every * dt, rtol=1e-9) and abs(every * dt - 0.01) <= dt
     assert len(t) >= 1 + round(0.4 / dt) // summary["discharge"]["record_every_steps"]
     assert m[0] == pytest.approx(summary["inserted_mass_kg"], rel=1e-12)
     assert np.all(np.diff(m) <= 0.0)
@@ -400,8 +400,6 @@ def test_dem_run_writes_the_outputs(tmp_path):
     assert np.abs(last.point_data["velocity"]).max() > 0.1
 
 
-@pytest.mark.xfail(strict=True, reason="dem/silo.py _Phase.run returns the last sim.run report, whose .steps "
-                   "is only the part after the last VTK frame; settle/discharge count steps from it and run long")
 def test_vtk_frames_do_not_change_the_phase_lengths(tmp_path):
     # settle.time_s and discharge.max_time_s are simulated times: writing frames every 500 steps must not
     # change how many steps each phase takes (round(T / dt), as without frames)
