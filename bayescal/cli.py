@@ -135,8 +135,7 @@ def cmd_fit(a: argparse.Namespace) -> int:
         if fs.block_steps > fs.max_steps:
             fs = dataclasses.replace(fs, block_steps=fs.max_steps)
     out = Path(a.out)
-    if out.parent and not out.parent.exists():
-        raise BayescalError(f"--out {out}: folder {out.parent} does not exist")
+    out.parent.mkdir(parents=True, exist_ok=True)  # like `plot --out`, make the folder
     t0 = time.perf_counter()
     idata, res = fit_campaign(store, exp, out, progress=False, log=_log, settings=fs)
     table = summary_table(idata, exp.names)

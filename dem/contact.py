@@ -29,7 +29,8 @@ from dem.materials import (P_DAMP_N, P_DAMP_T, P_E_EFF, P_G_EFF, P_MU, P_MU_ROLL
 
 
 
-@njit(**KERNEL)
+# inline: a call with an array argument costs two atomic reference-count updates per contact
+@njit(inline="always", **KERNEL)
 def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt):
     """Normal and tangential force of one Hertz-Mindlin contact, and the updated tangential spring.
 
@@ -79,7 +80,7 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
     return fn, fn_elastic, ftx, fty, ftz, sx, sy, sz
 
 
-@njit(**KERNEL)
+@njit(inline="always", **KERNEL)
 def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inv_inertia_sum, law, hist, k, dt):
     """Rolling-resistance torque on this particle for relative angular velocity w (rad/s).
 

@@ -8,18 +8,31 @@ a renamed copy of the same function so that Numba's on-disk cache keeps the two 
 
 from __future__ import annotations
 
+import hashlib
 import os
 import types
+from pathlib import Path
 
 import numba
 from numba import njit
 
-# The compiled loop launches two parallel regions per time step from inside compiled code. With Numba's
-# TBB layer that leaked ~14 KB per step and slowed down as it grew (numba 0.68, tbb from PyPI); OpenMP
-# spun badly on a loaded 2-core machine. The plain workqueue layer does neither. It is not thread-safe, so
-# concurrent runs go in separate processes (as bayescal does). A user's NUMBA_THREADING_LAYER wins.
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    numba.config.THREADING_LAYER = "workqueue"
+# The compiled loop launches two parallel regions per time step from inside compiled code, so the launch
+# cost decides how a multi-threaded run scales. Measured on silo-8k with 2 threads (2026-12-13): OpenMP
+# (GNU) 18.8e6 particle-steps/s, workqueue 9.8e6 (slower than one serial thread: every launch wakes
+# sleeping threads), TBB leaked ~14 KB per step and slowed as it grew. Hence OpenMP first. OpenMP threads
+# spin while they wait, so give a multi-threaded run its cores to itself (one-thread runs use serial
+# kernels and no threading layer). A user's NUMBA_THREADING_LAYER(_PRIORITY) wins.
+if "NUMBA_THREADING_LAYER" not in os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+
+# Numba's on-disk cache is invalidated only by the file that defines a function, not by the kernels it calls
+# (a changed contact law would otherwise keep running from a stale cached loop). Caching in a folder named
+# by a hash of all of dem/'s sources makes any change to them start a fresh cache.
+if "NUMBA_CACHE_DIR" not in os.environ:
+    _sources = sorted(Path(__file__).parent.glob("*.py"))
+    _digest = hashlib.sha1(b"".join(p.read_bytes() for p in _sources)).hexdigest()[:16]
+    _cache_home = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    numba.config.CACHE_DIR = str(_cache_home / "bayescal" / f"numba-{_digest}")
 
 # fastmath without 'nnan'/'ninf' so NaN blow-ups stay detectable, and without 'reassoc' so results do not
 # depend on vectorisation choices; error_model="numpy" drops Python's zero-division checks.

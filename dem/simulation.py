@@ -19,8 +19,8 @@ from dem import engine
 from dem.materials import ROLL_EPSD, PairLaw
 
 
-# Numba's workqueue layer must not be entered from two threads at once: parallel runs in one process take
-# turns (serial runs need no threading layer and run concurrently, the loop releases the GIL).
+# A Numba threading layer may not be entered from two Python threads at once (workqueue aborts): parallel
+# runs in one process take turns. Serial runs need no threading layer and overlap (the loop releases the GIL).
 _PARALLEL_LOCK = threading.Lock()
 _NO_LOCK = contextlib.nullcontext()
 

@@ -37,7 +37,7 @@ def frustum(r_a, z_a, r_b, z_b, center_xy=(0.0, 0.0), active=True) -> np.ndarray
     return np.array([FRUSTUM, float(active), center_xy[0], center_xy[1], r_a, z_a, r_b, z_b])
 
 
-@njit(**KERNEL)
+@njit(inline="always", **KERNEL)
 def wall_contact(wall, x, y, z, radius):
     """Overlap and unit normal (wall -> sphere centre) of a sphere against one wall row.
 
