@@ -13,7 +13,6 @@ Errors a user can cause print one line, ``bayescal: error: ...``, and exit with 
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import socket
 import sys

@@ -392,6 +392,9 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
             counters, record_every, records, n_records, diag_last):
     """Run up to n_steps steps. Returns (status, steps_done, n_records, list_pairs_needed).
 
+    The kernels it calls (pair_forces, update_particles, count_neighbours, fill_neighbours,
+    carry_history_permuted) are bound to their serial or parallel builds in advance_serial / advance_parallel.
+
     records[k] = (time_s, mass above z = 0, mass below z = 0 still simulated, cumulative mass that left
     below exit_z, cumulative number that left).
     On GROW_LIST the state is untouched since the last full step: enlarge nbr/hist and call again.
@@ -419,7 +422,7 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
             lo, dims = grid_shape(pos, active, domain_lo, domain_hi, cell_size)
             cell_start, cell_items = bin_spheres(pos, active, lo, dims, cell_size)
             old_row_start[:] = row_start
-            needed = count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,
+            needed = count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items,  # noqa: F821 (bound per build)
                                       row_start)
             if needed > alt_nbr.shape[0]:
                 row_start[:] = old_row_start
@@ -433,12 +436,12 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
                 new_to_old = _renumber(cell_items, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active,
                                        wall_hist, ids, chunk_bounds)
                 cell_items[:] = np.arange(cell_items.shape[0])  # binned spheres are now 0..n_binned-1
-                count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start)
-                fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,
+                count_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start)  # noqa: F821 (bound per build)
+                fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,  # noqa: F821 (bound per build)
                                 alt_nbr, np.zeros_like(row_start), cur_nbr, cur_hist, alt_hist)
-                carry_history_permuted(row_start, alt_nbr, alt_hist, old_row_start, cur_nbr, cur_hist, new_to_old)
+                carry_history_permuted(row_start, alt_nbr, alt_hist, old_row_start, cur_nbr, cur_hist, new_to_old)  # noqa: F821 (bound per build)
             else:
-                fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,
+                fill_neighbours(pos, radius, active, skin, lo, dims, cell_size, cell_start, cell_items, row_start,  # noqa: F821 (bound per build)
                                 alt_nbr, old_row_start, cur_nbr, cur_hist, alt_hist)
             cur_nbr, alt_nbr = alt_nbr, cur_nbr
             cur_hist, alt_hist = alt_hist, cur_hist
@@ -447,9 +450,9 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
             counters[C_NEED_REBUILD] = 0.0
             counters[C_REBUILDS] += 1
         diag = diag_last and step == n_steps - 1
-        pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr, cur_hist, law_pp, dt,
+        pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr, cur_hist, law_pp, dt,  # noqa: F821 (bound per build)
                     chunk_bounds, fbuf, tbuf, stats, diag)
-        update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,
+        update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,  # noqa: F821 (bound per build)
                          law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r, domain_hi[2], diag)
         steps_done += 1
         counters[C_STEPS] += 1
@@ -503,10 +506,13 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
     return status, steps_done, n_records, 0
 
 
-_KERNELS = ("pair_forces", "update_particles", "count_neighbours", "fill_neighbours", "carry_history_permuted")
 # The loop in two builds: one calling the serial kernels (one thread, no threading layer), one the parallel.
 # nogil: serial runs in threads (e.g. Dask thread workers) overlap.
-advance_serial = njit(cache=True, nogil=True)(
-    with_kernels(_advance, "_serial", {k: globals()[k + "_serial"] for k in _KERNELS}))
-advance_parallel = njit(cache=True, nogil=True)(
-    with_kernels(_advance, "_parallel", {k: globals()[k + "_parallel"] for k in _KERNELS}))
+advance_serial = njit(cache=True, nogil=True)(with_kernels(_advance, "_serial", {
+    "pair_forces": pair_forces_serial, "update_particles": update_particles_serial,
+    "count_neighbours": count_neighbours_serial, "fill_neighbours": fill_neighbours_serial,
+    "carry_history_permuted": carry_history_permuted_serial}))
+advance_parallel = njit(cache=True, nogil=True)(with_kernels(_advance, "_parallel", {
+    "pair_forces": pair_forces_parallel, "update_particles": update_particles_parallel,
+    "count_neighbours": count_neighbours_parallel, "fill_neighbours": fill_neighbours_parallel,
+    "carry_history_permuted": carry_history_permuted_parallel}))
