@@ -114,10 +114,6 @@ class Simulation:
     def set_wall_active(self, index: int, active: bool) -> None:
         self.walls[index, 1] = float(active)
 
-    def index_of(self, sphere_id: int) -> int:
-        """Current array row of the sphere inserted as number `sphere_id` (rows move when sorted)."""
-        return int(np.flatnonzero(self.ids == sphere_id)[0])
-
     def run(self, n_steps: int, *, record_every: int = 0, records: np.ndarray | None = None,
             diag_last: bool = False) -> tuple[StepReport, int]:
         """Advance n_steps (fewer if the run fails). Appends records (see engine._advance) into `records`
@@ -127,9 +123,9 @@ class Simulation:
         done = 0
         status = engine.OK
         parallel = self.chunk_bounds.shape[0] > 2
+        advance = engine.advance_parallel if parallel else engine.advance_serial
         while done < n_steps:
             with _PARALLEL_LOCK if parallel else _NO_LOCK:
-                advance = engine.advance_parallel if parallel else engine.advance_serial
                 status, steps, self.n_records, needed = advance(
                     n_steps - done, self.dt_s, self.pos, self.vel, self.omega, self.radius, self.mass,
                     self.inv_mass, self.inv_inertia, self.active, self.ids, self.pos_ref, self.row_start, self.nbr,
@@ -148,7 +144,7 @@ class Simulation:
     # -- diagnostics of the last step run with diag_last=True ---------------------------------------
     def unbalanced_force_ratio(self) -> float:
         """YADE's unbalancedForce: mean |net force| per sphere over mean |contact force| per contact."""
-        n_active = max(1, int(np.count_nonzero(self.active == engine.ACTIVE)))
+        n_active = max(1, self.n_active)
         n_contacts = self.stats[:, engine.S_N_CONTACTS].sum()
         if n_contacts == 0:
             return math.inf
@@ -160,13 +156,6 @@ class Simulation:
     def kinetic_energy_j(self) -> float:
         """Translational + rotational energy at the last diagnosed step (half-step velocities)."""
         return float(self.stats[:, engine.S_KINETIC].sum())
-
-    def contacts_per_sphere(self) -> float:
-        n_active = max(1, int(np.count_nonzero(self.active == engine.ACTIVE)))
-        return float(self.stats[:, engine.S_N_CONTACTS].sum() / n_active)
-
-    def max_overlap_ratio(self) -> float:
-        return float(self.stats[:, engine.S_MAX_OVERLAP].max())
 
     @property
     def n_active(self) -> int:
