@@ -1,0 +1,173 @@
+"""Fidelity study runner (issue 5): the runs of `study.toml`, resumable, one folder per run.
+
+    python experiments/fidelity/study.py status
+    python experiments/fidelity/study.py run [--series NAME ...] [--workers N] [--threads T]
+    python experiments/fidelity/study.py analyse            # Beverloo fit, checks, plots, results.json
+
+A run is (series, diameter, seed); it is done when `runs/<run>/summary.json` exists (written atomically by
+`dem.silo.run_silo` at the end of the run). Done runs are never redone; a killed run leaves no summary and
+is simply run again. Failed runs (status "failed" in their summary) are kept and reported, not retried,
+unless `--retry-failed`. Runs start in `run_order`: series priority, then seed, then cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+import tomllib
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+STUDY = HERE / "study.toml"
+
+
+@dataclass(frozen=True)
+class Run:
+    name: str
+    series: str
+    set_name: str
+    diameter_m: float
+    seed: int
+    overrides: dict
+
+    @property
+    def folder(self) -> Path:
+        return HERE / "runs" / self.name
+
+
+def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
+    with open(path, "rb") as fh:
+        doc = tomllib.load(fh)
+    st = doc["study"]
+    d_ref, n_ref = float(st["reference_diameter_m"]), int(st["reference_count"])
+    runs = []
+    for series, spec in doc["series"].items():
+        if spec["set"] not in doc["sets"]:
+            raise SystemExit(f"study.toml: series.{series}.set = {spec['set']!r} is not a [sets.*] table")
+        params = {k: v for k, v in doc["sets"][spec["set"]].items() if k != "label"}
+        for d in spec["diameters_m"]:
+            for seed in spec["seeds"]:
+                ov = {**params, "particles.diameter_m": float(d), "run.seed": int(seed)}
+                if spec.get("scale_count", True):
+                    ov["particles.count"] = round(n_ref * (d_ref / float(d)) ** 3)
+                ov.update(spec.get("overrides", {}))
+                runs.append(Run(f"{series}-d{float(d) * 1e3:g}-s{seed}", series, spec["set"], float(d), int(seed), ov))
+    return doc, runs
+
+
+def base_config(doc: dict):
+    from dem.config import load_config
+
+    return load_config((STUDY.parent / doc["study"]["base_config"]).resolve())
+
+
+def run_config(doc: dict, run: Run):
+    from dem.config import with_overrides
+
+    return with_overrides(base_config(doc), run.overrides)
+
+
+def cost_estimate(doc: dict, run: Run) -> float:
+    """Upper bound on the run's particle-steps (all grains for the whole settle and discharge time)."""
+    from dem.config import fill_z_range_m, particle_count
+    from dem.silo import choose_time_step
+
+    cfg = run_config(doc, run)
+    dt, _ = choose_time_step(cfg, 0.5 * cfg.particles.diameter_m, fill_z_range_m(cfg)[1])
+    return particle_count(cfg) * (cfg.settle.time_s + cfg.discharge.max_time_s) / dt
+
+
+def run_order(doc: dict, run: Run) -> tuple:
+    """Series priority (study.toml), then seed (every size gets a first seed before any gets a third),
+    then cost: the runs that matter most for the result come first when a session may end mid-study."""
+    return (doc["series"][run.series].get("priority", 9), run.seed, cost_estimate(doc, run))
+
+
+def read_summary(run: Run) -> dict | None:
+    f = run.folder / "summary.json"
+    return json.loads(f.read_text()) if f.exists() else None
+
+
+def _execute(doc: dict, run: Run, threads: int) -> tuple[str, str]:
+    from dem.silo import run_silo
+
+    cfg = run_config(doc, run)
+    tmp = run.folder.with_name(run.folder.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    result = run_silo(cfg, out_dir=tmp, threads=threads, seed=run.seed)
+    os.replace(tmp, run.folder)  # the folder appears whole, with its summary, or not at all
+    return run.name, f"{result.status} rate {result.rate_kg_s} +- {result.rate_stderr_kg_s} kg/s, {result.wall_s:.0f} s"
+
+
+def cmd_status(doc: dict, runs: list[Run], _args) -> int:
+    by_series: dict[str, list] = {}
+    for r in runs:
+        s = read_summary(r)
+        by_series.setdefault(r.series, []).append((r, s))
+    for series, items in by_series.items():
+        done = [s for _, s in items if s and s["status"] == "ok"]
+        failed = [r.name for r, s in items if s and s["status"] != "ok"]
+        print(f"{series}: {len(done)}/{len(items)} done" + (f", failed: {', '.join(failed)}" if failed else ""))
+        for r, s in items:
+            if s and s["status"] == "ok":
+                print(f"  {r.name}: {s['rate_kg_s']:.4f} +- {s['rate_stderr_kg_s']:.4f} kg/s  "
+                      f"({s['n_particles']} grains, {s['wall_s']:.0f} s, {s['particle_steps_per_s']:.3g} ps/s)")
+    return 0
+
+
+def cmd_run(doc: dict, runs: list[Run], args) -> int:
+    todo = []
+    for r in runs:
+        if args.series and r.series not in args.series:
+            continue
+        s = read_summary(r)
+        if s is None or (args.retry_failed and s["status"] != "ok"):
+            if s is not None:
+                shutil.rmtree(r.folder)
+            todo.append(r)
+    todo.sort(key=lambda r: run_order(doc, r))
+    print(f"{len(todo)} run(s) to do with {args.workers} worker(s) x {args.threads} thread(s)", flush=True)
+    if not todo:
+        return 0
+    t0 = time.time()
+    with ProcessPoolExecutor(args.workers) as pool:
+        queue = list(todo)
+        inflight = set()
+        while queue or inflight:
+            while queue and len(inflight) < args.workers:
+                inflight.add(pool.submit(_execute, doc, queue.pop(0), args.threads))
+            finished, inflight = wait(inflight, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                name, text = fut.result()
+                print(f"[{time.time() - t0:7.0f} s] {name}: {text}", flush=True)
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    sub.add_parser("status", help="done / failed / pending runs and their rates")
+    p = sub.add_parser("run", help="run the runs that are not done yet, in priority order")
+    p.add_argument("--series", nargs="*", help="only these series (default: all)")
+    p.add_argument("--workers", type=int, default=1, help="runs at once (processes; default 1)")
+    p.add_argument("--threads", type=int, default=1, help="threads per run (default 1)")
+    p.add_argument("--retry-failed", action="store_true", help="rerun runs whose status is failed")
+    sub.add_parser("analyse", help="Beverloo fit, checks, plots and results.json from the done runs")
+    args = ap.parse_args(argv)
+    doc, runs = load_study()
+    if args.command == "analyse":
+        from analyse import analyse  # experiments/fidelity/analyse.py
+
+        return analyse(doc, runs)
+    return {"status": cmd_status, "run": cmd_run}[args.command](doc, runs, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
