@@ -52,9 +52,14 @@ class InteractionConfig:
 
 @dataclass(frozen=True)
 class ContactConfig:
-    model: str = "hertz_mindlin"  # the only normal/tangential law for now
+    # "hertz_mindlin" (EDEM / LIGGGHTS no-slip, restitution through dashpots) | "linear_cundall_strack"
+    # (YADE's FrictMat "ball" model: series linear springs, ks from nu, no dashpot, restitution unused)
+    model: str = "hertz_mindlin"
     rolling_model: str = "cdt"  # "cdt" (EDEM type A) | "epsd" | "none"
     epsd_damping_ratio: float = 0.0  # EPSD only: dashpot as a fraction of critical
+    # YADE NewtonIntegrator's non-viscous damping lambda on every sphere's force and torque (0 = none;
+    # the paper's YADE runs used 0.2). It also slows free fall (to (1 - lambda) g).
+    nonviscous_damping: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -373,6 +378,7 @@ _RANGES: dict[str, str] = {
         )
     },
     "contact.epsd_damping_ratio": "[0, 1]",
+    "contact.nonviscous_damping": "[0, 1)",
     "geometry.cylinder_diameter_m": "> 0",
     "geometry.cylinder_height_m": "> 0",
     "geometry.hopper_half_angle_deg": "(0, 90)",
@@ -397,7 +403,7 @@ _RANGES: dict[str, str] = {
 }
 
 _CHOICES: dict[str, tuple[str, ...]] = {
-    "contact.model": ("hertz_mindlin",),
+    "contact.model": ("hertz_mindlin", "linear_cundall_strack"),
     "contact.rolling_model": ("cdt", "epsd", "none"),
     "settle.mode": ("quasi_static", "fixed_time"),
     "discharge.mode": ("empty", "recirculating"),

@@ -9,6 +9,14 @@ Mindlin & Deresiewicz (1953) for the tangential stiffness, as written out in ``s
     Fn = kn d - gamma_n vn                         (no clamp: gives the input restitution exactly)
     Ft = -St xi - gamma_t vt, |Ft| <= mu |Fn|      (xi reset to -Ft/St while sliding)
 
+YADE's linear "ball" model (FrictMat + Law2_ScGeom_FrictPhys_CundallStrack; Cundall & Strack 1979):
+
+    kn, ks constant (dem.materials.series_stiffness_per_radius), Fn = kn d (no dashpot),
+    Ft = -ks xi, |Ft| <= mu Fn                      (energy leaves through sliding and the integrator's
+                                                     non-viscous damping, dem.engine)
+
+`contact_force` picks the law from the pair's parameter vector (law[P_MODEL]).
+
 Rolling resistance: constant directional torque (CDT, EDEM "type A", LIGGGHTS `cdt`; Zhou et al. 1999)
 and the elastic-plastic spring-dashpot EPSD (Ai, Chen, Rotter & Ooi 2011, model type C).
 
@@ -24,12 +32,19 @@ from numba import njit
 
 from dem.jit import KERNEL
 
-from dem.materials import (P_DAMP_N, P_DAMP_T, P_E_EFF, P_G_EFF, P_MU, P_MU_ROLL, P_ROLL_DAMP, P_ROLL_MODEL,
-                           ROLL_CDT, ROLL_EPSD)
-
+from dem.materials import (MODEL_LINEAR, P_DAMP_N, P_DAMP_T, P_E_EFF, P_G_EFF, P_KN_PER_R, P_KS_PER_R, P_MODEL,
+                           P_MU, P_MU_ROLL, P_ROLL_DAMP, P_ROLL_MODEL, ROLL_CDT, ROLL_EPSD)
 
 
 # inline: a call with an array argument costs two atomic reference-count updates per contact
+@njit(inline="always", **KERNEL)
+def contact_force(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt):
+    """The pair's contact law (law[P_MODEL]): `hertz_mindlin` or `linear_cundall_strack`, same signature."""
+    if law[P_MODEL] == MODEL_LINEAR:
+        return linear_cundall_strack(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt)
+    return hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt)
+
+
 @njit(inline="always", **KERNEL)
 def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt):
     """Normal and tangential force of one Hertz-Mindlin contact, and the updated tangential spring.
@@ -38,18 +53,40 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
     displacement from the previous step (m). Returns (fn, fn_elastic, ftx, fty, ftz, sx, sy, sz) with fn
     the signed normal force magnitude along n (N).
     """
-    mu = law[P_MU]
     sqrt_rd = math.sqrt(r_eff * delta)
     kn = 4.0 / 3.0 * law[P_E_EFF] * sqrt_rd
     st = 8.0 * law[P_G_EFF] * sqrt_rd
     root = math.sqrt(sqrt_rd * m_eff)
     gamma_n = law[P_DAMP_N] * root  # = -2 sqrt(5/6) beta sqrt(Sn m*)
     gamma_t = law[P_DAMP_T] * root  # = -2 sqrt(5/6) beta sqrt(St m*)
-
     vn = vx * nx + vy * ny + vz * nz
     fn_elastic = kn * delta
     fn = fn_elastic - gamma_n * vn
+    ftx, fty, ftz, sx, sy, sz = _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t,
+                                            law[P_MU] * abs(fn), dt)
+    return fn, fn_elastic, ftx, fty, ftz, sx, sy, sz
 
+
+@njit(inline="always", **KERNEL)
+def linear_cundall_strack(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt):
+    """YADE's linear "ball" contact: Fn = kn d, shear spring ks with a Coulomb cap mu Fn, no dashpots.
+
+    Same arguments and returns as `hertz_mindlin` (m_eff unused). The shear force is kept as the spring
+    displacement s (Ft = -ks s): with a constant ks that is YADE's incremental shear force, rotated into
+    the current tangent plane each step.
+    """
+    kn = law[P_KN_PER_R] * r_eff
+    ks = law[P_KS_PER_R] * r_eff
+    fn = kn * delta
+    vn = vx * nx + vy * ny + vz * nz
+    ftx, fty, ftz, sx, sy, sz = _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, ks, 0.0, law[P_MU] * fn, dt)
+    return fn, fn, ftx, fty, ftz, sx, sy, sz
+
+
+@njit(inline="always", **KERNEL)
+def _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t, ft_max, dt):
+    """Tangential spring-dashpot with a Coulomb cap: Ft = -St s - gamma_t vt, |Ft| <= ft_max, the spring
+    reset to -Ft/St while sliding (no dashpot then). Returns (ftx, fty, ftz, sx, sy, sz)."""
     vtx = vx - vn * nx
     vty = vy - vn * ny
     vtz = vz - vn * nz
@@ -66,7 +103,6 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
     ftx = -st * sx - gamma_t * vtx
     fty = -st * sy - gamma_t * vty
     ftz = -st * sz - gamma_t * vtz
-    ft_max = mu * abs(fn)
     ft2 = ftx * ftx + fty * fty + ftz * ftz
     if ft2 > ft_max * ft_max:
         scale = ft_max / math.sqrt(ft2)
@@ -77,7 +113,16 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
         sx = -ftx * inv_st
         sy = -fty * inv_st
         sz = -ftz * inv_st
-    return fn, fn_elastic, ftx, fty, ftz, sx, sy, sz
+    return ftx, fty, ftz, sx, sy, sz
+
+
+@njit(inline="always", **KERNEL)
+def normal_stiffness(delta, r_eff, law):
+    """Tangent normal stiffness dFn/d(delta) scale used by EPSD's rolling spring: Hertz 4/3 E* sqrt(R* d)
+    (as Ai et al. 2011 write it) or the linear model's constant kn."""
+    if law[P_MODEL] == MODEL_LINEAR:
+        return law[P_KN_PER_R] * r_eff
+    return 4.0 / 3.0 * law[P_E_EFF] * math.sqrt(r_eff * delta)
 
 
 @njit(inline="always", **KERNEL)
@@ -108,8 +153,7 @@ def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inv_inertia
         return f * wtx, f * wty, f * wtz
     if model != ROLL_EPSD:
         return 0.0, 0.0, 0.0
-    kn = 4.0 / 3.0 * law[P_E_EFF] * math.sqrt(r_eff * delta)
-    k_r = 2.25 * kn * mu_r * mu_r * r_eff * r_eff
+    k_r = 2.25 * normal_stiffness(delta, r_eff, law) * mu_r * mu_r * r_eff * r_eff
     mx = hist[k, 3]
     my = hist[k, 4]
     mz = hist[k, 5]

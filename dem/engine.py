@@ -18,8 +18,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dem.contact import hertz_mindlin, rolling_torque
-from dem.jit import serial_and_parallel, with_kernels
+from dem.contact import contact_force, rolling_torque
+from dem.jit import KERNEL, serial_and_parallel, with_kernels
 from dem.neighbors import (bin_spheres, carry_history_permuted_parallel, carry_history_permuted_serial,
                            count_neighbours_parallel, count_neighbours_serial, fill_neighbours_parallel,
                            fill_neighbours_serial, grid_shape, cell_index)
@@ -54,7 +54,7 @@ MAX_OVERLAP_RATIO = 0.05
 
 def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, nbr, hist, law, dt,
                 chunk_bounds, fbuf, tbuf, stats, diag):
-    """Hertz-Mindlin + rolling forces of every listed pair into the chunk buffers fbuf/tbuf."""
+    """Contact + rolling forces of every listed pair into the chunk buffers fbuf/tbuf."""
     n_chunks = chunk_bounds.shape[0] - 1
     for c in prange(n_chunks):
         f = fbuf[c]  # zeroed by update_particles after it has read them
@@ -107,7 +107,7 @@ def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_sta
                 vx = vxi - vel[j, 0] - (wsy * nz - wsz * ny)
                 vy = vyi - vel[j, 1] - (wsz * nx - wsx * nz)
                 vz = vzi - vel[j, 2] - (wsx * ny - wsy * nx)
-                fn, fn_el, ftx, fty, ftz, sx, sy, sz = hertz_mindlin(
+                fn, fn_el, ftx, fty, ftz, sx, sy, sz = contact_force(
                     delta, nx, ny, nz, vx, vy, vz, hist[k, 0], hist[k, 1], hist[k, 2], r_eff, m_eff, law, dt)
                 hist[k, 0] = sx
                 hist[k, 1] = sy
@@ -151,9 +151,14 @@ def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_sta
 
 
 def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,
-                     law_wall, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r, domain_z_top,
-                     diag):
-    """Sum the chunk buffers, add wall contacts and gravity, kick and drift, flag exits and blow-ups."""
+                     law_wall, gravity, local_damping, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r,
+                     domain_z_top, diag):
+    """Sum the chunk buffers, add wall contacts and gravity, kick and drift, flag exits and blow-ups.
+
+    local_damping (lambda, 0 = none): Cundall's non-viscous damping as YADE's NewtonIntegrator applies it,
+    each component of the total force (gravity included) and torque scaled by 1 - lambda sign(F v) with the
+    velocity of the previous half step (Cundall 1987; YADE documentation, "Numerical damping").
+    """
     n_chunks = chunk_bounds.shape[0] - 1
     n_walls = walls.shape[0]
     hw = wall_hist.shape[1]
@@ -202,7 +207,7 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
                 vx = vel[i, 0] - cr * (omega[i, 1] * nz - omega[i, 2] * ny)
                 vy = vel[i, 1] - cr * (omega[i, 2] * nx - omega[i, 0] * nz)
                 vz = vel[i, 2] - cr * (omega[i, 0] * ny - omega[i, 1] * nx)
-                fn, fn_el, ftx, fty, ftz, sx, sy, sz = hertz_mindlin(
+                fn, fn_el, ftx, fty, ftz, sx, sy, sz = contact_force(
                     delta, nx, ny, nz, vx, vy, vz, wall_hist[k, 0], wall_hist[k, 1], wall_hist[k, 2],
                     ri, mi, law_wall, dt)
                 wall_hist[k, 0] = sx
@@ -233,6 +238,13 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
             fz += mi * gravity[2]
             if diag:
                 sum_net += math.sqrt(fx * fx + fy * fy + fz * fz)
+            if local_damping > 0.0:
+                fx *= _damping_factor(fx, vel[i, 0], local_damping)
+                fy *= _damping_factor(fy, vel[i, 1], local_damping)
+                fz *= _damping_factor(fz, vel[i, 2], local_damping)
+                tx *= _damping_factor(tx, omega[i, 0], local_damping)
+                ty *= _damping_factor(ty, omega[i, 1], local_damping)
+                tz *= _damping_factor(tz, omega[i, 2], local_damping)
             im = inv_mass[i]
             ii = inv_inertia[i]
             vel[i, 0] += dt * fx * im
@@ -277,6 +289,17 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
         stats[c, S_EXITS] = exits
         stats[c, S_EXIT_MASS] = exit_mass
         stats[c, S_ACTIVE] = n_active
+
+
+@njit(inline="always", **KERNEL)
+def _damping_factor(force, velocity, damping):
+    """1 - lambda sign(F v): less force while it accelerates the sphere, more while it brakes it."""
+    p = force * velocity
+    if p > 0.0:
+        return 1.0 - damping
+    if p < 0.0:
+        return 1.0 + damping
+    return 1.0
 
 
 pair_forces_serial, pair_forces_parallel = serial_and_parallel(_pair_forces)
@@ -388,7 +411,7 @@ def seed_rng(seed):
 
 def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, ids, pos_ref,
             row_start, nbr, hist, spare_nbr, spare_hist, walls, wall_hist, law_pp, law_pw, gravity,
-            skin, domain_lo, domain_hi, chunk_bounds, fbuf, tbuf, stats, exit_z, exit_mode, reinsert_box,
+            local_damping, skin, domain_lo, domain_hi, chunk_bounds, fbuf, tbuf, stats, exit_z, exit_mode, reinsert_box,
             counters, record_every, records, n_records, diag_last):
     """Run up to n_steps steps. Returns (status, steps_done, n_records, list_pairs_needed).
 
@@ -453,7 +476,8 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
         pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr, cur_hist, law_pp, dt,  # noqa: F821 (bound per build)
                     chunk_bounds, fbuf, tbuf, stats, diag)
         update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_hist,  # noqa: F821 (bound per build)
-                         law_pw, gravity, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r, domain_hi[2], diag)
+                         law_pw, gravity, local_damping, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r,
+                         domain_hi[2], diag)
         steps_done += 1
         counters[C_STEPS] += 1
         counters[C_PARTICLE_STEPS] += stats[:, S_ACTIVE].sum()  # spheres in the system this step

@@ -1,13 +1,20 @@
-"""Effective contact properties and time-step limits for Hertz-Mindlin spheres.
+"""Effective contact properties and time-step limits for the two contact models.
 
-Formulas follow the EDEM theory reference and LIGGGHTS' `model hertz` (summarised with the checked
-numbers in ``shared/docs/physics.md``):
+Hertz-Mindlin formulas follow the EDEM theory reference and LIGGGHTS' `model hertz` (summarised with the
+checked numbers in ``shared/docs/physics.md``):
 
 * 1/E* = (1-nu_i^2)/E_i + (1-nu_j^2)/E_j
 * 1/G* = 2(2-nu_i)(1+nu_i)/E_i + 2(2-nu_j)(1+nu_j)/E_j
 * beta = ln e / sqrt(ln^2 e + pi^2)
 * Rayleigh time T_R = pi R sqrt(rho/G) / (0.1631 nu + 0.8766)  (Li et al. 2005, EDEM's time-step guide)
 * Hertz contact time t_H = 2.868 (m*^2 / (R* E*^2 v))^(1/5)  (Johnson, Contact Mechanics, eq. 11.24)
+
+YADE's linear "ball" model (FrictMat + FrictPhys + Law2_ScGeom_FrictPhys_CundallStrack, Cundall & Strack
+1979; YADE documentation, "DEM formulation", Smilauer et al. 2021), physics.md:
+
+* kn = 2 Ea Ra Eb Rb / (Ea Ra + Eb Rb): two springs of stiffness E R in series; against a wall YADE takes
+  both lengths equal to the sphere radius. ks likewise with E nu in place of E (ks = nu kn for one material).
+* Undamped linear contact time t_c = pi sqrt(m* / kn).
 """
 
 from __future__ import annotations
@@ -18,10 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 
 # Parameter vector layout shared by the compiled kernels (dem.contact / dem.engine).
-P_E_EFF, P_G_EFF, P_BETA, P_MU, P_MU_ROLL, P_ROLL_MODEL, P_ROLL_DAMP, P_DAMP_N, P_DAMP_T = range(9)
-N_PAIR_PARAMS = 9
+(P_E_EFF, P_G_EFF, P_BETA, P_MU, P_MU_ROLL, P_ROLL_MODEL, P_ROLL_DAMP, P_DAMP_N, P_DAMP_T, P_MODEL,
+ P_KN_PER_R, P_KS_PER_R) = range(12)
+N_PAIR_PARAMS = 12
 ROLL_NONE, ROLL_CDT, ROLL_EPSD = 0, 1, 2
 ROLLING_MODEL_CODES = {"none": ROLL_NONE, "cdt": ROLL_CDT, "epsd": ROLL_EPSD}
+MODEL_HERTZ_MINDLIN, MODEL_LINEAR = 0, 1
+CONTACT_MODEL_CODES = {"hertz_mindlin": MODEL_HERTZ_MINDLIN, "linear_cundall_strack": MODEL_LINEAR}
 
 
 def effective_youngs_modulus(e_i: float, nu_i: float, e_j: float, nu_j: float) -> float:
@@ -46,6 +56,25 @@ def shear_modulus(youngs_modulus_pa: float, poisson_ratio: float) -> float:
     return youngs_modulus_pa / (2.0 * (1.0 + poisson_ratio))
 
 
+def series_stiffness_per_radius(k_i: float, k_j: float, against_wall: bool) -> float:
+    """YADE's two springs in series, kn = 2 ki Ri kj Rj / (ki Ri + kj Rj), divided by the radius the
+    kernel multiplies it with: R* = Ri Rj / (Ri + Rj) between two spheres of one material (kn = 2 k R*),
+    the sphere's radius against a wall (both lengths equal to it: kn = 2 ki kj / (ki + kj) R).
+
+    k = E for the normal spring, E nu for the shear spring (YADE's Ip2_FrictMat_FrictMat_FrictPhys).
+    """
+    if against_wall:
+        return 2.0 * k_i * k_j / (k_i + k_j)
+    if k_i != k_j:
+        raise ValueError("the linear model's particle-particle stiffness assumes one particle material")
+    return 2.0 * k_i
+
+
+def linear_contact_time_s(m_eff_kg: float, kn_n_m: float) -> float:
+    """Duration of an undamped linear-spring impact, pi sqrt(m* / kn) (independent of speed)."""
+    return math.pi * math.sqrt(m_eff_kg / kn_n_m)
+
+
 def rayleigh_time_s(radius_m: float, density_kg_m3: float, youngs_modulus_pa: float, poisson_ratio: float) -> float:
     """Rayleigh-wave crossing time of a sphere, the usual DEM step scale."""
     g = shear_modulus(youngs_modulus_pa, poisson_ratio)
@@ -68,6 +97,11 @@ class PairLaw:
     rolling_friction: float
     rolling_model: str = "cdt"
     rolling_damping_ratio: float = 0.0
+    contact_model: str = "hertz_mindlin"
+    # linear model only: kn / R and ks / R (N/m per m of the radius the kernel uses, see
+    # series_stiffness_per_radius)
+    kn_per_radius_pa: float = 0.0
+    ks_per_radius_pa: float = 0.0
 
     def as_array(self) -> np.ndarray:
         p = np.zeros(N_PAIR_PARAMS)
@@ -83,11 +117,19 @@ class PairLaw:
         c = -2.0 * math.sqrt(5.0 / 6.0) * p[P_BETA]
         p[P_DAMP_N] = c * math.sqrt(2.0 * self.e_eff_pa)
         p[P_DAMP_T] = c * math.sqrt(8.0 * self.g_eff_pa)
+        p[P_MODEL] = CONTACT_MODEL_CODES[self.contact_model]
+        p[P_KN_PER_R] = self.kn_per_radius_pa
+        p[P_KS_PER_R] = self.ks_per_radius_pa
         return p
 
 
 def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_friction,
-             rolling_model="cdt", rolling_damping_ratio=0.0) -> PairLaw:
+             rolling_model="cdt", rolling_damping_ratio=0.0, contact_model="hertz_mindlin",
+             against_wall=False) -> PairLaw:
+    """Constants of an interaction between material i (a sphere) and j (a sphere or, with against_wall, a
+    wall). The linear model ignores the restitution (it has no dashpot; energy goes through friction and
+    the integrator's non-viscous damping)."""
+    linear = contact_model == "linear_cundall_strack"
     return PairLaw(
         e_eff_pa=effective_youngs_modulus(e_i, nu_i, e_j, nu_j),
         g_eff_pa=effective_shear_modulus(e_i, nu_i, e_j, nu_j),
@@ -96,6 +138,9 @@ def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_frictio
         rolling_friction=rolling_friction,
         rolling_model=rolling_model,
         rolling_damping_ratio=rolling_damping_ratio,
+        contact_model=contact_model,
+        kn_per_radius_pa=series_stiffness_per_radius(e_i, e_j, against_wall) if linear else 0.0,
+        ks_per_radius_pa=series_stiffness_per_radius(e_i * nu_i, e_j * nu_j, against_wall) if linear else 0.0,
     )
 
 
@@ -104,7 +149,7 @@ class TimeStepLimits:
     """Why a time step is (or is not) acceptable. All times in seconds."""
 
     rayleigh_s: float
-    contact_time_s: float  # shortest Hertz contact time at the reference impact speed
+    contact_time_s: float  # shortest contact time (Hertz: at the reference impact speed)
     impact_speed_m_s: float
     default_dt_s: float
     max_dt_s: float
@@ -113,25 +158,30 @@ class TimeStepLimits:
         if dt_s > self.max_dt_s:
             raise ValueError(
                 f"run.dt_s = {dt_s:.4g} s is above the stability limit {self.max_dt_s:.4g} s "
-                f"(min of 0.4 x Rayleigh time {self.rayleigh_s:.4g} s and 1/10 of the Hertz contact time "
+                f"(min of 0.4 x Rayleigh time {self.rayleigh_s:.4g} s and 1/10 of the contact time "
                 f"{self.contact_time_s:.4g} s at {self.impact_speed_m_s:.3g} m/s): use dt_s <= {self.max_dt_s:.4g}"
             )
 
 
 def time_step_limits(radius_min_m: float, density_kg_m3: float, youngs_modulus_pa: float, poisson_ratio: float,
-                     e_eff_pp_pa: float, e_eff_pw_pa: float, impact_speed_m_s: float,
+                     law_pp: PairLaw, law_pw: PairLaw, impact_speed_m_s: float,
                      fraction_of_rayleigh: float = 0.2) -> TimeStepLimits:
     """Default and largest acceptable dt for the smallest sphere of the run.
 
     Default: `fraction_of_rayleigh` x T_R, but never fewer than 20 steps per contact.
-    Limit: 0.4 T_R (upper end of EDEM practice) and at least 10 steps per Hertz contact at the fastest
-    expected impact (the wall contact is the stiffest, so it sets t_H).
+    Limit: 0.4 T_R (upper end of EDEM practice) and at least 10 steps per contact: the Hertz contact at
+    the fastest expected impact, or the linear spring's pi sqrt(m*/kn); the shorter of sphere-sphere and
+    sphere-wall (two equal spheres: m* = m/2, R* = R/2; a wall: m* = m, R* = R).
     """
     t_r = rayleigh_time_s(radius_min_m, density_kg_m3, youngs_modulus_pa, poisson_ratio)
     mass = density_kg_m3 * 4.0 / 3.0 * math.pi * radius_min_m**3
-    t_pp = hertz_contact_time_s(mass / 2.0, radius_min_m / 2.0, e_eff_pp_pa, impact_speed_m_s)
-    t_pw = hertz_contact_time_s(mass, radius_min_m, e_eff_pw_pa, impact_speed_m_s)
-    t_c = min(t_pp, t_pw)
+    times = []
+    for law, m_eff, r_eff in ((law_pp, mass / 2.0, radius_min_m / 2.0), (law_pw, mass, radius_min_m)):
+        if law.contact_model == "linear_cundall_strack":
+            times.append(linear_contact_time_s(m_eff, law.kn_per_radius_pa * r_eff))
+        else:
+            times.append(hertz_contact_time_s(m_eff, r_eff, law.e_eff_pa, impact_speed_m_s))
+    t_c = min(times)
     return TimeStepLimits(
         rayleigh_s=t_r,
         contact_time_s=t_c,

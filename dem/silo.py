@@ -78,15 +78,26 @@ def silo_walls(cfg: SiloConfig) -> list[np.ndarray]:
     ]
 
 
+def contact_laws(cfg: SiloConfig):
+    """(particle-particle, particle-wall) `PairLaw`s of the config's materials and contact model."""
+    p, w, c = cfg.particles, cfg.wall, cfg.contact
+    common = dict(rolling_model=c.rolling_model, rolling_damping_ratio=c.epsd_damping_ratio, contact_model=c.model)
+    pp, pw = cfg.particle_particle, cfg.particle_wall
+    law_pp = pair_law(p.youngs_modulus_pa, p.poisson_ratio, p.youngs_modulus_pa, p.poisson_ratio,
+                      pp.restitution, pp.static_friction, pp.rolling_friction, **common)
+    law_pw = pair_law(p.youngs_modulus_pa, p.poisson_ratio, w.youngs_modulus_pa, w.poisson_ratio,
+                      pw.restitution, pw.static_friction, pw.rolling_friction, against_wall=True, **common)
+    return law_pp, law_pw
+
+
 def choose_time_step(cfg: SiloConfig, radius_min_m: float, z_top_m: float) -> tuple[float, dict]:
     """dt from the run's own parameters, or the user's dt if it is under the stability limit."""
-    p, w = cfg.particles, cfg.wall
-    law_pp = pair_law(p.youngs_modulus_pa, p.poisson_ratio, p.youngs_modulus_pa, p.poisson_ratio, 0.5, 0, 0)
-    law_pw = pair_law(p.youngs_modulus_pa, p.poisson_ratio, w.youngs_modulus_pa, w.poisson_ratio, 0.5, 0, 0)
+    p = cfg.particles
+    law_pp, law_pw = contact_laws(cfg)
     # fastest impact: free fall from the top of the fill to the outlet plane, at least 1 m/s
     impact = max(1.0, math.sqrt(2.0 * 9.81 * max(z_top_m, 0.0)))
     limits = time_step_limits(radius_min_m, p.density_kg_m3, p.youngs_modulus_pa, p.poisson_ratio,
-                              law_pp.e_eff_pa, law_pw.e_eff_pa, impact, cfg.run.dt_fraction_of_rayleigh)
+                              law_pp, law_pw, impact, cfg.run.dt_fraction_of_rayleigh)
     info = dataclasses.asdict(limits)
     if cfg.run.dt_s is None:
         return limits.default_dt_s, info
@@ -108,14 +119,8 @@ def build_simulation(cfg: SiloConfig, *, threads: int | None, seed: int) -> tupl
         positions = insert_spheres(radii, fill_region_radius_m(cfg), z_min, z_max, seed)
     except ValueError as exc:
         raise ConfigError(f"fill: {exc}") from None
-    p, w = cfg.particles, cfg.wall
-    c = cfg.contact
-    law_pp = pair_law(p.youngs_modulus_pa, p.poisson_ratio, p.youngs_modulus_pa, p.poisson_ratio,
-                      cfg.particle_particle.restitution, cfg.particle_particle.static_friction,
-                      cfg.particle_particle.rolling_friction, c.rolling_model, c.epsd_damping_ratio)
-    law_pw = pair_law(p.youngs_modulus_pa, p.poisson_ratio, w.youngs_modulus_pa, w.poisson_ratio,
-                      cfg.particle_wall.restitution, cfg.particle_wall.static_friction,
-                      cfg.particle_wall.rolling_friction, c.rolling_model, c.epsd_damping_ratio)
+    p = cfg.particles
+    law_pp, law_pw = contact_laws(cfg)
     g = cfg.geometry
     r_cyl = 0.5 * g.cylinder_diameter_m
     d_max = 2.0 * float(radii.max())
@@ -126,7 +131,7 @@ def build_simulation(cfg: SiloConfig, *, threads: int | None, seed: int) -> tupl
         domain_hi_m=(r_cyl + d_max, r_cyl + d_max, g.cylinder_height_m + d_max),
         skin_m=cfg.run.skin_fraction * 2.0 * float(radii.mean()), exit_z_m=exit_z,
         exit_mode="recirculate" if cfg.discharge.mode == "recirculating" else "remove",
-        threads=threads, seed=seed + 1)
+        threads=threads, seed=seed + 1, local_damping=cfg.contact.nonviscous_damping)
     info = {"dt_s": dt, "time_step_limits": dt_info, "fill_z_range_m": [z_min, z_max], "n_particles": n,
             "particle_mass_kg": float(sim.mass.sum())}
     return sim, info
@@ -217,8 +222,12 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> dict:
         if s.mode == "quasi_static" and steps * dt >= t_min and ratio < s.unbalanced_force_ratio and ke < ke_guard:
             settled = True
             break
+    alive = sim.active == engine.ACTIVE
+    # the settled bed's height: the 99th percentile of the grain centres (a robust top of a heaped surface;
+    # add a radius for the surface); with the hopper volume it gives the settled bulk density
+    bed_top = float(np.quantile(sim.pos[alive, 2], 0.99)) if alive.any() else 0.0
     info.update(settled=settled, settle_time_s=steps * dt, ok=bool(report is None or report.ok),
-                reason=report.reason if report is not None and not report.ok else "")
+                reason=report.reason if report is not None and not report.ok else "", bed_top_m=bed_top)
     if report is not None and report.ok and not settled:
         info["reason"] = (f"bed not quasi-static after settle.max_time_s = {t_max} s (unbalanced-force ratio "
                           f"{info.get('unbalanced_force_ratio', math.nan):.3g} > {s.unbalanced_force_ratio}): raise "
@@ -331,6 +340,7 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
         "fill_z_range_m": build_info["fill_z_range_m"],
         "steps": {"settle": settle_perf["steps"], "discharge": discharge_perf.get("steps", 0)},
         "settle_time_s": settle_info["settle_time_s"],
+        "settled_bed_top_m": settle_info["bed_top_m"],
         "settle": settle_info,
         "discharge": discharge_info,
         "wall_s": wall,

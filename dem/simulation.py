@@ -47,12 +47,14 @@ class Simulation:
     and particle-wall contact constants. walls: rows from `dem.walls`. The domain box bounds the cell grid
     and defines "outside" (a sphere beyond domain_hi[0] from the axis or above domain_hi[2] is a
     blow-up). Spheres below exit_z_m leave: removed ("remove") or put back at a random free spot of
-    reinsert_box = (r_max, z_lo, z_hi) ("recirculate").
+    reinsert_box = (r_max, z_lo, z_hi) ("recirculate"). local_damping: YADE's non-viscous damping lambda
+    (0 = none; see dem.engine._update_particles).
     """
 
     def __init__(self, positions_m, radii_m, density_kg_m3, law_pp: PairLaw, law_pw: PairLaw, walls, dt_s,
                  *, domain_lo_m, domain_hi_m, gravity_m_s2=(0.0, 0.0, -9.81), skin_m=None, exit_z_m=-math.inf,
-                 exit_mode="remove", reinsert_box=None, velocities_m_s=None, threads=None, seed=0):
+                 exit_mode="remove", reinsert_box=None, velocities_m_s=None, threads=None, seed=0,
+                 local_damping=0.0):
         pos = np.ascontiguousarray(positions_m, dtype=np.float64).reshape(-1, 3)
         n = pos.shape[0]
         self.n_inserted = n
@@ -68,6 +70,9 @@ class Simulation:
         self.pos_ref = self.pos.copy()
         self.dt_s = float(dt_s)
         self.gravity = np.asarray(gravity_m_s2, dtype=np.float64)
+        if not 0.0 <= local_damping < 1.0:
+            raise ValueError(f"local_damping = {local_damping} must lie in [0, 1)")
+        self.local_damping = float(local_damping)
         self.skin_m = float(skin_m if skin_m is not None else 0.5 * 2.0 * self.radius.mean())
         self.domain_lo = np.asarray(domain_lo_m, dtype=np.float64)
         self.domain_hi = np.asarray(domain_hi_m, dtype=np.float64)
@@ -130,7 +135,7 @@ class Simulation:
                     n_steps - done, self.dt_s, self.pos, self.vel, self.omega, self.radius, self.mass,
                     self.inv_mass, self.inv_inertia, self.active, self.ids, self.pos_ref, self.row_start, self.nbr,
                     self.hist, self.spare_nbr, self.spare_hist, self.walls, self.wall_hist, self.law_pp,
-                    self.law_pw, self.gravity, self.skin_m, self.domain_lo, self.domain_hi, self.chunk_bounds,
+                    self.law_pw, self.gravity, self.local_damping, self.skin_m, self.domain_lo, self.domain_hi, self.chunk_bounds,
                     self.fbuf, self.tbuf, self.stats, self.exit_z_m, self.exit_mode, self.reinsert_box,
                     self.counters, int(record_every), records, self.n_records, bool(diag_last))
             done += steps
