@@ -34,9 +34,12 @@ if "NUMBA_CACHE_DIR" not in os.environ:
     _cache_home = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
     numba.config.CACHE_DIR = str(_cache_home / "bayescal" / f"numba-{_digest}")
 
-# fastmath without 'nnan'/'ninf' so NaN blow-ups stay detectable, and without 'reassoc' so results do not
-# depend on vectorisation choices; error_model="numpy" drops Python's zero-division checks.
-FASTMATH = {"contract", "afn", "arcp", "nsz"}
+# fastmath without 'nnan'/'ninf' so NaN blow-ups stay detectable, without 'reassoc' so results do not
+# depend on vectorisation choices, and without 'contract': with it LLVM fused multiply-adds differently in a
+# freshly compiled process and in one that loaded the same kernels from the on-disk cache, so a run's numbers
+# depended on whether the cache was warm (measured: positions apart by 1e-10 m after 11k steps of the tiny
+# silo, rates 6 % apart by the end). error_model="numpy" drops Python's zero-division checks.
+FASTMATH = {"afn", "arcp", "nsz"}
 KERNEL = dict(fastmath=FASTMATH, error_model="numpy", cache=True)
 
 
