@@ -1,11 +1,16 @@
-"""``bayescal`` command line: design / export / fit / plot.
+"""``bayescal`` command line: design / export / fit / plot / analyse / report.
 
     bayescal design CONFIG [--n N] [--out CAMPAIGN] [--replicates R] [--workers W] [--threads-per-run T]
                            [--scheduler ADDRESS]
     bayescal design CAMPAIGN --status
+    bayescal design CONFIG --refine posterior.nc --n M [--rounds R] [--target-ratio F] [--refine-out DIR]
+    bayescal validate posterior.nc --k K [--replicates R] --out DIR [--workers W] [--threads-per-run T]
     bayescal export CAMPAIGN --csv FILE | --netcdf FILE
     bayescal fit CAMPAIGN_OR_CONFIG [--out posterior.nc]
     bayescal plot posterior.nc --out DIR
+    bayescal analyse posterior.nc --out DIR [--n-base N] [--seed S]
+    bayescal report CAMPAIGN_OR_CONFIG --out report.html [--posterior posterior.nc] [--validation DIR]
+                    [--analysis DIR]
 
 Errors a user can cause print one line, ``bayescal: error: ...``, and exit with status 2.
 """
@@ -73,6 +78,8 @@ def cmd_design(a: argparse.Namespace) -> int:
                             f"summarise a campaign)")
     exp = load_experiment(a.target)
     out = Path(a.out) if a.out else exp.store_path()
+    if a.refine:
+        return _refine(a, exp, out)
     n = a.n if a.n is not None else exp.design.n
     if n < 1:
         raise BayescalError(f"--n must be >= 1 (got {n})")
@@ -103,6 +110,41 @@ def cmd_design(a: argparse.Namespace) -> int:
     print(store.status_text())
     counts = store.counts()
     return 0 if counts["pending"] == 0 and counts["running"] == 0 else 1
+
+
+def _refine(a: argparse.Namespace, exp, out: Path) -> int:
+    from bayescal.refine import refine_campaign
+    from bayescal.runner import resolve_simulator
+    from bayescal.store import CampaignStore, utc_now
+
+    if a.n is None:
+        raise BayescalError("--refine needs --n M: the number of points each round adds")
+    if out is None or not Path(out).exists():
+        raise BayescalError(f"campaign store not found: {out}; run `bayescal design {a.target}` first")
+    store = CampaignStore.open(out)
+    store.check_experiment(exp)
+    spec = a.simulator or store.meta().get("simulator", "dem")
+    store.check_simulator(spec)
+    table = refine_campaign(store, exp, a.refine, a.n, rounds=a.rounds, target_ratio=a.target_ratio,
+                            out_dir=a.refine_out, simulator=resolve_simulator(spec, exp), workers=a.workers,
+                            threads_per_run=a.threads_per_run, scheduler=a.scheduler, progress=not a.no_progress,
+                            log=_log)
+    store.append_history({"command": "bayescal " + " ".join(a.argv), "finished_at": utc_now(),
+                          "host": socket.gethostname(), "refinement": table})
+    print(store.status_text())
+    return 0
+
+
+def cmd_validate(a: argparse.Namespace) -> int:
+    from bayescal.validate import run_validation
+
+    res = run_validation(a.posterior, a.k, a.out, replicates=a.replicates, references=not a.no_references,
+                         workers=a.workers, threads_per_run=a.threads_per_run, scheduler=a.scheduler,
+                         simulator=a.simulator, progress=not a.no_progress, log=_log)
+    print(Path(res["files"][-1]).read_text())
+    for f in res["files"]:
+        print(f)
+    return 0
 
 
 def cmd_export(a: argparse.Namespace) -> int:
@@ -156,11 +198,39 @@ def cmd_plot(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_analyse(a: argparse.Namespace) -> int:
+    from bayescal.analysis import analyse_posterior
+
+    if a.n_base < 64:
+        raise BayescalError(f"--n-base must be >= 64 (got {a.n_base})")
+    res = analyse_posterior(a.posterior, a.out, n_base=a.n_base, seed=a.seed, log=_log)
+    for s in res["verdict"]["sentences"]:
+        print(s)
+    for f in res["files"]:
+        print(f)
+    return 0
+
+
+def cmd_report(a: argparse.Namespace) -> int:
+    from bayescal.report import build_report, fit_settings, open_target
+
+    settings = None
+    if a.posterior is None:
+        store, exp = open_target(a.target)
+        store.close()
+        settings = fit_settings(exp, walkers=a.walkers, max_steps=a.max_steps, block_steps=a.block_steps, seed=a.seed)
+    res = build_report(a.target, a.out, posterior=a.posterior, validation_dir=a.validation, analysis_dir=a.analysis,
+                       log=_log, settings=settings, analyse=not a.no_analysis)
+    for key in ("html", "markdown", "files_dir"):
+        print(res[key])
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bayescal", description="Bayesian calibration of DEM contact parameters "
                                 "against a measured silo discharge rate.")
     p.add_argument("--version", action="version", version=f"bayescal {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, metavar="{design,export,fit,plot}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{design,validate,export,fit,plot,analyse,report}")
 
     d = sub.add_parser("design", help="run (or resume / extend) a Latin-hypercube design of simulator runs",
                        description="Run a design campaign; rerunning the same command resumes it, a larger --n "
@@ -179,7 +249,33 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--retry-failed", action="store_true", help="run failed runs again")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.add_argument("--simulator", metavar="SPEC", help=SIMULATOR_HELP)
+    d.add_argument("--refine", metavar="posterior.nc",
+                   help="sequential refinement: add --n M points per round where the surrogate is least sure inside "
+                        "this posterior's 95 %% region, refit, repeat (see --rounds, --target-ratio)")
+    d.add_argument("--rounds", type=int, default=3, metavar="R", help="refinement rounds at most (default: %(default)s)")
+    d.add_argument("--target-ratio", type=float, default=0.25, metavar="F",
+                   help="stop once the surrogate sd in the posterior region is below F x the measurement sigma "
+                        "(default: %(default)s)")
+    d.add_argument("--refine-out", metavar="DIR",
+                   help="folder for the rounds' posteriors and the refinement table (default: <posterior>-refine/)")
     d.set_defaults(func=cmd_design)
+
+    v = sub.add_parser("validate", help="rerun the simulator at spread-out posterior members and the reference sets",
+                       description="Pick K posterior draws as different as the posterior allows (max-min spread in "
+                                   "the unit box, both ends of the ridge), add the experiment's reference sets, run "
+                                   "them (resumable store DIR/validation.sqlite) and compare with the surrogate and "
+                                   "the measured band. Writes validation.json/.csv/.md and a figure into DIR.")
+    v.add_argument("posterior", metavar="posterior.nc")
+    v.add_argument("--k", type=int, required=True, metavar="K", help="number of posterior members to run")
+    v.add_argument("--replicates", type=int, default=1, metavar="R", help="runs (seeds) per point (default: %(default)s)")
+    v.add_argument("--out", required=True, metavar="DIR")
+    v.add_argument("--no-references", action="store_true", help="do not run the experiment's [references] sets")
+    v.add_argument("--workers", type=int, metavar="W", help="parallel runs (default: cores / threads per run)")
+    v.add_argument("--threads-per-run", type=int, metavar="T", help="threads given to each run")
+    v.add_argument("--scheduler", metavar="ADDRESS", help="send runs to this Dask distributed scheduler")
+    v.add_argument("--simulator", metavar="SPEC", help="default: the simulator of the posterior's campaign")
+    v.add_argument("--no-progress", action="store_true", help="no progress bar")
+    v.set_defaults(func=cmd_validate)
 
     e = sub.add_parser("export", help="export a campaign's runs to CSV or netCDF")
     e.add_argument("campaign", metavar="CAMPAIGN")
@@ -205,6 +301,37 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--only", metavar="NAMES", help="comma-separated subset: corner,marginals,predictive,parity,"
                                                      "trace,solution_bands")
     pl.set_defaults(func=cmd_plot)
+
+    an = sub.add_parser("analyse", help="what the measurement determines: Sobol' indices, posterior ridge, "
+                                        "profile curves (analysis.json + figures)",
+                        description="Global sensitivity (Sobol' S1 / ST of the surrogate rate over the prior box) "
+                                    "and the shape of the posterior (correlations, principal axes, profile "
+                                    "curves) of a posterior file and its surrogate (<stem>.surrogate.joblib).")
+    an.add_argument("posterior", metavar="posterior.nc")
+    an.add_argument("--out", required=True, metavar="DIR")
+    an.add_argument("--n-base", type=int, default=8192, metavar="N",
+                    help="Sobol' base sample; N (d + 2) surrogate evaluations (default: %(default)s)")
+    an.add_argument("--seed", type=int, default=0, help="seed of the Sobol' sample (default: %(default)s)")
+    an.set_defaults(func=cmd_analyse)
+
+    rp = sub.add_parser("report", help="one self-contained HTML report (and a Markdown twin) of the calibration",
+                        description="Write an HTML page with every figure embedded (and report.md beside it, its "
+                                    "figures in report_files/): experiment, design runs, surrogate checks, posterior, "
+                                    "validation, sensitivity and what the measurement determines. Without "
+                                    "--posterior the campaign is fitted first, into <stem>_work/ next to the output; "
+                                    "the simulator is never run.")
+    rp.add_argument("target", metavar="CAMPAIGN_OR_CONFIG")
+    rp.add_argument("--out", required=True, metavar="report.html")
+    rp.add_argument("--posterior", metavar="posterior.nc", help="a posterior of this campaign (default: fit one)")
+    rp.add_argument("--validation", metavar="DIR", help="folder with validation.json of `bayescal validate` "
+                                                       "(default: a validation/ folder beside the posterior or report)")
+    rp.add_argument("--analysis", metavar="DIR", help="folder with analysis.json (default: run the analysis)")
+    rp.add_argument("--no-analysis", action="store_true", help="do not run the sensitivity analysis here")
+    rp.add_argument("--walkers", type=int, help="fit without --posterior: as `bayescal fit`")
+    rp.add_argument("--block-steps", type=int, help="as `bayescal fit`")
+    rp.add_argument("--max-steps", type=int, help="as `bayescal fit`")
+    rp.add_argument("--seed", type=int, help="as `bayescal fit`")
+    rp.set_defaults(func=cmd_report)
     return p
 
 

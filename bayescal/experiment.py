@@ -34,6 +34,14 @@ An experiment TOML (``experiments/proppant_silo.toml`` is the seed paper's) has 
 ``[references.KEY]``
     Parameter sets to mark on the plots (the paper's EDEM initial / modified sets): ``label`` plus values for
     any of the parameter names.
+``[observables.NAME]`` (optional; one table per observable besides the rate)
+    A further measured quantity in the joint likelihood, with its own GP surrogate fitted on the campaign's
+    runs: ``value`` and ``sigma`` (its standard uncertainty, same unit), ``source`` (how a stored run's value
+    is read from its DEM summary: an extractor of :mod:`bayescal.observables`, e.g. ``"bulk_density"``, or
+    ``"summary:DOTTED.KEY"``), ``unit`` (must be the extractor's unit when it has one; default that unit),
+    ``label``, ``synthetic`` (true: the value is not a measurement but e.g. the model's own output at a chosen
+    parameter set; then ``note`` must say where it comes from) and ``note``. NAME is an identifier other than
+    ``rate`` and the parameter names. Observables are not part of the campaign's config hash.
 
 Every validation error is an :class:`ExperimentConfigError` whose one-line message names the field.
 """
@@ -54,7 +62,8 @@ import numpy as np
 
 from bayescal.errors import ExperimentConfigError
 
-_TOP_KEYS = {"experiment", "dem", "parameters", "measurement", "correction", "design", "fit", "references"}
+_TOP_KEYS = {"experiment", "dem", "parameters", "measurement", "correction", "design", "fit", "references",
+             "observables"}
 _DOTTED = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+$")
 
 
@@ -236,6 +245,25 @@ class ReferenceSet:
 
 
 @dataclass(frozen=True)
+class ObservableSpec:
+    """A further measured quantity (besides the rate) with its standard uncertainty and how a run gives it."""
+
+    name: str
+    value: float
+    sigma: float  # standard uncertainty, in ``unit``
+    source: str  # extractor name (bayescal.observables.EXTRACTORS) or "summary:DOTTED.KEY"
+    unit: str = ""
+    label: str = ""
+    synthetic: bool = False
+    note: str = ""
+
+    @property
+    def axis_label(self) -> str:
+        lab = self.label or self.name
+        return f"{lab} ({self.unit})" if self.unit else f"{lab} (-)"
+
+
+@dataclass(frozen=True)
 class Experiment:
     name: str
     parameters: tuple[ParameterSpec, ...]
@@ -249,6 +277,7 @@ class Experiment:
     dem_config: str | None = None  # the DEM config path as written (provenance only)
     source: str | None = None  # the experiment file it was loaded from, if any
     base_dir: str | None = None
+    observables: tuple[ObservableSpec, ...] = ()  # [observables.NAME]: further terms of the likelihood
 
     # ---- parameter space -------------------------------------------------------------------------
     @property
@@ -350,6 +379,10 @@ class Experiment:
                     "autocorr_multiple": f.autocorr_multiple, "seed": f.seed, "gp_restarts": f.gp_restarts,
                     "prior_draws": f.prior_draws}
         d["references"] = {r.key: {"label": r.label, **r.values} for r in self.references}
+        if self.observables:
+            d["observables"] = {o.name: {"value": o.value, "sigma": o.sigma, "source": o.source, "unit": o.unit,
+                                         "label": o.label, "synthetic": o.synthetic, "note": o.note}
+                                for o in self.observables}
         return d
 
     def store_path(self) -> Path | None:
@@ -400,6 +433,34 @@ def _parse_parameter(name: str, t: Any) -> ParameterSpec:
     unit = _string(t, "unit", where, "")
     return ParameterSpec(name=name, dem_field=dem_field, low=low, high=high, prior=prior, mean=mean, sd=sd,
                          tie_wall=tie_wall, wall_field=wall_field, wall_value=wall_value, label=label, unit=unit)
+
+
+def _parse_observable(name: str, t: Any, reserved: set[str]) -> ObservableSpec:
+    from bayescal.observables import resolve_source
+
+    where = f"observables.{name}"
+    if not re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", name):
+        raise _err(where, "an observable name must be an identifier")
+    if name in reserved:
+        raise _err(where, f"the name {name!r} is taken (by the rate or a parameter); choose another")
+    _check_keys(t, {"label", "unit", "value", "sigma", "source", "synthetic", "note"}, where)
+    value = _number(t, "value", where)
+    sigma = _number(t, "sigma", where, lo=0.0, lo_open=True)
+    source = _string(t, "source", where)
+    try:
+        extractor = resolve_source(source)
+    except ValueError as e:
+        raise _err(f"{where}.source", str(e)) from None
+    unit = _string(t, "unit", where, extractor.unit)
+    if extractor.unit and unit != extractor.unit:
+        raise _err(f"{where}.unit", f"{unit!r} is not the unit of source {source!r} ({extractor.unit!r}); give "
+                                    f"value and sigma in {extractor.unit!r}")
+    synthetic = _bool(t, "synthetic", where, False)
+    note = _string(t, "note", where, "")
+    if synthetic and not note.strip():
+        raise _err(f"{where}.note", "required with synthetic = true: say where the (non-measured) value comes from")
+    return ObservableSpec(name=name, value=value, sigma=sigma, source=source, unit=unit,
+                          label=_string(t, "label", where, ""), synthetic=synthetic, note=note)
 
 
 def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: str | None = None,
@@ -511,10 +572,19 @@ def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: 
         vals = {k: _number(t, k, where) for k in t if k != "label"}
         refs.append(ReferenceSet(key=key, label=_string(t, "label", where, key), values=vals))
 
+    observables = []
+    obs_t = doc.get("observables", {})
+    if not isinstance(obs_t, dict):
+        raise _err("observables", "must be tables [observables.NAME]")
+    # NAME_model becomes a posterior variable beside the parameters and rate_model
+    reserved = names | {"rate"} | {n[: -len("_model")] for n in names if n.endswith("_model")}
+    for oname, t in obs_t.items():
+        observables.append(_parse_observable(oname, t, reserved))
+
     return Experiment(name=name, description=description, parameters=tuple(params), measurement=measurement,
                       correction=correction, design=design, fit=fit, references=tuple(refs),
                       dem_model=dem_model, dem_config=dem_config, source=source,
-                      base_dir=str(base) if base is not None else None)
+                      base_dir=str(base) if base is not None else None, observables=tuple(observables))
 
 
 def load_experiment(path: str | Path, resolve_dem: bool = True) -> Experiment:

@@ -10,6 +10,14 @@
   parameters at the posterior median) with the measured band (rate +- sigma) drawn and the design points.
 
 Everything is drawn from the netCDF alone (the surrogate maps were evaluated by ``bayescal fit``).
+
+``bayescal analyse`` adds two figures, drawn from its analysis dict (``analysis.json``):
+
+* ``sobol`` (:func:`sobol_plot`): first-order and total Sobol' indices of the surrogate rate with their
+  confidence intervals;
+* ``ridge`` (:func:`ridge_plot`): profile curves (the parameter value that reproduces the measured rate as a
+  function of the most influential one, with its band and the stretches with no solution in the box) over
+  the posterior draws, and the posterior's principal axes in the unit box.
 """
 
 from __future__ import annotations
@@ -394,3 +402,209 @@ def plot_all(posterior_path: str | Path, out_dir: str | Path, which: list[str] |
             raise BayescalError(f"unknown plot {name!r} (known: {', '.join(PLOTS)})")
         files += PLOTS[name](ctx, out_dir)
     return files
+
+
+# ---- sensitivity / ridge figures (``bayescal analyse``; drawn from the analysis dict) ------------------
+S1_COLOR = "#6a9fd8"
+ST_COLOR = POST_COLOR
+
+
+def sobol_plot(analysis: dict, out_dir: str | Path, stem: str = "sobol") -> list[Path]:
+    """Bar chart of first-order (S1) and total (ST) Sobol' indices with their confidence intervals, one pair
+    of bars per parameter in order of ST, each bar labelled with its value; the inert threshold dotted."""
+    plt = _mpl()
+    sob = analysis["sobol"]
+    names = list(sob["ranking_by_ST"])
+    lab = dict(zip(analysis["parameters"], analysis.get("labels", analysis["parameters"])))
+    idx = sob["indices"]
+    S1 = np.array([idx[n]["S1"] for n in names])
+    S1c = np.array([idx[n]["S1_conf"] for n in names])
+    ST = np.array([idx[n]["ST"] for n in names])
+    STc = np.array([idx[n]["ST_conf"] for n in names])
+    x = np.arange(len(names))
+    w = 0.38
+    fig, ax = plt.subplots(figsize=(max(3.6, 1.05 * len(names) + 1.6), 3.2))
+    kw = {"capsize": 2.5, "error_kw": {"elinewidth": 0.9, "capthick": 0.9}}
+    ax.bar(x - w / 2, S1, w, yerr=S1c, color=S1_COLOR, label="first order $S_1$", **kw)
+    ax.bar(x + w / 2, ST, w, yerr=STc, color=ST_COLOR, label="total $S_T$", **kw)
+    top = float(np.max(np.r_[S1 + S1c, ST + STc, 0.1]))
+    for xi, v, c in [*zip(x - w / 2, S1, S1c), *zip(x + w / 2, ST, STc)]:
+        ax.text(xi, max(v + c, 0.0) + 0.015 * top, f"{v:.3f}" if abs(v) >= 1e-2 else f"{v:.1e}", ha="center",
+                va="bottom", fontsize=6.5, rotation=90 if len(names) > 6 else 0)
+    thr = analysis.get("verdict", {}).get("thresholds", {}).get("inert_ST_below")
+    if thr:
+        ax.axhline(thr, color="0.35", lw=0.8, ls=":", label=f"inert below $S_T$ = {thr:g}")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xticks(x)
+    ax.set_xticklabels([lab.get(n, n) for n in names])
+    ax.set_ylabel("Sobol' index (share of rate variance)")
+    ax.set_ylim(min(-0.05, float(np.min(np.r_[S1 - S1c, ST - STc])) - 0.02), 1.12 * top + 0.02)
+    pct = f"{100 * sob['conf_level']:.0f} %"
+    ax.set_title(f"{sob['output']} over the prior box; {sob['n_evaluations']} evaluations, bars: {pct} CI",
+                 fontsize=7.5)
+    ax.legend(frameon=False, loc="upper right")
+    fig.tight_layout()
+    out_dir = Path(out_dir)
+    return _save(fig, out_dir, stem)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) index pairs of the True runs of a boolean array."""
+    out, start = [], None
+    for i, m in enumerate(mask):
+        if m and start is None:
+            start = i
+        if not m and start is not None:
+            out.append((start, i))
+            start = None
+    if start is not None:
+        out.append((start, len(mask)))
+    return out
+
+
+def ridge_plot(analysis: dict, out_dir: str | Path, draws: np.ndarray | None = None, stem: str = "ridge",
+               max_points: int = 4000) -> list[Path]:
+    """Profile curves (the y that reproduces the measured rate as a function of x, with its k-sd band and the
+    stretches of x where the box holds no solution) over the posterior draws, one panel per profile, and a
+    panel of the posterior's principal axes in the unit box (components, and each axis's sd as a share of
+    the prior's)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    plt = _mpl()
+    names = analysis["parameters"]
+    lab = dict(zip(names, analysis.get("labels", names)))
+    low = dict(zip(names, analysis["bounds_low"]))
+    high = dict(zip(names, analysis["bounds_high"]))
+    profiles = analysis.get("profiles", [])
+    npan = len(profiles) + 1
+    ncol = 2 if npan == 4 else min(3, npan)
+    nrow = int(np.ceil(npan / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.5 * ncol, 3.0 * nrow + 0.6), squeeze=False)
+    refs = analysis.get("references", [])
+    sub = None
+    if draws is not None and len(draws):
+        rng = np.random.default_rng(0)
+        sub = draws if len(draws) <= max_points else draws[rng.choice(len(draws), max_points, replace=False)]
+
+    def arr(v: list) -> np.ndarray:
+        return np.array([np.nan if e is None else e for e in v], dtype=float)
+
+    for k, pc in enumerate(profiles):
+        ax = axes.flat[k]
+        xn, yn = pc["x_name"], pc["y_name"]
+        x, y, ylo, yhi = arr(pc["x"]), arr(pc["y"]), arr(pc["y_lo"]), arr(pc["y_hi"])
+        status = np.array(pc["status"])
+        if sub is not None:
+            ax.plot(sub[:, names.index(xn)], sub[:, names.index(yn)], ".", ms=1.2, color=PRIOR_COLOR, alpha=0.35,
+                    rasterized=True, zorder=1)
+        band = status != "none"
+        for a, b in _runs(band):
+            ax.fill_between(x[a:b], ylo[a:b], yhi[a:b], color=POST_COLOR, alpha=0.22, lw=0, zorder=2)
+        for a, b in _runs(status == "none"):  # no solution in the box: grey the x stretch
+            x0 = x[a] - (0.5 * (x[a] - x[a - 1]) if a > 0 else 0.0)
+            x1 = x[b - 1] + (0.5 * (x[b] - x[b - 1]) if b < len(x) else 0.0)
+            ax.axvspan(x0, x1, facecolor="0.9", edgecolor="0.7", hatch="\\\\\\", lw=0, zorder=0)
+        for a, b in _runs(status == "solution"):
+            ax.plot(x[a:b], y[a:b], color=POST_COLOR, lw=1.6, zorder=3)
+        for r, (m, c) in zip(refs, zip(MARKERS, REF_COLORS)):
+            vx, vy = r["values"].get(xn), r["values"].get(yn)
+            if vx is not None and vy is not None:
+                ax.plot(vx, vy, marker=m, color=c, ms=8 if m == "*" else 5.5, mec="k", mew=0.5, ls="none", zorder=4)
+        ax.set_xlim(low[xn], high[xn])
+        ax.set_ylim(low[yn], high[yn])
+        ax.set_xlabel(lab.get(xn, xn))
+        ax.set_ylabel(lab.get(yn, yn))
+        others = ", ".join(f"{n}={v:.3g}" for n, v in pc.get("fixed", {}).items())
+        ax.set_title(f"{yn} giving {pc['measured_kg_s']:.3g} kg/s" + (f"; {others}" if others else ""), fontsize=6.5)
+    # principal axes panel
+    ax = axes.flat[len(profiles)]
+    pa = analysis["principal_axes"]
+    axs = pa["axes_longest_first"]
+    V = np.array([[a["vector"][n] for n in names] for a in axs])  # rows: axes
+    im = ax.imshow(V, cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
+    for i in range(V.shape[0]):
+        for j in range(V.shape[1]):
+            ax.text(j, i, f"{V[i, j]:+.2f}", ha="center", va="center", fontsize=6.5,
+                    color="white" if abs(V[i, j]) > 0.6 else "k")
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels([lab.get(n, n) for n in names])
+    ax.set_yticks(range(len(axs)))
+    ax.set_yticklabels([f"axis {a['axis'] + 1}: sd {a['sd_ratio']:.2f}" for a in axs], fontsize=7)
+    ax.spines[:].set_visible(False)
+    ax.tick_params(length=0)
+    title = "principal axes in the unit box (longest first);\nsd as a share of the prior's along the axis"
+    for g in pa.get("near_degenerate_axis_groups", []):
+        title += f"\naxes {g[0] + 1}-{g[-1] + 1} nearly equal in length: only their span is meaningful"
+    ax.set_title(title, fontsize=6.5)
+    cb = fig.colorbar(im, ax=ax, fraction=0.05, pad=0.03)
+    cb.set_label("component", fontsize=7)
+    for k in range(npan, nrow * ncol):
+        axes.flat[k].set_visible(False)
+    meas = analysis["measurement"]
+    kk = profiles[0]["k_sd"] if profiles else 2.0
+    handles = [Line2D([], [], color=POST_COLOR, lw=1.6, label="reproduces the measured rate"),
+               Patch(facecolor=POST_COLOR, alpha=0.22, label=f"|measured - model| ≤ {kk:g} combined sd"),
+               Patch(facecolor="0.9", edgecolor="0.7", hatch="\\\\\\", label="no solution in the box")]
+    if sub is not None:
+        handles.append(Line2D([], [], marker=".", color=PRIOR_COLOR, ls="none", ms=4, label="posterior draws"))
+    handles += [Line2D([], [], marker=m, color=c, mec="k", mew=0.5, ls="none", ms=6, label=r["label"])
+                for r, (m, c) in zip(refs, zip(MARKERS, REF_COLORS))
+                if any(r["values"].get(p["x_name"]) is not None and r["values"].get(p["y_name"]) is not None
+                       for p in profiles)]
+    fig.suptitle(f"Ridge of the posterior: measured {meas['rate_kg_s']:.3g} ± {meas['sigma_kg_s']:.2g} kg/s; "
+                 f"others at the posterior median", x=0.02, ha="left", fontsize=8.5)
+    fig.tight_layout(rect=(0, 0.1 if nrow == 1 else 0.07, 1, 0.97))
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), frameon=False,
+               bbox_to_anchor=(0.5, 0.0))
+    return _save(fig, Path(out_dir), stem)
+
+
+def validation_plot(result: dict, experiment: Any, out_dir: str | Path, stem: str = "validation") -> list[Path]:
+    """`bayescal validate`: (left) each point's corrected surrogate prediction and simulator rate (+- 2 sd)
+    against the measured band; (right) where the points sit in the unit box (parallel coordinates)."""
+    plt = _mpl()
+    out_dir = Path(out_dir)
+    rows = result["rows"]
+    m = result["measurement"]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(8.6, 3.4), gridspec_kw={"width_ratios": [1.35, 1.0]})
+    y, s = m["rate_kg_s"], m["sigma_kg_s"]
+    ax.axhspan(y - 2 * s, y + 2 * s, color=POST_COLOR, alpha=0.10, lw=0, label=r"measured $\pm 2\sigma$")
+    ax.axhspan(y - s, y + s, color=POST_COLOR, alpha=0.16, lw=0)
+    ax.axhline(y, color=POST_COLOR, lw=0.8)
+    ref_k = 0
+    colors = []
+    for i, r in enumerate(rows):
+        if r["kind"] == "reference":
+            color, marker = REF_COLORS[ref_k % len(REF_COLORS)], MARKERS[ref_k % len(MARKERS)]
+            ref_k += 1
+        else:
+            color, marker = "#333333", "o"
+        colors.append(color)
+        ax.errorbar(i - 0.12, r["surrogate_mean_kg_s"], yerr=2 * r["surrogate_sd_kg_s"], fmt=marker, mfc="white",
+                    mec=color, ecolor=color, ms=5, capsize=2, lw=0.9,
+                    label="surrogate" if i == 0 else None)
+        if r["dem_rate_kg_s"] is not None:
+            ax.errorbar(i + 0.12, r["dem_rate_kg_s"], yerr=2 * r["dem_stderr_kg_s"], fmt=marker, color=color, ms=5,
+                        capsize=2, lw=0.9, label="simulator" if i == 0 else None)
+    ax.set_xticks(range(len(rows)))
+    ax.set_xticklabels([r["label"] for r in rows], rotation=35, ha="right")
+    ax.set_ylabel("corrected rate (kg/s)")
+    share = result.get("share_inside")
+    title = "validation runs"
+    if share is not None:
+        title += f": {share:.0%} of {result['n_posterior_points_run']} posterior members in the band"
+    ax.set_title(title)
+    ax.legend(loc="best", frameon=False)
+    names = experiment.names
+    xs = np.arange(len(names))
+    for r, color in zip(rows, colors):
+        u = experiment.to_unit(np.array([r["params"][n] for n in names]))
+        bx.plot(xs, u, "-o", color=color, ms=3, lw=0.9, alpha=0.9)
+    bx.set_xticks(xs)
+    bx.set_xticklabels([p.label or p.name for p in experiment.parameters])
+    bx.set_ylim(-0.03, 1.03)
+    bx.set_ylabel("position in the prior box (0 = low, 1 = high)")
+    bx.set_title("the validated parameter sets")
+    fig.tight_layout()
+    return _save(fig, out_dir, stem)

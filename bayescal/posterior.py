@@ -10,6 +10,18 @@ and s_f its relative uncertainty (``[correction]``), sigma_meas the measurement'
 mean (``Measurement.sigma_eff_kg_s``). Because var depends on theta, its log enters the likelihood; where
 the design is thin sigma_GP grows and the posterior widens instead of trusting an extrapolation.
 
+Further observables (``[observables.NAME]`` of the experiment, e.g. the settled bulk density) add one
+independent Gaussian term each, with their own surrogate (mu_k, sigma_GP,k) and no correction factor:
+
+    log p(theta | y, z) = log prior(theta) + log N(y | ...as above...) + sum_k log N(z_k | mu_k(theta), var_k(theta))
+    var_k(theta)        = sigma_k^2 + sigma_GP,k(theta)^2
+
+The measurements are taken as independent, so their likelihoods multiply (Gelman et al., Bayesian Data
+Analysis, 3rd ed., 2013, ch. 2-3), and the emulator's variance adds to each measurement's as in Kennedy &
+O'Hagan (2001, J. R. Statist. Soc. B 63, 425). The surrogates' errors are treated as independent of each
+other too (they are fitted separately on the same runs). Without observables the likelihood is exactly the
+rate term above, computed as before.
+
 Sampling: ``emcee.EnsembleSampler`` with a vectorised log-probability and differential-evolution moves
 (80 % DE, 20 % DE-snooker: good on the long density-friction ridges of this problem). Walkers start inside
 the prior, drawn from it and resampled by likelihood so they start near the typical set. The chain grows in
@@ -48,13 +60,36 @@ def _import_arviz():
 
 
 class PosteriorModel:
-    """Vectorised log prior / likelihood / posterior over rows of theta (n, d)."""
+    """Vectorised log prior / likelihood / posterior over rows of theta (n, d).
 
-    def __init__(self, experiment: Experiment, rate_model: Any, measurement: Any = None, correction: Any = None):
+    ``observable_models`` maps the name of each of the experiment's ``[observables.NAME]`` to its surrogate
+    (anything with ``predict(X, return_std=True)`` giving mean and latent sd in the observable's unit); every
+    observable of the experiment needs one, and there are none to give when it has no observables.
+    """
+
+    def __init__(self, experiment: Experiment, rate_model: Any, measurement: Any = None, correction: Any = None,
+                 observable_models: dict[str, Any] | None = None):
         self.experiment = experiment
         self.rate_model = rate_model
         self.measurement = measurement or experiment.measurement
         self.correction = correction or experiment.correction
+        models = dict(observable_models or {})
+        specs = {o.name: o for o in experiment.observables}
+        unknown = sorted(set(models) - set(specs))
+        if unknown:
+            raise ValueError(f"surrogate given for {unknown[0]!r}, which is not an observable of the experiment "
+                             f"(observables: {', '.join(specs) or 'none'})")
+        missing = [n for n in specs if n not in models]
+        if missing:
+            raise ValueError(f"observable {missing[0]!r} of the experiment has no surrogate")
+        self.observables = tuple(experiment.observables)
+        self.observable_models = models
+
+    def observable(self, name: str, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Surrogate mean of observable ``name`` and its latent (GP) sd, no measurement uncertainty."""
+        theta = np.atleast_2d(theta)
+        mu, sd = self.observable_models[name].predict(theta, return_std=True)
+        return np.asarray(mu, dtype=float), np.asarray(sd, dtype=float)
 
     def rate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Corrected model rate and its total model sd (GP and correction terms, no measurement)."""
@@ -73,6 +108,11 @@ class PosteriorModel:
             var = self.measurement.sigma_eff_kg_s ** 2 + msd ** 2
             r = self.measurement.rate_kg_s - model
             lp[ok] += -0.5 * r * r / var - 0.5 * np.log(2.0 * math.pi * var)
+            for spec in self.observables:
+                mu, sd = self.observable(spec.name, theta[ok])
+                var = spec.sigma ** 2 + sd ** 2
+                r = spec.value - mu
+                lp[ok] += -0.5 * r * r / var - 0.5 * np.log(2.0 * math.pi * var)
         return lp
 
 
@@ -197,10 +237,16 @@ def surrogate_maps(model: PosteriorModel, fixed: np.ndarray, n_grid: int = 41):
 
 def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surrogate: Any = None, cv: Any = None,
                       design: dict | None = None, provenance: dict | None = None, prior_draws: int = 4000,
-                      seed: int = 0):
+                      seed: int = 0, observables: dict[str, dict] | None = None):
     """ArviZ InferenceData: posterior (+ rate_model), prior (+ rate_model), posterior_predictive (rate),
     observed_data, sample_stats (lp, acceptance_fraction, tau), constant_data (design runs, LOO), and the
-    non-standard group ``surrogate_maps`` (for the solution-band plots)."""
+    non-standard group ``surrogate_maps`` (for the solution-band plots).
+
+    With further observables (``model.observables``) each NAME adds ``NAME_model`` (its surrogate mean) to
+    posterior and prior, ``NAME`` to posterior_predictive and observed_data, the list to the posterior's
+    ``observables`` attribute, and, per NAME in ``observables`` (``{"data": ObservableData, "cv": CVReport,
+    "surrogate": RateSurrogate}``, any of them optional), ``design_NAME`` (NaN for runs without it) and its
+    leave-one-out check to constant_data and the surrogate's description to the attributes."""
     az = _import_arviz()
     import xarray as xr
 
@@ -219,13 +265,22 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
     prior = {n: P[None, :, j] for j, n in enumerate(names)}
     prior_rate, _ = model.rate(P)
     prior["rate_model"] = prior_rate[None, :]
+    predictive = {"rate": y_rep.reshape(nc, nd)}
+    observed = {"rate": np.array([model.measurement.rate_kg_s])}
+    for spec in model.observables:  # drawn after the prior, so the rate-only draws are as they were
+        mu_k, sd_k = model.observable(spec.name, flat)
+        posterior[f"{spec.name}_model"] = mu_k.reshape(nc, nd)
+        prior[f"{spec.name}_model"] = model.observable(spec.name, P)[0][None, :]
+        z_rep = mu_k + np.sqrt(spec.sigma ** 2 + sd_k ** 2) * rng.standard_normal(mu_k.size)
+        predictive[spec.name] = z_rep.reshape(nc, nd)
+        observed[spec.name] = np.array([spec.value])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         idata = az.from_dict(
             posterior=posterior,
             prior=prior,
-            posterior_predictive={"rate": y_rep.reshape(nc, nd)},
-            observed_data={"rate": np.array([model.measurement.rate_kg_s])},
+            posterior_predictive=predictive,
+            observed_data=observed,
             sample_stats={"lp": result.lp_samples},
         )
     ss = idata.sample_stats
@@ -246,6 +301,15 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
     idata.posterior_predictive["rate"].attrs.update({"units": "kg s-1", "long_name": "replicated measured mean rate"})
     idata.observed_data["rate"].attrs.update({"units": "kg s-1", "sigma_kg_s": sig_m,
                                               "repeats": model.measurement.repeats})
+    for spec in model.observables:
+        units = spec.unit or "1"
+        for grp in (idata.posterior, idata.prior):
+            grp[f"{spec.name}_model"].attrs.update({"units": units, "long_name": f"surrogate mean of {spec.name}"})
+        idata.posterior_predictive[spec.name].attrs.update({"units": units,
+                                                            "long_name": f"replicated {spec.name}"})
+        idata.observed_data[spec.name].attrs.update({"units": units, "sigma": spec.sigma, "source": spec.source,
+                                                     "label": spec.label or spec.name,
+                                                     "synthetic": int(spec.synthetic), "note": spec.note})
     groups: dict[str, Any] = {}
     if design is not None:
         cd = xr.Dataset(
@@ -259,6 +323,19 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
             cd["loo_hi95"] = ("run", cv.hi95, {"units": "kg s-1"})
             cd["loo_z"] = ("run", cv.std_residuals)
             cd.attrs["cv"] = json.dumps(cv.as_dict())
+        run_index = {int(r): i for i, r in enumerate(cd.coords["run"].values)}
+        for spec in model.observables:
+            extra = (observables or {}).get(spec.name, {})
+            od = extra.get("data")
+            if od is None:
+                continue
+            col = np.full(cd.sizes["run"], np.nan)
+            for rid, v in zip(od.run_ids, od.y):
+                if int(rid) in run_index:
+                    col[run_index[int(rid)]] = v
+            cd[f"design_{spec.name}"] = ("run", col, {"units": spec.unit or "1", "source": spec.source})
+            if extra.get("cv") is not None:
+                cd.attrs[f"cv_{spec.name}"] = json.dumps(extra["cv"].as_dict())
         groups["constant_data"] = cd
     med = np.median(flat, axis=0)
     groups["surrogate_maps"] = surrogate_maps(model, med)
@@ -287,6 +364,16 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
         pass
     if surrogate is not None:
         attrs.update({"surrogate": surrogate.describe(), "surrogate_training_hash": surrogate.training_hash_})
+    if model.observables:
+        attrs["observables"] = json.dumps([{"name": o.name, "value": o.value, "sigma": o.sigma, "unit": o.unit,
+                                            "source": o.source, "label": o.label, "synthetic": o.synthetic,
+                                            "note": o.note} for o in model.observables])
+        attrs["likelihood"] += " + sum over observables k of N(z_k | mu_k, sigma_k^2 + sigma_GP,k^2)"
+        for spec in model.observables:
+            sur_k = (observables or {}).get(spec.name, {}).get("surrogate")
+            if sur_k is not None:
+                attrs[f"surrogate_{spec.name}"] = describe_observable_surrogate(sur_k, spec)
+                attrs[f"surrogate_{spec.name}_training_hash"] = sur_k.training_hash_
     if provenance:
         attrs.update({k: v if isinstance(v, (int, float, str)) else json.dumps(v, default=str)
                       for k, v in provenance.items()})
@@ -328,10 +415,100 @@ def read_idata(path: str | Path):
     return idata
 
 
+def describe_observable_surrogate(sur: Any, spec: Any) -> str:
+    """One line on an observable's GP (RateSurrogate.describe speaks of rates in kg/s)."""
+    ls = ", ".join(f"{n} {l:.3g}" for n, l in zip(sur.names, sur.length_scales_))
+    return (f"GP of {spec.name} on {sur.y_.size} runs ({sur.output_} values): amplitude {sur.amp_:.3g}, length "
+            f"scales (unit box) {ls}; run scatter ~{sur.noise_sd_kg_s:.3g} {spec.unit or '(-)'}")
+
+
+def observable_surrogate_path(out: str | Path, name: str) -> Path:
+    """Where fit_campaign saves the surrogate of observable ``name``: ``<out stem>.surrogate.NAME.joblib``."""
+    return Path(out).with_suffix(f".surrogate.{name}.joblib")
+
+
+def fit_observable_surrogates(store: Any, experiment: Experiment, settings: Any = None,
+                              log: Callable[[str], None] | None = None) -> dict[str, dict]:
+    """A GP surrogate (RateSurrogate, on the log of the positive values) for each of the experiment's
+    ``[observables.NAME]``, fitted on the campaign's done runs that give it. Returns
+    ``{NAME: {"data": ObservableData, "surrogate": RateSurrogate, "cv": CVReport}}``."""
+    from bayescal.errors import SurrogateError
+    from bayescal.observables import observable_training_data
+    from bayescal.surrogate import RateSurrogate
+
+    log = log or (lambda s: None)
+    fs = settings or experiment.fit
+    out: dict[str, dict] = {}
+    for spec in experiment.observables:
+        od = observable_training_data(store, experiment.names, spec.source)
+        if od.skipped:
+            rid, why = od.skipped[0]
+            log(f"  note: {len(od.skipped)} done run(s) give no {spec.name} (run {rid}: {why}); left out")
+        try:
+            sur = RateSurrogate(experiment.lows, experiment.highs, experiment.names,
+                                n_restarts_optimizer=fs.gp_restarts, random_state=fs.seed).fit(od.X, od.y,
+                                                                                               groups=od.points)
+        except SurrogateError as e:
+            raise SurrogateError(f"observable {spec.name} (source {spec.source!r}): {e}") from None
+        log(describe_observable_surrogate(sur, spec))
+        for w in sur.fit_warnings_:
+            log(f"  note: {w}")
+        cv = sur.cross_validate()
+        d = cv.as_dict()
+        log(f"{spec.name} surrogate {cv.method} check on {cv.n} runs: RMSE {d['rmse_kg_s']:.4g} {spec.unit}, "
+            f"{100 * d['coverage95']:.0f} % inside the 95 % band, standardised residuals mean "
+            f"{d['std_residual_mean']:+.2f} sd {d['std_residual_sd']:.2f} (ideal 0, 1)")
+        out[spec.name] = {"data": od, "surrogate": sur, "cv": cv}
+    return out
+
+
+@dataclass
+class PosteriorBundle:
+    """A posterior file with what its analyses need: the experiment it was fitted for, its rate surrogate,
+    the flat draws (n, d) and their log posterior (n,)."""
+
+    path: Path
+    idata: Any
+    experiment: Experiment
+    surrogate: Any
+    draws: np.ndarray
+    lp: np.ndarray
+    simulator: str
+    training_hash: str | None
+
+
+def load_posterior(path: str | Path) -> PosteriorBundle:
+    """Read a `bayescal fit` output and its surrogate (``<stem>.surrogate.joblib``), checked against each
+    other; a one-line BayescalError otherwise."""
+    from bayescal.errors import BayescalError
+    from bayescal.experiment import experiment_from_dict
+    from bayescal.surrogate import RateSurrogate, SurrogateError
+
+    path = Path(path)
+    idata = read_idata(path)
+    a = idata.posterior.attrs
+    try:
+        exp = experiment_from_dict(json.loads(a["experiment"]), base_dir=None, source=f"{path} (stored experiment)")
+    except KeyError:
+        raise BayescalError(f"{path}: no stored experiment in the posterior attributes") from None
+    sur_path = path.with_suffix(".surrogate.joblib")
+    try:
+        sur = RateSurrogate.load(sur_path, expected_hash=a.get("surrogate_training_hash"))
+    except SurrogateError as e:
+        raise BayescalError(f"{e} (written beside the posterior by `bayescal fit`)") from None
+    names = exp.names
+    draws = np.column_stack([np.asarray(idata.posterior[n].values, dtype=float).ravel() for n in names])
+    lp = np.asarray(idata.sample_stats["lp"].values, dtype=float).ravel()
+    return PosteriorBundle(path=path, idata=idata, experiment=exp, surrogate=sur, draws=draws, lp=lp,
+                           simulator=str(a.get("campaign_simulator", "dem")),
+                           training_hash=a.get("surrogate_training_hash"))
+
+
 def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progress: bool = False,
                  log: Callable[[str], None] | None = None, settings: Any = None) -> tuple[Any, PosteriorResult]:
     """Surrogate + posterior from a campaign's done runs; writes ``out`` (netCDF) and the surrogate
-    (``<out stem>.surrogate.joblib``). Returns (InferenceData, PosteriorResult)."""
+    (``<out stem>.surrogate.joblib``), and for each ``[observables.NAME]`` its own surrogate
+    (``<out stem>.surrogate.NAME.joblib``). Returns (InferenceData, PosteriorResult)."""
     from bayescal.surrogate import RateSurrogate
 
     log = log or (lambda s: print(s, file=sys.stderr))
@@ -350,7 +527,8 @@ def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progres
         log(f"  note: {w}")
     cv = sur.cross_validate()
     log(cv.text())
-    model = PosteriorModel(experiment, sur)
+    extra = fit_observable_surrogates(store, experiment, fs, log)
+    model = PosteriorModel(experiment, sur, observable_models={k: v["surrogate"] for k, v in extra.items()})
     res = sample_posterior(model, walkers=fs.walkers, block_steps=fs.block_steps, max_steps=fs.max_steps,
                            autocorr_multiple=fs.autocorr_multiple, seed=fs.seed, progress=progress, log=log)
     meta = store.meta()
@@ -361,8 +539,12 @@ def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progres
             "command": " ".join(sys.argv), "fit_wall_s": time.perf_counter() - t0}
     idata = to_inference_data(res, model, surrogate=sur, cv=cv,
                               design={"X": X, "y": y, "point": points, "run_id": run_ids},
-                              provenance=prov, prior_draws=fs.prior_draws, seed=fs.seed)
+                              provenance=prov, prior_draws=fs.prior_draws, seed=fs.seed, observables=extra)
     out = Path(out)
     write_idata(idata, out)
     sur.save(out.with_suffix(".surrogate.joblib"))
+    for name, v in extra.items():
+        p = observable_surrogate_path(out, name)
+        v["surrogate"].save(p)
+        log(f"wrote the {name} surrogate to {p}")
     return idata, res

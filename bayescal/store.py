@@ -288,6 +288,12 @@ class CampaignStore:
     def meta(self) -> dict[str, str]:
         return dict(self._q("SELECT key, value FROM meta"))
 
+    def set_meta(self, key: str, value: str) -> None:
+        """Set one free-form meta entry (not the identity keys: schema_version, config_hash, experiment)."""
+        if key in ("schema_version", "config_hash", "experiment", "simulator"):
+            raise StoreError(f"meta key {key!r} is fixed when the store is created")
+        self._tx([("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, value))])
+
     @property
     def config_hash(self) -> str:
         return self.meta()["config_hash"]
@@ -356,6 +362,41 @@ class CampaignStore:
         counts = self._tx(stmts)
         n_new_points = n_total - n_old
         return {"points": n_total, "new_points": n_new_points, "new_runs": int(sum(counts[n_new_points:]))}
+
+    def add_points(self, experiment: Experiment, params: list[dict[str, float]], replicates: int,
+                   origin: str, labels: list[str] | None = None) -> list[int]:
+        """Append chosen parameter sets (validation picks, refinement points) after the existing points, each
+        with ``replicates`` pending runs, in one transaction. ``origin`` (e.g. ``"refine round 1"``) and the
+        optional labels are kept in the ``point_origins`` meta entry. Returns the new point indices."""
+        self.check_experiment(experiment)
+        n_old = self._q("SELECT COUNT(*) FROM points")[0][0]
+        chash = experiment.config_hash()
+        stmts: list[tuple[str, tuple]] = []
+        origins = json.loads(self.meta().get("point_origins", "{}"))
+        new = []
+        for k, pset in enumerate(params):
+            i = n_old + k
+            values = {name: float(pset[name]) for name in experiment.names}
+            unit = experiment.to_unit(np.array([values[n] for n in experiment.names]))
+            if np.any(unit < 0.0) or np.any(unit > 1.0):
+                bad = [n for n, u in zip(experiment.names, unit) if not 0.0 <= u <= 1.0]
+                raise StoreError(f"point {values} lies outside the parameter box in {', '.join(bad)}")
+            stmts.append(("INSERT INTO points(point_index, unit, params) VALUES (?, ?, ?)",
+                          (i, json.dumps([float(u) for u in unit]), json.dumps(values))))
+            for r in range(max(1, int(replicates))):
+                stmts.append(("INSERT INTO runs(point_index, replicate, params, seed, status, config_hash) "
+                              "VALUES (?, ?, ?, ?, 'pending', ?)",
+                              (i, r, json.dumps(values), replicate_seed(experiment.design.seed, i, r), chash)))
+            origins[str(i)] = {"origin": origin, **({"label": labels[k]} if labels else {})}
+            new.append(i)
+        stmts.append(("INSERT OR REPLACE INTO meta(key, value) VALUES ('point_origins', ?)", (json.dumps(origins),)))
+        self._tx(stmts)
+        return new
+
+    def point_origins(self) -> dict[int, dict]:
+        """point index -> {"origin": ..., "label": ...} for points added by :meth:`add_points` (the others
+        are the Latin-hypercube design)."""
+        return {int(k): v for k, v in json.loads(self.meta().get("point_origins", "{}")).items()}
 
     # ---- run life cycle ------------------------------------------------------------------------------
     def reset_interrupted(self) -> int:

@@ -1,0 +1,127 @@
+"""Sequential refinement (``bayescal design CAMPAIGN --refine posterior.nc --n M``): add runs where they
+sharpen the posterior, refit, repeat until the surrogate is sure enough where the posterior lives.
+
+Each round draws candidates from the current posterior's 95 % highest-density region, picks the M at which
+the Gaussian process is least sure (:func:`bayescal.selection.variance_picks`: greedy, each pick
+conditioning the GP on the previous ones, so a batch does not pile up in one spot), runs them in the
+campaign store with the same runner as the design, refits surrogate and posterior, and measures:
+
+* ``sigma_gp_p95_kg_s``: the 95th percentile over the region's draws of the corrected GP sd f sigma_GP,
+  compared with ``target_ratio`` x the measurement sigma (default 0.25): the stopping rule;
+* ``sigma_gp_max_kg_s``: its maximum; ``loo_rmse_kg_s``: the surrogate's leave-one-point-out error;
+* ``posterior_volume``: sqrt(det cov) of the posterior in the unit box over that of the prior (1 = the
+  measurement taught nothing; 0.1 = the posterior fills a tenth of the prior's volume).
+
+The rounds' posteriors go to ``OUT/round-K/posterior.nc``; ``OUT/refinement.json`` and ``.md`` hold the table.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from bayescal.errors import BayescalError
+
+HPD_MASS = 0.95
+MAX_DRAWS = 3000
+
+
+def _region(bundle: Any) -> np.ndarray:
+    """The draws inside the HPD region, thinned to at most MAX_DRAWS by a fixed stride (deterministic)."""
+    from bayescal.selection import hpd_mask
+
+    D = bundle.draws[hpd_mask(bundle.lp, HPD_MASS)]
+    stride = max(1, int(np.ceil(D.shape[0] / MAX_DRAWS)))
+    return D[::stride]
+
+
+def _unit_volume(unit_draws: np.ndarray) -> float:
+    return float(np.sqrt(max(np.linalg.det(np.atleast_2d(np.cov(unit_draws, rowvar=False))), 0.0)))
+
+
+def refinement_metrics(bundle: Any, n_runs: int) -> dict:
+    """The round's numbers (see module doc) for a loaded posterior (:func:`bayescal.posterior.load_posterior`)."""
+    exp = bundle.experiment
+    f = exp.correction.factor
+    D = _region(bundle)
+    _, sd = bundle.surrogate.predict(D, return_std=True)
+    sd = f * sd
+    sigma = exp.measurement.sigma_eff_kg_s
+    idata = bundle.idata
+    prior = np.column_stack([np.asarray(idata.prior[n].values, dtype=float).ravel() for n in exp.names])
+    volume = _unit_volume(exp.to_unit(bundle.draws)) / _unit_volume(exp.to_unit(prior))
+    cv = json.loads(idata.constant_data.attrs.get("cv", "{}")) if "constant_data" in idata.groups() else {}
+    p95 = float(np.quantile(sd, 0.95))
+    return {"runs": int(n_runs), "sigma_gp_p95_kg_s": p95, "sigma_gp_max_kg_s": float(sd.max()),
+            "ratio_to_measurement_sigma": p95 / sigma, "loo_rmse_kg_s": cv.get("rmse_kg_s"),
+            "posterior_volume": volume, "posterior": str(bundle.path)}
+
+
+def refine_campaign(store: Any, experiment: Any, posterior_path: str | Path, m: int, *, rounds: int = 3,
+                    target_ratio: float = 0.25, out_dir: str | Path | None = None, simulator: Any = None,
+                    workers: int | None = None, threads_per_run: int | None = None, scheduler: Any = None,
+                    progress: bool = True, settings: Any = None,
+                    log: Callable[[str], None] | None = None) -> list[dict]:
+    """Run up to `rounds` refinement rounds of `m` points on `store`; returns the per-round table (round 0 is
+    the posterior given). Stops early once sigma_gp_p95 < target_ratio x sigma_meas."""
+    from bayescal.posterior import fit_campaign, load_posterior
+    from bayescal.runner import resolve_simulator, run_campaign
+    from bayescal.selection import variance_picks
+
+    log = log or (lambda s: print(s, file=sys.stderr))
+    if m < 1 or rounds < 1 or not target_ratio > 0:
+        raise BayescalError(f"refinement needs --n >= 1, --rounds >= 1 and --target-ratio > 0 (got {m}, {rounds}, "
+                            f"{target_ratio})")
+    bundle = load_posterior(posterior_path)
+    if bundle.experiment.config_hash() != store.config_hash:
+        raise BayescalError(f"{posterior_path} was not fitted on a campaign of this experiment (config hash "
+                            f"{bundle.experiment.config_hash()} != {store.config_hash})")
+    posterior_path = Path(posterior_path)
+    out = Path(out_dir) if out_dir is not None else posterior_path.with_name(posterior_path.stem + "-refine")
+    out.mkdir(parents=True, exist_ok=True)
+    sim = simulator if simulator is not None else resolve_simulator(store.meta().get("simulator", "dem"), experiment)
+    goal = target_ratio * experiment.measurement.sigma_eff_kg_s
+    table = [{"round": 0, **refinement_metrics(bundle, store.counts()["done"])}]
+    log(_line(table[-1], goal))
+    for k in range(1, rounds + 1):
+        if table[-1]["sigma_gp_p95_kg_s"] < goal:
+            log(f"surrogate sd in the posterior region is below {target_ratio:g} x sigma_meas: done")
+            break
+        region = _region(bundle)
+        picks = region[variance_picks(bundle.surrogate, region, m)]
+        store.add_points(experiment, [dict(zip(experiment.names, map(float, p))) for p in picks], 1,
+                         f"refine round {k}")
+        run_campaign(store, sim, workers=workers, threads_per_run=threads_per_run, scheduler=scheduler,
+                     progress=progress, log=log)
+        path = out / f"round-{k}" / "posterior.nc"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fit_campaign(store, experiment, path, log=lambda s: None, settings=settings)
+        bundle = load_posterior(path)
+        table.append({"round": k, **refinement_metrics(bundle, store.counts()["done"])})
+        log(_line(table[-1], goal))
+    (out / "refinement.json").write_text(json.dumps({"target_sigma_kg_s": goal, "target_ratio": target_ratio,
+                                                     "points_per_round": m, "rounds": table}, indent=2) + "\n")
+    (out / "refinement.md").write_text(markdown_table(table, goal) + "\n")
+    return table
+
+
+def _line(row: dict, goal: float) -> str:
+    loo = row["loo_rmse_kg_s"]
+    return (f"round {row['round']}: {row['runs']} runs, LOO RMSE {'-' if loo is None else format(loo, '.4f')} kg/s, "
+            f"sigma_GP in the posterior region p95 {row['sigma_gp_p95_kg_s']:.4f} (max {row['sigma_gp_max_kg_s']:.4f}) "
+            f"kg/s vs target {goal:.4f}, posterior volume {row['posterior_volume']:.3f} of the prior's")
+
+
+def markdown_table(table: list[dict], goal: float) -> str:
+    lines = ["| round | runs | LOO RMSE (kg/s) | σ_GP p95 in region (kg/s) | σ_GP max (kg/s) | posterior volume |",
+             "|---|---|---|---|---|---|"]
+    for r in table:
+        loo = "-" if r["loo_rmse_kg_s"] is None else f"{r['loo_rmse_kg_s']:.4f}"
+        lines.append(f"| {r['round']} | {r['runs']} | {loo} | {r['sigma_gp_p95_kg_s']:.4f} | "
+                     f"{r['sigma_gp_max_kg_s']:.4f} | {r['posterior_volume']:.3f} |")
+    lines += ["", f"Target: σ_GP p95 below {goal:.4f} kg/s inside the 95 % posterior region."]
+    return "\n".join(lines)

@@ -1,0 +1,163 @@
+"""Validation picks, `bayescal validate` and sequential refinement (issue 4) on the cheap analytic simulator.
+
+The analytic ridge (bayescal.testing.beverloo_ridge: rate ~ rho exp(-0.8 mu0) ...) has a known
+non-uniqueness, so posterior members far apart must all reproduce the measurement when rerun.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bayescal.cli import main
+from bayescal.selection import conditioned_sd, hpd_mask, spread_picks, variance_picks
+
+SIM = "bayescal.testing:beverloo_ridge"
+
+
+def _campaign(tmp_path, exp, n):
+    """An n-point cheap campaign and its posterior (a few seconds)."""
+    from bayescal.posterior import fit_campaign
+    from bayescal.runner import run_campaign
+    from bayescal.store import CampaignStore
+    from bayescal.testing import beverloo_ridge
+
+    store = CampaignStore.create(tmp_path / "toy_campaign.sqlite", exp, simulator=SIM)
+    store.ensure_design(exp, n, 1, None)
+    run_campaign(store, beverloo_ridge, workers=1, progress=False, log=lambda s: None)
+    post = tmp_path / "post" / "posterior.nc"
+    post.parent.mkdir()
+    fit_campaign(store, exp, post, log=lambda s: None)
+    return store, exp, post
+
+
+@pytest.fixture
+def fitted(tmp_path, toy_experiment):
+    return _campaign(tmp_path, toy_experiment, 20)
+
+
+def test_spread_picks_are_distinct_and_cover_the_ridge_ends():
+    # draws along a noisy line in 4-D: the picks must include both ends and be far more spread out than
+    # random subsets (greedy max-min is within 2x of the best spread, random picks cluster at the mode)
+    rng = np.random.default_rng(0)
+    t = rng.normal(0.0, 1.0, 4000)
+    U = np.clip(0.5 + 0.15 * np.outer(t, [1.0, 0.6, 0.0, 0.0]) + rng.normal(0, 0.02, (4000, 4)), 0, 1)
+    idx = spread_picks(U, 6)
+    assert len(set(idx.tolist())) == 6
+    P = U[idx]
+    assert len(np.unique(P, axis=0)) == 6
+
+    def min_dist(Q):
+        d = np.linalg.norm(Q[:, None] - Q[None], axis=-1)
+        return d[np.triu_indices(len(Q), 1)].min()
+
+    random_spread = np.median([min_dist(U[rng.choice(4000, 6, replace=False)]) for _ in range(200)])
+    assert min_dist(P) > 3.0 * random_spread
+    score = (U - U.mean(0)) @ np.array([1.0, 0.6, 0, 0]) / np.hypot(1.0, 0.6)
+    picked = score[idx]
+    assert picked.min() <= np.quantile(score, 0.001) and picked.max() >= np.quantile(score, 0.999)
+    with pytest.raises(ValueError, match="distinct"):
+        spread_picks(np.zeros((5, 2)), 2)
+
+
+def test_hpd_mask_keeps_the_mass():
+    lp = np.random.default_rng(1).normal(size=10_000)
+    assert hpd_mask(lp, 0.95).mean() == pytest.approx(0.95, abs=0.001)
+
+
+def test_variance_picks_beat_random_picks(fitted):
+    # conditioning on the chosen points must lower the GP sd where the posterior lives more than as many
+    # random posterior draws do (the greedy rule targets the largest remaining uncertainty)
+    from bayescal.posterior import load_posterior
+
+    b = load_posterior(fitted[2])
+    region = b.draws[hpd_mask(b.lp, 0.95)][::5]
+    none = conditioned_sd(b.surrogate, region, region[:0])
+    # with nothing added it is the surrogate's own sd (in its log space)
+    _, s_log = b.surrogate.predict_transformed(region)
+    assert np.allclose(none, s_log, rtol=1e-6, atol=1e-12)
+    picks = variance_picks(b.surrogate, region, 6)
+    assert len(set(picks.tolist())) == 6
+    after = conditioned_sd(b.surrogate, region, region[picks])
+    rng = np.random.default_rng(3)
+    rand = [conditioned_sd(b.surrogate, region, region[rng.choice(len(region), 6, replace=False)]).max()
+            for _ in range(10)]
+    assert after.max() < none.max()
+    assert after.max() < np.median(rand)
+
+
+def test_validate_runs_spread_members_and_references_and_resumes(fitted, tmp_path, capsys):
+    store, exp, post = fitted
+    out = tmp_path / "val"
+    assert main(["validate", str(post), "--k", "4", "--replicates", "2", "--out", str(out), "--no-progress",
+                 "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    res = json.loads((out / "validation.json").read_text())
+    rows = res["rows"]
+    assert [r["kind"] for r in rows] == ["posterior"] * 4 + ["reference"]
+    assert rows[-1]["label"] == "EDEM initial" and rows[-1]["params"]["rho"] == 3400.0
+    # the reference gives no mur / cr: the DEM model's own values are used (dem.config defaults here)
+    assert rows[-1]["params"]["mur"] == pytest.approx(0.01) and rows[-1]["params"]["cr"] == pytest.approx(0.5)
+    P = np.array([[r["params"][n] for n in exp.names] for r in rows[:4]])
+    assert len(np.unique(P, axis=0)) == 4
+    assert np.ptp(P[:, exp.names.index("rho")]) > 300.0  # spread along the ridge, not copies of the mode
+    assert all(r["n_runs"] == 2 for r in rows)
+    # the analytic simulator is the truth behind the surrogate: members reproduce the measurement
+    assert res["share_inside"] >= 0.75
+    assert res["surrogate_rmse_kg_s"] < 0.02
+    # EDEM initial (rho 3400) is ~0.76 kg/s in this model, far outside 0.47 +- 0.04
+    assert rows[-1]["inside_band"] is False
+    for name in ("validation.csv", "validation.md", "validation.png", "validation.pdf"):
+        assert (out / name).stat().st_size > 200, name
+    assert "posterior 1" in printed and "in band" in printed
+    # resume: nothing is rerun and the picks stay
+    from bayescal.store import CampaignStore
+
+    vs = CampaignStore.open(out / "validation.sqlite")
+    done_before = [(r.run_id, r.finished_at) for r in vs.runs("done")]
+    assert main(["validate", str(post), "--k", "4", "--replicates", "2", "--out", str(out), "--no-progress"]) == 0
+    assert [(r.run_id, r.finished_at) for r in vs.runs("done")] == done_before
+    # another request into the same folder is refused, naming the fix
+    assert main(["validate", str(post), "--k", "5", "--out", str(out), "--no-progress"]) == 2
+    assert "another --out" in capsys.readouterr().err
+
+
+def test_refinement_lowers_the_surrogate_sd_in_the_posterior_region(tmp_path, toy_experiment):
+    # a coarse 10-point design leaves the GP unsure where the posterior lives; two rounds of 5 refinement
+    # points must cut that uncertainty (measured p95: 0.0114, 0.0020, 0.0023 kg/s; asserted: by a third, since each refit
+    # re-estimates the kernel and the cheap simulator's 1 % noise sets a floor)
+    from bayescal.refine import refine_campaign
+    from bayescal.testing import beverloo_ridge
+
+    store, exp, post = _campaign(tmp_path, toy_experiment, 10)
+    n_points = store.unit_points().shape[0]
+    table = refine_campaign(store, exp, post, 5, rounds=2, target_ratio=1e-6, out_dir=tmp_path / "ref",
+                            simulator=beverloo_ridge, workers=1, progress=False, log=lambda s: None)
+    assert [r["round"] for r in table] == [0, 1, 2]
+    assert [r["runs"] for r in table] == [10, 15, 20]
+    sig = [r["sigma_gp_p95_kg_s"] for r in table]
+    print("sigma_GP p95 per round:", sig, "volume:", [r["posterior_volume"] for r in table])
+    assert sig[2] < 0.67 * sig[0]
+    assert store.unit_points().shape[0] == n_points + 10
+    assert {v["origin"] for v in store.point_origins().values()} == {"refine round 1", "refine round 2"}
+    assert (tmp_path / "ref" / "round-2" / "posterior.nc").exists()
+    assert json.loads((tmp_path / "ref" / "refinement.json").read_text())["rounds"][2]["runs"] == 20
+    # a goal already met stops before running anything
+    table2 = refine_campaign(store, exp, tmp_path / "ref" / "round-2" / "posterior.nc", 5, rounds=2,
+                             target_ratio=1e3, out_dir=tmp_path / "ref2", simulator=beverloo_ridge, workers=1,
+                             progress=False, log=lambda s: None)
+    assert len(table2) == 1 and store.counts()["done"] == 20
+
+
+def test_refine_cli_needs_n_and_a_matching_campaign(fitted, tmp_path, write_experiment, capsys):
+    store, exp, post = fitted
+    cfg = tmp_path / "toy.toml"  # the fixture's experiment file: its [design] store is the fixture's campaign
+    assert main(["design", str(cfg), "--refine", str(post), "--no-progress", "--simulator", SIM]) == 2
+    assert "--n M" in capsys.readouterr().err
+    other = write_experiment("other.toml", seed=99)  # another design seed: another campaign
+    assert main(["design", str(other), "--out", str(store.path), "--refine", str(post), "--n", "2",
+                 "--no-progress", "--simulator", SIM]) == 2
+    assert "different experiment" in capsys.readouterr().err
