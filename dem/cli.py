@@ -62,6 +62,13 @@ def _parser() -> argparse.ArgumentParser:
         metavar="N",
         help="write VTK particle files every N steps (default 0: none)",
     )
+    run.add_argument(
+        "--checkpoint-every",
+        type=float,
+        metavar="S",
+        help="save the run's state to DIR/checkpoint.pkl every S seconds of simulated time; rerunning the "
+        "same command resumes from it (for long runs)",
+    )
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.set_defaults(command=_cmd_run)
 
@@ -78,6 +85,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         cfg = with_overrides(cfg, {"run.seed": args.seed})
     from dem.silo import run_silo  # imported here: it compiles the Numba kernels
 
+    checkpoint = None
+    if args.checkpoint_every is not None:
+        if not args.checkpoint_every > 0:
+            return _bad_input(f"--checkpoint-every {args.checkpoint_every}: must be > 0 seconds of simulated time")
+        checkpoint = args.out / "checkpoint.pkl"
+        if checkpoint.exists():
+            print(f"resuming from {checkpoint}", file=sys.stderr)
     result = run_silo(
         cfg,
         out_dir=args.out,
@@ -85,6 +99,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         seed=cfg.run.seed,
         vtk_every=args.vtk_every,
         progress=not args.no_progress,
+        checkpoint=checkpoint,
+        checkpoint_every_s=args.checkpoint_every or 0.01,
     )
     if result.status != "ok":
         print(f"dem: run failed: {result.reason} (see {args.out / 'summary.json'})", file=sys.stderr)

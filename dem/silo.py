@@ -189,12 +189,14 @@ def write_frame(vtk: output.VtkSeriesWriter, sim: Simulation) -> None:
               sim.ids[alive])
 
 
-def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> dict:
+def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None = None,
+           on_chunk=None) -> dict:
     """Let the grains fall onto the plug and come to rest.
 
     fixed_time: run settle.time_s. quasi_static: after at least settle.time_s, stop at the first check
     (every settle.check_every_s) where YADE's unbalanced-force ratio is below the threshold and the mean
     kinetic energy per grain is below the guard (default 1e-4 m g d: a grain moving ~1 % of sqrt(g d)).
+    resume: the loop state a checkpoint saved; on_chunk(state): called after every check (checkpoints).
     """
     s = cfg.settle
     dt = sim.dt_s
@@ -210,6 +212,8 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> dict:
     steps = 0
     settled = s.mode == "fixed_time"
     report = None
+    if resume is not None:
+        steps, info = resume["steps"], resume["info"]
     while steps < n_max:
         n = min(check_steps, n_max - steps)
         report = phase.run(n, diag_last=True)
@@ -222,6 +226,8 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> dict:
         if s.mode == "quasi_static" and steps * dt >= t_min and ratio < s.unbalanced_force_ratio and ke < ke_guard:
             settled = True
             break
+        if on_chunk is not None and steps < n_max:
+            on_chunk({"steps": steps, "info": dict(info)})
     alive = sim.active == engine.ACTIVE
     # the settled bed's height: the 99th percentile of the grain centres (a robust top of a heaped surface;
     # add a radius for the surface); with the hopper volume it gives the settled bulk density
@@ -236,28 +242,35 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> dict:
     return info
 
 
-def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> tuple[np.ndarray, dict]:
-    """Remove the plug and record the mass above the outlet until the silo is empty or max_time_s."""
+def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None = None,
+              on_chunk=None) -> tuple[np.ndarray, dict]:
+    """Remove the plug and record the mass above the outlet until the silo is empty or max_time_s.
+
+    resume: the loop state a checkpoint saved (the opening is not redone); on_chunk(state): called after
+    every chunk of ~0.05 s (checkpoints)."""
     d = cfg.discharge
     dt = sim.dt_s
     record_every = max(1, round(1.0 / (d.record_hz * dt)))
     n_max = round(d.max_time_s / dt)
-    records = np.zeros((n_max // record_every + 2, 5))
-    above = float(sim.mass[(sim.active == engine.ACTIVE) & (sim.pos[:, 2] > 0)].sum())
-    # the first record is the closed silo at the moment of opening
-    records[0] = (0.0, above, 0.0, 0.0, 0.0)
-    sim.n_records = 1
-    t_open = sim.counters[engine.C_STEPS] * dt
-    sim.counters[engine.C_RECORD_ORIGIN] = sim.counters[engine.C_STEPS]  # records every 1/record_hz from here
-    if d.mode == "recirculating":
-        alive = sim.active == engine.ACTIVE
-        bed_top = float(np.quantile(sim.pos[alive, 2], 0.99)) if alive.any() else 0.0
-        d_mean = 2.0 * float(sim.radius.mean())
-        sim.reinsert_box[:] = (fill_region_radius_m(cfg), bed_top + d_mean, bed_top + 4.0 * d_mean)
-    sim.set_wall_active(PLUG_WALL, False)
-    steps = 0
     chunk = record_every * max(1, round(0.05 / (record_every * dt)))  # ~0.05 s per call
     report = None
+    if resume is not None:
+        records, above, t_open, steps = resume["records"], resume["above"], resume["t_open"], resume["steps"]
+    else:
+        records = np.zeros((n_max // record_every + 2, 5))
+        above = float(sim.mass[(sim.active == engine.ACTIVE) & (sim.pos[:, 2] > 0)].sum())
+        # the first record is the closed silo at the moment of opening
+        records[0] = (0.0, above, 0.0, 0.0, 0.0)
+        sim.n_records = 1
+        t_open = sim.counters[engine.C_STEPS] * dt
+        sim.counters[engine.C_RECORD_ORIGIN] = sim.counters[engine.C_STEPS]  # records every 1/record_hz from here
+        if d.mode == "recirculating":
+            alive = sim.active == engine.ACTIVE
+            bed_top = float(np.quantile(sim.pos[alive, 2], 0.99)) if alive.any() else 0.0
+            d_mean = 2.0 * float(sim.radius.mean())
+            sim.reinsert_box[:] = (fill_region_radius_m(cfg), bed_top + d_mean, bed_top + 4.0 * d_mean)
+        sim.set_wall_active(PLUG_WALL, False)
+        steps = 0
     while steps < n_max:
         report = phase.run(min(chunk, n_max - steps), record_every=record_every, records=records)
         steps += report.steps
@@ -266,6 +279,8 @@ def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase) -> tuple[np.ndarr
         last = sim.n_records - 1
         if d.mode == "empty" and records[last, 1] <= 1e-3 * above and records[last, 2] == 0.0:
             break
+        if on_chunk is not None and steps < n_max:
+            on_chunk({"records": records, "above": above, "t_open": t_open, "steps": steps})
     n_rec = sim.n_records
     rec = records[:n_rec].copy()
     rec[1:, 0] -= t_open  # times since opening
@@ -285,33 +300,82 @@ def fit_rate(rec: np.ndarray, cfg: SiloConfig) -> analysis.RateFit:
 
 
 def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int | None = None,
-             seed: int | None = None, vtk_every: int | None = None, progress: bool = False) -> SiloResult:
+             seed: int | None = None, vtk_every: int | None = None, progress: bool = False,
+             checkpoint: str | Path | None = None, checkpoint_every_s: float = 0.01) -> SiloResult:
     """Fill, settle, open and discharge the silo of `cfg`; fit the discharge rate.
 
     Raises ConfigError for an invalid config (before any compute). A run that blows up or cannot settle
     returns status "failed" with the reason and no rate. With out_dir, writes mass_time.csv,
     summary.json and (vtk_every > 0) particles_*.vtu + particles.pvd there.
+
+    checkpoint: a file to save the run's state in every `checkpoint_every_s` of simulated time and to
+    resume from when it exists (see dem.checkpoint); it is removed once the run has finished.
     """
+    from dem.checkpoint import Checkpointer, CheckpointError, reseed, restore
+
     seed = cfg.run.seed if seed is None else int(seed)
     t_start = time.perf_counter()
     sim, build_info = build_simulation(cfg, threads=threads, seed=seed)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+    ckpt, saved = None, None
+    run_state: dict = {"wall_before_s": 0.0, "settle_info": None, "settle_perf": None, "vtk_frames": [],
+                       "resumed": 0}
+    if checkpoint is not None:
+        if not checkpoint_every_s > 0:
+            raise ConfigError(f"checkpoint_every_s = {checkpoint_every_s}: must be > 0 (simulated seconds)")
+        identity = {"config": config_to_dict(cfg), "seed": seed, "threads": sim.threads, "dem_version": code_version()}
+        ckpt = Checkpointer(checkpoint, max(1, round(checkpoint_every_s / sim.dt_s)), identity)
+        try:
+            saved = ckpt.load()
+        except CheckpointError as exc:
+            raise ConfigError(str(exc)) from None
+        if saved is not None:
+            restore(sim, saved)
+            run_state = saved["run_state"]
+            run_state["resumed"] += 1
+            reseed(seed, int(sim.counters[engine.C_STEPS]))
     vtk = output.VtkSeriesWriter(out) if (out is not None and vtk_every) else None
     if vtk is not None:
-        write_frame(vtk, sim)
-    settle_phase = _Phase(sim, "settle", progress, vtk, vtk_every,
-                          cfg.settle.time_s if cfg.settle.mode == "fixed_time" else cfg.settle.max_time_s)
-    settle_info = settle(sim, cfg, settle_phase)
-    settle_perf = settle_phase.close()
+        vtk._frames = list(run_state["vtk_frames"])
+        if saved is None:
+            write_frame(vtk, sim)
+
+    def checkpoint_hook(phase_name: str):
+        if ckpt is None:
+            return None
+        last = [int(sim.counters[engine.C_STEPS])]
+
+        def on_chunk(state: dict) -> None:
+            step = int(sim.counters[engine.C_STEPS])
+            if ckpt.due(step, last[0]):
+                reseed(seed, step)  # at every checkpoint step, resumed or not: same numbers either way
+                run_state["wall_before_s"] = wall_before + (time.perf_counter() - t_start)
+                run_state["vtk_frames"] = list(vtk._frames) if vtk is not None else []
+                ckpt.save(sim, phase_name, state, run_state)
+            last[0] = step
+        return on_chunk
+
+    wall_before = run_state["wall_before_s"]
+    in_discharge = saved is not None and saved["phase"] == "discharge"
+    if in_discharge:
+        settle_info, settle_perf = run_state["settle_info"], run_state["settle_perf"]
+    else:
+        settle_total = cfg.settle.time_s if cfg.settle.mode == "fixed_time" else cfg.settle.max_time_s
+        settle_phase = _Phase(sim, "settle", progress, vtk, vtk_every, settle_total)
+        settle_info = settle(sim, cfg, settle_phase, resume=saved["phase_state"] if saved else None,
+                             on_chunk=checkpoint_hook("settle"))
+        settle_perf = settle_phase.close()
+        run_state["settle_info"], run_state["settle_perf"] = settle_info, settle_perf
     rec = np.zeros((0, 5))
     discharge_info: dict = {}
     discharge_perf: dict = {}
     status, reason, fit = "ok", "", None
     if settle_info["ok"]:
         phase = _Phase(sim, "discharge", progress, vtk, vtk_every, cfg.discharge.max_time_s)
-        rec, discharge_info = discharge(sim, cfg, phase)
+        rec, discharge_info = discharge(sim, cfg, phase, resume=saved["phase_state"] if in_discharge else None,
+                                        on_chunk=checkpoint_hook("discharge"))
         discharge_perf = phase.close()
         if discharge_info["ok"]:
             try:
@@ -324,7 +388,7 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
         status, reason = "failed", f"settle: {settle_info['reason']}"
     if vtk is not None:
         vtk.close()
-    wall = time.perf_counter() - t_start
+    wall = wall_before + time.perf_counter() - t_start
     mass_in_silo = rec[:, 1] if len(rec) else np.zeros(0)
     discharged = (rec[0, 1] - rec[:, 1]) if len(rec) else np.zeros(0)
     summary = {
@@ -338,7 +402,8 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
         "dt_s": build_info["dt_s"],
         "time_step_limits": build_info["time_step_limits"],
         "fill_z_range_m": build_info["fill_z_range_m"],
-        "steps": {"settle": settle_perf["steps"], "discharge": discharge_perf.get("steps", 0)},
+        "steps": {"settle": round(settle_info["settle_time_s"] / sim.dt_s),
+                  "discharge": round(discharge_info.get("discharge_time_s", 0.0) / sim.dt_s)},
         "settle_time_s": settle_info["settle_time_s"],
         "settled_bed_top_m": settle_info["bed_top_m"],
         "settle": settle_info,
@@ -355,10 +420,14 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
         "host": platform.node(),
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "state_bytes_per_particle": sim.state_bytes_per_particle(),
+        "checkpoint": None if ckpt is None else {"every_steps": ckpt.every_steps, "resumed": run_state["resumed"],
+                                                 "written_this_session": ckpt.written},
     }
     if out is not None:
         output.write_mass_time_csv(out / "mass_time.csv", rec[:, 0] if len(rec) else [], mass_in_silo, discharged)
         output.write_summary_json(out / "summary.json", summary)
+    if ckpt is not None:
+        ckpt.remove()  # the run is complete: its outputs are final
     times = rec[:, 0] if len(rec) else np.zeros(0)
     return SiloResult(status, reason, summary["rate_kg_s"], summary["rate_stderr_kg_s"], times, mass_in_silo,
                       discharged, wall, summary)

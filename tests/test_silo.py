@@ -538,9 +538,9 @@ def test_run_that_blows_up_in_discharge_is_failed_with_no_rate(tmp_path, monkeyp
     cfg = small_cfg(settle__time_s=0.05)
     _, limit = expected_dt_limits(cfg, silo.fill_z_range_m(cfg)[1])
 
-    def discharge_with_huge_dt(sim, cfg, phase):
+    def discharge_with_huge_dt(sim, cfg, phase, **kwargs):
         sim.dt_s = 50 * limit
-        return original(sim, cfg, phase)
+        return original(sim, cfg, phase, **kwargs)
 
     monkeypatch.setattr(silo, "discharge", discharge_with_huge_dt)
     config = tmp_path / "small.toml"

@@ -6,7 +6,8 @@
 
 A run is (series, diameter, seed); it is done when `runs/<run>/summary.json` exists (written atomically by
 `dem.silo.run_silo` at the end of the run). Done runs are never redone; a killed run leaves no summary and
-is simply run again. Failed runs (status "failed" in their summary) are kept and reported, not retried,
+is simply run again, or, in a series with `checkpoint_every_s`, continues from its last checkpoint
+(`runs/<run>.partial/checkpoint.pkl`, see dem.checkpoint). Failed runs (status "failed" in their summary) are kept and reported, not retried,
 unless `--retry-failed`. Runs start in `run_order`: series priority, then seed, then cost.
 """
 
@@ -94,13 +95,49 @@ def read_summary(run: Run) -> dict | None:
     return json.loads(f.read_text()) if f.exists() else None
 
 
+def _claim(run: Run) -> Path | None:
+    """A lock file for the run (O_EXCL, holding the pid), or None if a live process holds it: several
+    runners (or --workers) never run the same run twice. A dead holder's lock is taken over."""
+    lock = run.folder.with_name(run.folder.name + ".lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            os.write(fd, str(os.getpid()).encode())
+            os.close(fd)
+            return lock
+        except FileExistsError:
+            try:
+                os.kill(int(lock.read_text() or 0), 0)
+                return None  # running in another live process
+            except (ProcessLookupError, ValueError):
+                lock.unlink(missing_ok=True)
+    return None
+
+
 def _execute(doc: dict, run: Run, threads: int) -> tuple[str, str]:
+    lock = _claim(run)
+    if lock is None:
+        return run.name, "skipped: another process is running it"
+    try:
+        if read_summary(run) is not None:
+            return run.name, "skipped: done meanwhile"
+        return _execute_locked(doc, run, threads)
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _execute_locked(doc: dict, run: Run, threads: int) -> tuple[str, str]:
     from dem.silo import run_silo
 
     cfg = run_config(doc, run)
     tmp = run.folder.with_name(run.folder.name + ".partial")
-    shutil.rmtree(tmp, ignore_errors=True)
-    result = run_silo(cfg, out_dir=tmp, threads=threads, seed=run.seed)
+    every = doc["series"][run.series].get("checkpoint_every_s")
+    ckpt = tmp / "checkpoint.pkl" if every else None
+    if ckpt is None or not ckpt.exists():
+        shutil.rmtree(tmp, ignore_errors=True)  # a killed run without a checkpoint starts afresh
+    result = run_silo(cfg, out_dir=tmp, threads=threads, seed=run.seed, checkpoint=ckpt,
+                      checkpoint_every_s=every or 0.01)
     os.replace(tmp, run.folder)  # the folder appears whole, with its summary, or not at all
     return run.name, f"{result.status} rate {result.rate_kg_s} +- {result.rate_stderr_kg_s} kg/s, {result.wall_s:.0f} s"
 
@@ -122,6 +159,10 @@ def cmd_status(doc: dict, runs: list[Run], _args) -> int:
 
 
 def cmd_run(doc: dict, runs: list[Run], args) -> int:
+    return _run_all(doc, runs, args)
+
+
+def _run_all(doc: dict, runs: list[Run], args) -> int:
     todo = []
     for r in runs:
         if args.series and r.series not in args.series:

@@ -1,0 +1,93 @@
+"""Checkpoints of a silo run, so an hours-long run survives a crash or the end of a session.
+
+A checkpoint is one pickle file (written to a temporary name and `os.replace`d, so it is whole or absent)
+holding the `Simulation`'s arrays and counters, the phase the run is in with that phase's loop state, and
+the run's identity (config, seed, thread count, DEM version). `run_silo(..., checkpoint=path)` writes one
+every `every_steps` steps and, when it finds a matching file at start, continues from it; a file of
+another run is refused with a message rather than silently used or overwritten.
+
+Determinism: the compiled loop draws re-insertion spots from Numba's own generator, whose state cannot be
+saved, so at every checkpoint step the generator is reseeded from (seed, step) whether or not the run
+was interrupted there. A checkpointed run therefore gives the same numbers however often it is stopped
+and resumed (at the same thread count); it differs, at the level of run-to-run scatter, from the same
+run without checkpoints.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dem import engine
+
+FORMAT = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file exists but belongs to another run (or is unreadable); the message says what to do."""
+
+
+def reseed(seed: int, step: int) -> None:
+    """Reseed the compiled loop's generator from (seed, step)."""
+    ss = np.random.SeedSequence([int(seed), int(step)])
+    engine.seed_rng(int(ss.generate_state(1, dtype=np.uint32)[0]))
+
+
+class Checkpointer:
+    """Writes the checkpoints of one run; `due` tells the phases when (every `every_steps` steps)."""
+
+    def __init__(self, path: str | Path, every_steps: int, identity: dict):
+        if every_steps < 1:
+            raise ValueError(f"checkpoint interval must be >= 1 step, got {every_steps}")
+        self.path = Path(path)
+        self.every_steps = int(every_steps)
+        self.identity = identity
+        self.written = 0
+
+    def due(self, step: int, last_step: int) -> bool:
+        """Whether a checkpoint boundary lies in (last_step, step]."""
+        return step // self.every_steps > last_step // self.every_steps
+
+    def save(self, sim: Any, phase: str, phase_state: dict, run_state: dict) -> None:
+        blob = {"format": FORMAT, "identity": self.identity, "sim": dict(sim.__dict__), "phase": phase,
+                "phase_state": phase_state, "run_state": run_state}
+        tmp = self.path.with_name(self.path.name + f".tmp-{os.getpid()}")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as fh:
+            pickle.dump(blob, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.path)
+        self.written += 1
+
+    def load(self) -> dict | None:
+        """The saved state of this run, None if there is no checkpoint; CheckpointError if it is another's."""
+        if not self.path.exists():
+            return None
+        try:
+            with open(self.path, "rb") as fh:
+                blob = pickle.load(fh)
+        except Exception as exc:
+            raise CheckpointError(f"{self.path}: unreadable checkpoint ({type(exc).__name__}: {exc}); move it "
+                                  f"away to start the run afresh") from None
+        if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+            raise CheckpointError(f"{self.path}: not a checkpoint of this DEM version; move it away to start afresh")
+        theirs = blob["identity"]
+        if theirs != self.identity:
+            diff = sorted(k for k in set(theirs) | set(self.identity) if theirs.get(k) != self.identity.get(k))
+            raise CheckpointError(f"{self.path} is a checkpoint of another run (differs in: {', '.join(diff)}); "
+                                  f"use another output folder, or move it away to start afresh")
+        return blob
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
+def restore(sim: Any, saved: dict) -> None:
+    """Put a checkpoint's arrays and counters into a freshly built Simulation of the same run."""
+    for key, value in saved["sim"].items():
+        setattr(sim, key, value)
