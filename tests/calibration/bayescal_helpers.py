@@ -92,3 +92,16 @@ def subprocess_env(**extra: str) -> dict:
 
 
 PY = sys.executable
+
+
+class FixedRateModel:
+    """A surrogate stand-in with a known, constant mean and sd (``predict(X, return_std)``)."""
+
+    def __init__(self, mu, sd):
+        self.mu, self.sd = mu, sd
+
+    def predict(self, X, return_std=False):
+        import numpy as np
+
+        n = np.atleast_2d(X).shape[0]
+        return (np.full(n, self.mu), np.full(n, self.sd)) if return_std else np.full(n, self.mu)

@@ -24,7 +24,7 @@ from bayescal.observables import (
 from bayescal.posterior import PosteriorModel, sample_posterior
 from bayescal.testing import ExactRateModel, beverloo_ridge_rate
 
-from bayescal_helpers import PARAMS_2, REPO, experiment_text
+from bayescal_helpers import PARAMS_2, REPO, FixedRateModel, experiment_text
 
 EXPERIMENTS = REPO / "experiments"
 SHIPPED_STORE = EXPERIMENTS / "proppant_silo_campaign.sqlite"
@@ -248,30 +248,24 @@ def test_sampler_agrees_with_the_grid_on_the_joint_posterior(toy2):
         assert S[:, j].std() == pytest.approx(sd[j], rel=0.1)
 
 
-class _Fixed:
-    def __init__(self, mu, sd):
-        self.mu, self.sd = mu, sd
 
-    def predict(self, X, return_std=False):
-        n = np.atleast_2d(X).shape[0]
-        return (np.full(n, self.mu), np.full(n, self.sd)) if return_std else np.full(n, self.mu)
 
 
 def test_joint_log_prob_is_the_sum_of_the_gaussian_terms(toy2):
     joint, single = toy2
     o = joint.observables[0]
     theta = np.array([[0.3, 2000.0], [0.9, 2000.0]])  # the second is outside the box
-    m1 = PosteriorModel(single, _Fixed(0.40, 0.03))
-    m2 = PosteriorModel(joint, _Fixed(0.40, 0.03), observable_models={"bulk_density": _Fixed(1500.0, 10.0)})
+    m1 = PosteriorModel(single, FixedRateModel(0.40, 0.03))
+    m2 = PosteriorModel(joint, FixedRateModel(0.40, 0.03), observable_models={"bulk_density": FixedRateModel(1500.0, 10.0)})
     var = o.sigma ** 2 + 10.0 ** 2
     term = -0.5 * (o.value - 1500.0) ** 2 / var - 0.5 * math.log(2 * math.pi * var)
     lp1, lp2 = m1.log_prob(theta), m2.log_prob(theta)
     assert lp2[0] == pytest.approx(lp1[0] + term, rel=1e-12)
     assert np.isneginf(lp2[1])
     with pytest.raises(ValueError, match="bulk_density.*no surrogate"):
-        PosteriorModel(joint, _Fixed(0.4, 0.0))
+        PosteriorModel(joint, FixedRateModel(0.4, 0.0))
     with pytest.raises(ValueError, match="'porosity'"):
-        PosteriorModel(single, _Fixed(0.4, 0.0), observable_models={"porosity": _Fixed(1.0, 0.0)})
+        PosteriorModel(single, FixedRateModel(0.4, 0.0), observable_models={"porosity": FixedRateModel(1.0, 0.0)})
 
 
 # ---- the shipped campaign: rate-only path unchanged -----------------------------------------------

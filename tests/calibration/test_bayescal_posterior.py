@@ -13,24 +13,16 @@ from bayescal.experiment import Correction, Measurement, load_experiment
 from bayescal.posterior import PosteriorModel, credible_interval, sample_posterior
 from bayescal.testing import ExactRateModel, beverloo_ridge_rate
 
-from bayescal_helpers import PARAMS_2
+from bayescal_helpers import PARAMS_2, FixedRateModel
 
 
-class _Fixed:
-    """A rate model with known mean and sd."""
 
-    def __init__(self, mu, sd):
-        self.mu, self.sd = mu, sd
-
-    def predict(self, X, return_std=False):
-        n = np.atleast_2d(X).shape[0]
-        return (np.full(n, self.mu), np.full(n, self.sd)) if return_std else np.full(n, self.mu)
 
 
 def test_likelihood_variance_has_all_three_terms(toy_experiment):
     exp = toy_experiment
     theta = np.array([[0.3, 0.01, 2000.0, 0.5], [0.9, 0.01, 2000.0, 0.5]])  # second is outside the box
-    m = PosteriorModel(exp, _Fixed(0.40, 0.03), correction=Correction(factor=1.1, sigma=0.05))
+    m = PosteriorModel(exp, FixedRateModel(0.40, 0.03), correction=Correction(factor=1.1, sigma=0.05))
     lp = m.log_prob(theta)
     model = 1.1 * 0.40
     var = 0.02**2 + (1.1 * 0.03) ** 2 + (0.05 * model) ** 2

@@ -7,7 +7,6 @@ non-uniqueness, so posterior members far apart must all reproduce the measuremen
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest

@@ -1,0 +1,298 @@
+"""Analysis of the fidelity study (issue 5): `python experiments/fidelity/study.py analyse`.
+
+From the done runs in runs/ it computes, and writes to results.json / results.md / figures:
+
+1. Beverloo's size law across the steady-column series: W^0.4 = a (D0 - k d) is linear in d, so an
+   ordinary least-squares line through every run's W^0.4 (seeds as replicates) gives a, k, the constant
+   C = a^2.5 / (rho_b sqrt g) with rho_b = 0.6 rho (docs/physics.md), and the extrapolated rate at the
+   paper's 1 mm grains with its 95 % band (the line's covariance propagated by Monte Carlo).
+2. Factors of the design model (3 mm, E/10, steady column) to the paper's silo (1 mm, the paper's E, an
+   emptying silo, rate from the linear fit): size W(1 mm)/W(3 mm) from the fit; stiffness W(E)/W(E/10) and
+   emptying W(empty)/W(steady) from their 3 mm series; each as a ratio of means with its standard error.
+3. The correction the likelihood takes, measured ~ f x model: f = product of the factors, its relative
+   sigma from theirs in quadrature plus half the difference between the size factors of the two
+   parameter sets (whether one factor serves the whole posterior).
+4. The direct 1 mm run against the extrapolation, once it is done.
+5. Both contact models on the paper's tables (3 mm design silo), against the measurement.
+
+Everything is computed from the run folders; nothing is typed in.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+G = 9.81
+D0_M = 0.035
+DESIGN_D_M = 0.003
+PAPER_D_M = 0.001
+MEASURED = (0.47, 0.02)
+
+
+def _done(runs, series: str) -> list[tuple]:
+    out = []
+    for r in runs:
+        if r.series != series:
+            continue
+        f = r.folder / "summary.json"
+        if f.exists():
+            s = json.loads(f.read_text())
+            if s["status"] == "ok":
+                out.append((r, s))
+    return out
+
+
+def _mean_se(values) -> tuple[float, float, int]:
+    v = np.asarray(values, dtype=float)
+    n = v.size
+    return float(v.mean()), float(v.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan, n
+
+
+def beverloo_fit(d_m: np.ndarray, w_kg_s: np.ndarray, density_kg_m3: float, n_mc: int = 20000, seed: int = 0) -> dict:
+    """OLS of W^0.4 on d; k, C, and the rate at any size with a Monte Carlo band from the fit covariance."""
+    y = w_kg_s ** 0.4
+    A = np.column_stack([np.ones_like(d_m), d_m])
+    coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
+    dof = max(1, len(y) - 2)
+    s2 = float(np.sum((y - A @ coef) ** 2) / dof)
+    cov = s2 * np.linalg.inv(A.T @ A)
+    alpha, beta = coef
+    a = alpha / D0_M
+    k = -beta / a
+    rho_b = 0.6 * density_kg_m3
+    C = a ** 2.5 / (rho_b * math.sqrt(G))
+    rng = np.random.default_rng(seed)
+    draws = rng.multivariate_normal(coef, cov, size=n_mc)
+
+    def rate_at(d):
+        m = (alpha + beta * d) ** 2.5
+        mc = np.clip(draws[:, 0] + draws[:, 1] * d, 0, None) ** 2.5
+        return m, np.quantile(mc, [0.025, 0.975]), mc
+
+    w1, band1, mc1 = rate_at(PAPER_D_M)
+    w3, _, mc3 = rate_at(DESIGN_D_M)
+    ratio_mc = mc1 / mc3
+    ka = -draws[:, 1] / (draws[:, 0] / D0_M)
+    return {"n_runs": int(len(y)), "alpha": float(alpha), "beta_per_m": float(beta), "cov": cov.tolist(),
+            "residual_sd_w04": math.sqrt(s2), "a": float(a), "k": float(k), "k_sd": float(np.std(ka)),
+            "C": float(C), "rho_bulk_assumed_kg_m3": rho_b,
+            "rate_1mm_kg_s": float(w1), "rate_1mm_band95_kg_s": [float(b) for b in band1],
+            "rate_3mm_fit_kg_s": float(w3), "size_factor": float(w1 / w3),
+            "size_factor_sd": float(np.std(ratio_mc)),
+            "curve": lambda d: (alpha + beta * d) ** 2.5,
+            "curve_band": lambda d: np.quantile(np.clip(draws[:, :1] + draws[:, 1:] * d[None, :], 0, None) ** 2.5,
+                                                [0.025, 0.975], axis=0)}
+
+
+def _ratio(num: list[float], den: list[float]) -> tuple[float, float]:
+    """Ratio of means and its standard error (first-order, independent samples)."""
+    mn, sn, _ = _mean_se(num)
+    md, sd, _ = _mean_se(den)
+    sn = 0.0 if math.isnan(sn) else sn
+    sd = 0.0 if math.isnan(sd) else sd
+    r = mn / md
+    return r, r * math.sqrt((sn / mn) ** 2 + (sd / md) ** 2)
+
+
+def analyse(doc: dict, runs: list) -> int:
+    results: dict = {"note": "computed by experiments/fidelity/analyse.py from runs/*/summary.json"}
+    rates = {}
+    for series in doc["series"]:
+        done = _done(runs, series)
+        by_d: dict[float, list] = {}
+        for r, s in done:
+            by_d.setdefault(r.diameter_m, []).append((r, s))
+        rows = []
+        for d, items in sorted(by_d.items()):
+            m, se, n = _mean_se([s["rate_kg_s"] for _, s in items])
+            rows.append({"diameter_m": d, "rate_mean_kg_s": m, "rate_se_kg_s": None if math.isnan(se) else se,
+                         "n_seeds": n, "rates_kg_s": [s["rate_kg_s"] for _, s in items],
+                         "n_particles": items[0][1]["n_particles"],
+                         "wall_s": [round(s["wall_s"], 1) for _, s in items],
+                         "particle_steps_per_s": [s["particle_steps_per_s"] for _, s in items],
+                         "dem_versions": sorted({s["dem_version"] for _, s in items})})
+        rates[series] = rows
+    results["series"] = rates
+
+    fits = {}
+    for series, set_name in (("scaling_edem_modified", "edem_modified"), ("scaling_high_friction", "high_friction")):
+        done = _done(runs, series) + (_done(runs, "scaling_edem_modified_fine") if set_name == "edem_modified" else [])
+        sizes = {r.diameter_m for r, _ in done}
+        if len(sizes) < 3:
+            continue
+        d = np.array([r.diameter_m for r, _ in done])
+        w = np.array([s["rate_kg_s"] for _, s in done])
+        rho = float(doc["sets"][set_name]["particles.density_kg_m3"])
+        fits[set_name] = beverloo_fit(d, w, rho)
+    results["beverloo"] = {k: {kk: vv for kk, vv in v.items() if not callable(vv)} for k, v in fits.items()}
+
+    def series_rates(name):
+        return [s["rate_kg_s"] for _, s in _done(runs, name)]
+
+    base3 = [s["rate_kg_s"] for r, s in _done(runs, "scaling_edem_modified") if r.diameter_m == DESIGN_D_M]
+    factors = {}
+    if "edem_modified" in fits:
+        f = fits["edem_modified"]
+        factors["size"] = {"value": f["size_factor"], "sd": f["size_factor_sd"],
+                           "from": "Beverloo fit W^0.4 = a (D0 - k d), EDEM modified set, W(1 mm) / W(3 mm)"}
+    for key, series, what in (("stiffness", "full_stiffness", "W(E = 8.95e8 Pa) / W(E/10), 3 mm"),
+                              ("emptying", "emptying", "W(emptying silo, linear fit 20-80 %) / W(steady column), 3 mm")):
+        num = series_rates(series)
+        if num and len(base3) >= 2:
+            r, se = _ratio(num, base3)
+            factors[key] = {"value": r, "sd": se, "n": len(num), "from": what}
+    results["factors"] = factors
+    if factors:
+        value = float(np.prod([v["value"] for v in factors.values()]))
+        rel2 = sum((v["sd"] / v["value"]) ** 2 for v in factors.values())
+        spread = None
+        if "edem_modified" in fits and "high_friction" in fits:
+            spread = abs(fits["edem_modified"]["size_factor"] - fits["high_friction"]["size_factor"])
+            rel2 += (0.5 * spread / fits["edem_modified"]["size_factor"]) ** 2
+        missing = [k for k in ("size", "stiffness", "emptying") if k not in factors]
+        results["correction"] = {"factor": value, "sigma": math.sqrt(rel2), "factors_used": list(factors),
+                                 "factors_missing": missing, "size_factor_spread_between_sets": spread}
+
+    direct = _done(runs, "direct_1mm")
+    if direct and "edem_modified" in fits:
+        s = direct[0][1]
+        f = fits["edem_modified"]
+        lo, hi = f["rate_1mm_band95_kg_s"]
+        results["direct_1mm"] = {"rate_kg_s": s["rate_kg_s"], "stderr_kg_s": s["rate_stderr_kg_s"],
+                                 "extrapolated_kg_s": f["rate_1mm_kg_s"], "extrapolated_band95_kg_s": [lo, hi],
+                                 "inside_band": bool(lo - 2 * s["rate_stderr_kg_s"] <= s["rate_kg_s"] <= hi + 2 * s["rate_stderr_kg_s"]),
+                                 "n_particles": s["n_particles"], "wall_s": s["wall_s"],
+                                 "particle_steps_per_s": s["particle_steps_per_s"],
+                                 "resumed": (s.get("checkpoint") or {}).get("resumed")}
+
+    models = []
+    for series, spec in doc["series"].items():
+        if not (series.startswith("hm_") or series.startswith("yade_")) and series != "scaling_edem_modified":
+            continue
+        vals = [s["rate_kg_s"] for r, s in _done(runs, series) if r.diameter_m == DESIGN_D_M]
+        if not vals:
+            continue
+        m, se, n = _mean_se(vals)
+        model = "YADE linear (Cundall-Strack, lambda 0.2)" if series.startswith("yade_") else "Hertz-Mindlin"
+        models.append({"series": series, "model": model, "set": spec["set"],
+                       "set_label": doc["sets"][spec["set"]]["label"], "rate_mean_kg_s": m,
+                       "rate_se_kg_s": None if math.isnan(se) else se, "n_seeds": n})
+    results["models"] = models
+
+    out = HERE / "results.json"
+    out.write_text(json.dumps(results, indent=2) + "\n")
+    (HERE / "results.md").write_text(markdown(results) + "\n")
+    files = [out, HERE / "results.md"] + figures(results, fits)
+    for f in files:
+        print(f)
+    if "correction" in results:
+        c = results["correction"]
+        print(f"correction: factor {c['factor']:.4f}, sigma {c['sigma']:.4f} (relative); from {', '.join(c['factors_used'])}"
+              + (f"; missing {', '.join(c['factors_missing'])}" if c["factors_missing"] else ""))
+    return 0
+
+
+def markdown(res: dict) -> str:
+    lines = ["# Fidelity study results", "", "Computed by `python experiments/fidelity/study.py analyse` from the run "
+             "folders in `runs/` (provenance of every run in its `summary.json`).", "", "## Runs", "",
+             "| series | d (mm) | grains | seeds | rate (kg/s) | s.e. | wall per run (s) | particle-steps/s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for series, rows in res["series"].items():
+        for r in rows:
+            se = "-" if r["rate_se_kg_s"] is None else f"{r['rate_se_kg_s']:.4f}"
+            pss = ", ".join(f"{p:.2e}" for p in r["particle_steps_per_s"])
+            lines.append(f"| {series} | {r['diameter_m'] * 1e3:g} | {r['n_particles']} | {r['n_seeds']} | "
+                         f"{r['rate_mean_kg_s']:.4f} | {se} | {', '.join(map(str, r['wall_s']))} | {pss} |")
+    for name, f in res["beverloo"].items():
+        lo, hi = f["rate_1mm_band95_kg_s"]
+        lines += ["", f"## Beverloo fit, {name} ({f['n_runs']} runs)", "",
+                  f"W^0.4 = a (D0 - k d) with D0 = 35 mm: k = {f['k']:.2f} ± {f['k_sd']:.2f}, "
+                  f"C = {f['C']:.3f} (ρ_b = 0.6 ρ = {f['rho_bulk_assumed_kg_m3']:.0f} kg/m³); "
+                  f"extrapolated W(1 mm) = {f['rate_1mm_kg_s']:.4f} kg/s (95 % {lo:.4f}–{hi:.4f}); "
+                  f"size factor W(1 mm)/W(3 mm) = {f['size_factor']:.4f} ± {f['size_factor_sd']:.4f}."]
+    if res.get("factors"):
+        lines += ["", "## Factors from the design model to the paper's silo", "", "| factor | value | s.d. | from |",
+                  "|---|---|---|---|"]
+        for k, v in res["factors"].items():
+            lines.append(f"| {k} | {v['value']:.4f} | {v['sd']:.4f} | {v['from']} |")
+    if "correction" in res:
+        c = res["correction"]
+        lines += ["", f"**Correction** (measured ≈ f × design-model rate): f = {c['factor']:.4f}, relative σ = "
+                      f"{c['sigma']:.4f} (factors: {', '.join(c['factors_used'])}"
+                  + (f"; not yet measured: {', '.join(c['factors_missing'])}" if c["factors_missing"] else "") + ")."]
+    if "direct_1mm" in res:
+        d = res["direct_1mm"]
+        lo, hi = d["extrapolated_band95_kg_s"]
+        lines += ["", "## Direct 1 mm run", "", f"{d['n_particles']} grains: W = {d['rate_kg_s']:.4f} ± "
+                  f"{d['stderr_kg_s']:.4f} kg/s against the extrapolated {d['extrapolated_kg_s']:.4f} (95 % {lo:.4f}–"
+                  f"{hi:.4f}): {'consistent' if d['inside_band'] else 'NOT consistent'}; wall {d['wall_s']:.0f} s, "
+                  f"{d['particle_steps_per_s']:.3g} particle-steps/s."]
+    if res["models"]:
+        lines += ["", "## Both contact models on the paper's tables (3 mm design silo, model rates)", "",
+                  "| model | parameter set | rate (kg/s) | s.e. | seeds |", "|---|---|---|---|---|"]
+        for m in res["models"]:
+            se = "-" if m["rate_se_kg_s"] is None else f"{m['rate_se_kg_s']:.4f}"
+            lines.append(f"| {m['model']} | {m['set_label']} | {m['rate_mean_kg_s']:.4f} | {se} | {m['n_seeds']} |")
+    return "\n".join(lines)
+
+
+def figures(res: dict, fits: dict) -> list[Path]:
+    from bayescal.plots import _mpl, _save  # the package's figure style and PNG + PDF writer
+
+    plt = _mpl()
+    files = []
+    if fits:
+        fig, ax = plt.subplots(figsize=(5.2, 3.6))
+        dd = np.linspace(0.0008, 0.0032, 100)
+        colors = {"edem_modified": "#1f4e9c", "high_friction": "#c0392b"}
+        for name, f in fits.items():
+            c = colors.get(name, "k")
+            lo, hi = f["curve_band"](dd)
+            ax.fill_between(dd * 1e3, lo, hi, color=c, alpha=0.15, lw=0)
+            ax.plot(dd * 1e3, f["curve"](dd), color=c, lw=1, label=f"{name}: Beverloo fit, k = {f['k']:.2f}")
+            ax.errorbar([PAPER_D_M * 1e3], [f["rate_1mm_kg_s"]],
+                        yerr=[[f["rate_1mm_kg_s"] - f["rate_1mm_band95_kg_s"][0]],
+                              [f["rate_1mm_band95_kg_s"][1] - f["rate_1mm_kg_s"]]], fmt="s", mfc="white", color=c,
+                        capsize=3, label=f"{name}: extrapolated to 1 mm (95 %)")
+        for series, c in (("scaling_edem_modified", "#1f4e9c"), ("scaling_edem_modified_fine", "#1f4e9c"),
+                          ("scaling_high_friction", "#c0392b")):
+            for r in res["series"].get(series, []):
+                ax.plot([r["diameter_m"] * 1e3] * len(r["rates_kg_s"]), r["rates_kg_s"], "o", color=c, ms=3.5)
+        if "direct_1mm" in res:
+            d = res["direct_1mm"]
+            ax.errorbar([1.0], [d["rate_kg_s"]], yerr=[2 * d["stderr_kg_s"]], fmt="*", color="k", ms=9,
+                        label="direct 1 mm run")
+        ax.set_xlabel("grain diameter d (mm)")
+        ax.set_ylabel("steady discharge rate W (kg/s)")
+        ax.set_title("design silo (E/10, steady column): rate against grain size")
+        ax.legend(frameon=False, fontsize=7)
+        fig.tight_layout()
+        files += _save(fig, HERE, "rate_vs_size")
+    if res["models"]:
+        fig, ax = plt.subplots(figsize=(5.6, 3.4))
+        y, s = MEASURED
+        ax.axhspan(y - 2 * s, y + 2 * s, color="#1f4e9c", alpha=0.12, lw=0, label="measured ± 2σ")
+        ax.axhline(y, color="#1f4e9c", lw=0.8)
+        f = res.get("correction", {}).get("factor")
+        labels = []
+        for i, m in enumerate(res["models"]):
+            c = "#c0392b" if m["model"].startswith("YADE") else "#333333"
+            se = m["rate_se_kg_s"] or 0.0
+            ax.errorbar(i, m["rate_mean_kg_s"], yerr=2 * se, fmt="o", color=c, mfc="white", capsize=2)
+            if f:
+                ax.errorbar(i + 0.15, f * m["rate_mean_kg_s"], yerr=2 * f * se, fmt="o", color=c, capsize=2)
+            labels.append(f"{'YADE' if m['model'].startswith('YADE') else 'HM'}: {m['set_label'].split(' (')[0]}")
+        ax.set_xticks(range(len(labels)))
+        ax.set_xticklabels(labels, rotation=30, ha="right")
+        ax.set_ylabel("rate (kg/s)")
+        ax.set_title("paper's parameter sets, both contact models (open: design model; filled: x f)"
+                     if f else "paper's parameter sets, both contact models (design model)")
+        ax.legend(frameon=False, fontsize=7)
+        fig.tight_layout()
+        files += _save(fig, HERE, "models")
+    return files
