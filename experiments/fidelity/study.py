@@ -152,10 +152,32 @@ def cmd_status(doc: dict, runs: list[Run], _args) -> int:
         failed = [r.name for r, s in items if s and s["status"] != "ok"]
         print(f"{series}: {len(done)}/{len(items)} done" + (f", failed: {', '.join(failed)}" if failed else ""))
         for r, s in items:
+            ckpt = r.folder.with_name(r.folder.name + ".partial") / "checkpoint.pkl"
+            if s is None and ckpt.exists():
+                print(f"  {r.name}: in progress, {checkpoint_progress(doc, r, ckpt)}")
             if s and s["status"] == "ok":
                 print(f"  {r.name}: {s['rate_kg_s']:.4f} +- {s['rate_stderr_kg_s']:.4f} kg/s  "
                       f"({s['n_particles']} grains, {s['wall_s']:.0f} s, {s['particle_steps_per_s']:.3g} ps/s)")
     return 0
+
+
+def checkpoint_progress(doc: dict, run: Run, path: Path) -> str:
+    """How far a checkpointed run has got: phase, simulated time, particle-steps per second so far."""
+    import pickle
+
+    from dem import engine
+
+    with open(path, "rb") as fh:
+        blob = pickle.load(fh)
+    sim = blob["sim"]
+    cfg = run_config(doc, run)
+    t_sim = float(sim["counters"][engine.C_STEPS]) * float(sim["dt_s"])
+    total = cfg.settle.time_s + cfg.discharge.max_time_s
+    wall = blob["run_state"]["wall_before_s"]
+    ps = float(sim["counters"][engine.C_PARTICLE_STEPS])
+    return (f"{blob['phase']}, {t_sim:.4f} of {total:.3f} s simulated ({100 * t_sim / total:.0f} %), "
+            f"{wall / 60:.0f} min of wall time, {ps / wall:.3g} particle-steps/s, resumed "
+            f"{blob['run_state']['resumed']} time(s)")
 
 
 def cmd_run(doc: dict, runs: list[Run], args) -> int:
