@@ -187,31 +187,17 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     ``n_y``: profile grid in x / scan in y; ``k``: band half-width in combined sd. ``pairs``: (x, y) profile
     pairs; default: x = the largest total index, y = each other parameter in order of its total index.
     """
-    from bayescal.experiment import experiment_from_dict
-    from bayescal.posterior import read_idata
+    from bayescal.posterior import load_posterior
     from bayescal.ridge import correlations, principal_axes, profile_curve
     from bayescal.sensitivity import surrogate_sobol
-    from bayescal.surrogate import RateSurrogate
 
     log = log or (lambda s: None)
     t0 = time.perf_counter()
     posterior_path = Path(posterior_path)
-    idata = read_idata(posterior_path)
+    bundle = load_posterior(posterior_path)
+    idata, exp, sur = bundle.idata, bundle.experiment, bundle.surrogate
     a = idata.posterior.attrs
-    try:
-        exp = experiment_from_dict(json.loads(a["experiment"]), base_dir=None,
-                                   source=f"{posterior_path} (stored experiment)", resolve_dem=False)
-    except KeyError:
-        raise BayescalError(f"{posterior_path}: no stored experiment in the posterior attributes") from None
     names = exp.names
-    if json.loads(a["parameter_names"]) != names:
-        raise BayescalError(f"{posterior_path}: parameter_names do not match the stored experiment")
-    sur_path = posterior_path.with_suffix(".surrogate.joblib")
-    if not sur_path.is_file():
-        raise BayescalError(f"surrogate not found beside the posterior: {sur_path} (written by `bayescal fit`)")
-    sur = RateSurrogate.load(sur_path, expected_hash=a.get("surrogate_training_hash"))
-    if list(sur.names) != names:
-        raise BayescalError(f"{sur_path}: surrogate parameters {sur.names} are not the posterior's {names}")
     lows, highs = exp.lows, exp.highs
     units = [p.unit for p in exp.parameters]
     labels = json.loads(a.get("labels", json.dumps([p.axis_label for p in exp.parameters])))
@@ -220,7 +206,7 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     factor = float(a.get("correction_factor", exp.correction.factor))
     rel_sigma = float(a.get("correction_sigma", exp.correction.sigma))
     extra_obs = [o["name"] for o in json.loads(a.get("observables", "[]"))]
-    flat = np.column_stack([np.asarray(idata.posterior[n].values, dtype=float).ravel() for n in names])
+    flat = bundle.draws
     prior = (np.column_stack([np.asarray(idata.prior[n].values, dtype=float).ravel() for n in names])
              if "prior" in idata.groups() else None)
     log(f"analysing {posterior_path}: {flat.shape[0]} posterior draws of {', '.join(names)}")
@@ -252,7 +238,7 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     except OSError as e:
         raise BayescalError(f"--out {out_dir}: cannot create folder ({e.strerror})") from None
     result: dict[str, Any] = {
-        "posterior": str(posterior_path), "surrogate": str(sur_path), "surrogate_description": sur.describe(),
+        "posterior": str(posterior_path), "surrogate": str(posterior_path.with_suffix(".surrogate.joblib")), "surrogate_description": sur.describe(),
         "experiment": exp.name, "parameters": names, "labels": labels, "units": units,
         "bounds_low": lows.tolist(), "bounds_high": highs.tolist(),
         "measurement": {"rate_kg_s": measured, "sigma_kg_s": sigma, "correction_factor": factor,

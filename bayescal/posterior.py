@@ -497,6 +497,10 @@ def load_posterior(path: str | Path) -> PosteriorBundle:
     except SurrogateError as e:
         raise BayescalError(f"{e} (written beside the posterior by `bayescal fit`)") from None
     names = exp.names
+    if json.loads(a.get("parameter_names", "null")) != names:
+        raise BayescalError(f"{path}: parameter_names do not match the stored experiment")
+    if list(sur.names) != names:
+        raise BayescalError(f"{sur_path}: surrogate parameters {sur.names} are not the posterior's {names}")
     draws = np.column_stack([np.asarray(idata.posterior[n].values, dtype=float).ravel() for n in names])
     lp = np.asarray(idata.sample_stats["lp"].values, dtype=float).ravel()
     return PosteriorBundle(path=path, idata=idata, experiment=exp, surrogate=sur, draws=draws, lp=lp,

@@ -313,6 +313,6 @@ def test_analyse_errors_are_one_line(small_posterior, tmp_path, capsys):
     shutil.copy(small_posterior, lone)  # no surrogate beside it
     assert main(["analyse", str(lone), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("bayescal: error: surrogate not found beside the posterior")
+    assert err.startswith("bayescal: error: surrogate file not found") and "beside the posterior" in err
     assert main(["analyse", str(tmp_path / "missing.nc"), "--out", str(tmp_path / "o")]) == 2
     assert "posterior file not found" in capsys.readouterr().err
