@@ -158,6 +158,8 @@ def analyse(doc: dict, runs: list) -> int:
         results["correction"] = {"factor": value, "sigma": math.sqrt(rel2), "factors_used": list(factors),
                                  "factors_missing": missing, "size_factor_spread_between_sets": spread}
 
+    results["emptying_linearity"] = emptying_linearity(runs)
+
     direct = _done(runs, "direct_1mm")
     if direct and "edem_modified" in fits:
         s = direct[0][1]
@@ -187,7 +189,7 @@ def analyse(doc: dict, runs: list) -> int:
     out = HERE / "results.json"
     out.write_text(json.dumps(results, indent=2) + "\n")
     (HERE / "results.md").write_text(markdown(results) + "\n")
-    files = [out, HERE / "results.md"] + figures(results, fits)
+    files = [out, HERE / "results.md"] + figures(results, fits, runs)
     for f in files:
         print(f)
     if "correction" in results:
@@ -195,6 +197,30 @@ def analyse(doc: dict, runs: list) -> int:
         print(f"correction: factor {c['factor']:.4f}, sigma {c['sigma']:.4f} (relative); from {', '.join(c['factors_used'])}"
               + (f"; missing {', '.join(c['factors_missing'])}" if c["factors_missing"] else ""))
     return 0
+
+
+def _mass_time(run) -> tuple[np.ndarray, np.ndarray]:
+    data = np.loadtxt(run.folder / "mass_time.csv", delimiter=",", skiprows=1, ndmin=2)
+    return data[:, 0], data[:, 1]
+
+
+def emptying_linearity(runs) -> list[dict]:
+    """How linear the emptying silo's mass-time is (the paper found it linear): the rate fitted over the
+    first and the second half of the 20-80 % window, and the largest deviation from the one-line fit."""
+    from dem.analysis import emptying_rate
+
+    out = []
+    for r, s in _done(runs, "emptying"):
+        t, m = _mass_time(r)
+        first = emptying_rate(t, m, (0.2, 0.5)).rate_kg_s
+        second = emptying_rate(t, m, (0.5, 0.8)).rate_kg_s
+        fit = s["rate_fit"]
+        inside = (t >= fit["t_start_s"]) & (t <= fit["t_end_s"])
+        line = np.polyfit(t[inside], m[inside], 1)
+        dev = float(np.max(np.abs(m[inside] - np.polyval(line, t[inside]))))
+        out.append({"run": r.name, "rate_kg_s": s["rate_kg_s"], "rate_20_50_kg_s": first, "rate_50_80_kg_s": second,
+                    "max_deviation_from_line_kg": dev, "initial_mass_kg": float(m[0])})
+    return out
 
 
 def markdown(res: dict) -> str:
@@ -225,6 +251,11 @@ def markdown(res: dict) -> str:
         lines += ["", f"**Correction** (measured ≈ f × design-model rate): f = {c['factor']:.4f}, relative σ = "
                       f"{c['sigma']:.4f} (factors: {', '.join(c['factors_used'])}"
                   + (f"; not yet measured: {', '.join(c['factors_missing'])}" if c["factors_missing"] else "") + ")."]
+    for e in res.get("emptying_linearity", []):
+        lines += ["", f"Emptying run {e['run']} ({e['initial_mass_kg']:.3f} kg): rate {e['rate_kg_s']:.4f} kg/s over "
+                      f"20–80 % discharged; {e['rate_20_50_kg_s']:.4f} over 20–50 % and {e['rate_50_80_kg_s']:.4f} over "
+                      f"50–80 %; largest deviation of the mass from the fitted line "
+                      f"{1e3 * e['max_deviation_from_line_kg']:.1f} g."]
     if "direct_1mm" in res:
         d = res["direct_1mm"]
         lo, hi = d["extrapolated_band95_kg_s"]
@@ -241,7 +272,7 @@ def markdown(res: dict) -> str:
     return "\n".join(lines)
 
 
-def figures(res: dict, fits: dict) -> list[Path]:
+def figures(res: dict, fits: dict, runs: list) -> list[Path]:
     from bayescal.plots import _mpl, _save  # the package's figure style and PNG + PDF writer
 
     plt = _mpl()
@@ -273,6 +304,17 @@ def figures(res: dict, fits: dict) -> list[Path]:
         ax.legend(frameon=False, fontsize=7)
         fig.tight_layout()
         files += _save(fig, HERE, "rate_vs_size")
+    if res.get("emptying_linearity"):
+        fig, ax = plt.subplots(figsize=(4.6, 3.2))
+        for e in res["emptying_linearity"]:
+            t, m = _mass_time(next(r for r in runs if r.name == e["run"]))
+            ax.plot(t, m, lw=1, label=f"{e['run']}: {e['rate_kg_s']:.3f} kg/s")
+        ax.set_xlabel("time since opening (s)")
+        ax.set_ylabel("mass in the silo (kg)")
+        ax.set_title("emptying silo, 3 mm design grains")
+        ax.legend(frameon=False, fontsize=7)
+        fig.tight_layout()
+        files += _save(fig, HERE, "emptying_mass_time")
     if res["models"]:
         fig, ax = plt.subplots(figsize=(5.6, 3.4))
         y, s = MEASURED
