@@ -90,11 +90,13 @@ def beverloo_fit(d_m: np.ndarray, w_kg_s: np.ndarray, density_kg_m3: float, n_mc
 
 
 def _ratio(num: list[float], den: list[float]) -> tuple[float, float]:
-    """Ratio of means and its standard error (first-order, independent samples)."""
+    """Ratio of means and its standard error (first-order, independent samples). A single run in the
+    numerator has no scatter of its own: it gets the denominator's relative run-to-run sd."""
     mn, sn, _ = _mean_se(num)
     md, sd, _ = _mean_se(den)
-    sn = 0.0 if math.isnan(sn) else sn
     sd = 0.0 if math.isnan(sd) else sd
+    if math.isnan(sn):
+        sn = mn * float(np.std(den, ddof=1) / np.mean(den))
     r = mn / md
     return r, r * math.sqrt((sn / mn) ** 2 + (sd / md) ** 2)
 
@@ -146,6 +148,16 @@ def analyse(doc: dict, runs: list) -> int:
         if num and len(base3) >= 2:
             r, se = _ratio(num, base3)
             factors[key] = {"value": r, "sd": se, "n": len(num), "from": what}
+    lin = emptying_linearity(runs)
+    if "emptying" in factors and lin:
+        # the 0.85 kg fill drains through lower heads than the paper's 1.7 kg: its rate over 20-50 % and
+        # 50-80 % differ; half that spread is added as the uncertainty of carrying the factor to 1.7 kg
+        spread = float(np.mean([abs(e["rate_20_50_kg_s"] - e["rate_50_80_kg_s"]) / e["rate_kg_s"] for e in lin]))
+        e = factors["emptying"]
+        e["sd_statistical"] = e["sd"]
+        e["sd_head"] = 0.5 * spread * e["value"]
+        e["sd"] = math.hypot(e["sd_statistical"], e["sd_head"])
+        e["from"] += "; sd includes half the 20-50 % vs 50-80 % rate spread (head dependence)"
     results["factors"] = factors
     if factors:
         value = float(np.prod([v["value"] for v in factors.values()]))
@@ -158,7 +170,7 @@ def analyse(doc: dict, runs: list) -> int:
         results["correction"] = {"factor": value, "sigma": math.sqrt(rel2), "factors_used": list(factors),
                                  "factors_missing": missing, "size_factor_spread_between_sets": spread}
 
-    results["emptying_linearity"] = emptying_linearity(runs)
+    results["emptying_linearity"] = lin
 
     direct = _done(runs, "direct_1mm")
     if direct and "edem_modified" in fits:

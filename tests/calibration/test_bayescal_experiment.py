@@ -20,7 +20,8 @@ def test_shipped_config_holds_both_paper_tables():
     assert exp.dem_config == "design-silo.toml"
     assert exp.measurement.rate_kg_s == 0.47 and exp.measurement.sigma_eff_kg_s == 0.02
     assert exp.measurement.repeats == 5
-    assert (exp.correction.factor, exp.correction.sigma) == (1.0, 0.0)
+    # the fidelity study's correction (tests/test_fidelity.py checks it is the computed one)
+    assert exp.correction.factor > 1.0 and 0.0 < exp.correction.sigma < 0.1
     assert exp.design.n >= 32
     refs = {r.key: r.values for r in exp.references}
     # both EDEM sets of the paper's Table I lie inside the box

@@ -283,7 +283,14 @@ def test_shipped_single_observable_log_prob_unchanged():
     from bayescal.store import CampaignStore
     from bayescal.surrogate import RateSurrogate
 
+    from dataclasses import replace
+
+    from bayescal.experiment import Correction
+
+    # the regression numbers were taken without a model correction; the shipped config now has the fidelity
+    # study's, so it is set back to 1 +- 0 here (the correction's own algebra: tests/test_fidelity.py)
     exp = load_experiment(EXPERIMENTS / "proppant_silo.toml")
+    exp = replace(exp, correction=Correction(factor=1.0, sigma=0.0))
     assert exp.observables == ()
     with CampaignStore.open(exp.store_path()) as st:
         st.check_experiment(exp)
@@ -299,7 +306,7 @@ def test_shipped_single_observable_log_prob_unchanged():
     expect = exp.log_prior(theta) - 0.5 * (0.47 - mu) ** 2 / var - 0.5 * np.log(2 * np.pi * var)
     np.testing.assert_allclose(lp, expect, rtol=1e-12)
     # the bulk-density config adds exactly its own term to the same rate term
-    bexp = load_experiment(EXPERIMENTS / "proppant_silo_bulk_density.toml")
+    bexp = replace(load_experiment(EXPERIMENTS / "proppant_silo_bulk_density.toml"), correction=exp.correction)
     bsur = RateSurrogate(exp.lows, exp.highs, exp.names, n_restarts_optimizer=0, random_state=1).fit(od.X, od.y)
     o = bexp.observables[0]
     bm, bsd = bsur.predict(theta, return_std=True)

@@ -1,0 +1,72 @@
+"""The fidelity study's result as the calibration uses it (issue 5): the committed analysis follows from the
+committed runs, the experiment config carries its correction, and the correction enters the likelihood."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+FIDELITY = REPO / "experiments" / "fidelity"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, FIDELITY / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_committed_results_follow_from_the_committed_runs(tmp_path, monkeypatch):
+    study = _load("study")
+    analyse = _load("analyse")
+    committed = json.loads((FIDELITY / "results.json").read_text())
+    monkeypatch.setattr(analyse, "HERE", tmp_path)
+    doc, runs = study.load_study()
+    assert analyse.analyse(doc, runs) == 0
+    fresh = json.loads((tmp_path / "results.json").read_text())
+    assert fresh["correction"] == pytest.approx(committed["correction"])
+    for name, fit in committed["beverloo"].items():
+        assert fresh["beverloo"][name]["k"] == pytest.approx(fit["k"])
+        assert fresh["beverloo"][name]["size_factor"] == pytest.approx(fit["size_factor"])
+
+
+def test_experiment_config_carries_the_study_correction():
+    # proppant_silo.toml states the correction rounded to 3 decimals (factor) and 3 (relative sigma)
+    from bayescal.experiment import load_experiment
+
+    c = json.loads((FIDELITY / "results.json").read_text())["correction"]
+    exp = load_experiment(REPO / "experiments" / "proppant_silo.toml")
+    assert exp.correction.factor == pytest.approx(c["factor"], abs=5e-4)
+    assert exp.correction.sigma == pytest.approx(max(c["sigma"], 0.001), abs=5e-4)
+
+
+def test_correction_enters_the_likelihood_mean_and_variance():
+    # measured ~ f x model: the model rate is scaled by f and the likelihood variance gains (s_f f mu)^2
+    # next to sigma_meas^2 and (f sigma_GP)^2 (exact algebra, checked to 1e-12)
+    sys.path.insert(0, str(REPO / "tests" / "calibration"))
+    from bayescal_helpers import FixedRateModel
+
+    from bayescal.experiment import load_experiment
+    from bayescal.posterior import PosteriorModel
+
+    exp = load_experiment(REPO / "experiments" / "proppant_silo.toml")
+    f, s_f = exp.correction.factor, exp.correction.sigma
+    assert f > 1.0 and s_f > 0.0  # the study's correction is in force (1 +- 0 means none)
+    mu, sd_gp = 0.38, 0.004
+    model = PosteriorModel(exp, FixedRateModel(mu, sd_gp))
+    theta = np.array([[0.3, 0.01, 2000.0, 0.5]])
+    m, sd = model.rate(theta)
+    assert m[0] == pytest.approx(f * mu, rel=1e-12)
+    assert sd[0] == pytest.approx(math.sqrt((f * sd_gp) ** 2 + (s_f * f * mu) ** 2), rel=1e-12)
+    y, sig = exp.measurement.rate_kg_s, exp.measurement.sigma_eff_kg_s
+    var = sig ** 2 + sd[0] ** 2
+    expected = -0.5 * (y - f * mu) ** 2 / var - 0.5 * math.log(2 * math.pi * var) + exp.log_prior(theta)[0]
+    assert model.log_prob(theta)[0] == pytest.approx(expected, rel=1e-12)
