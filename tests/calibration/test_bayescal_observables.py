@@ -155,7 +155,7 @@ def test_bulk_density_of_the_shipped_campaign_runs():
         bd = observable_training_data(st, exp.names, "bulk_density")
         sums = done_run_summaries(st)
         _, rate, _ = st.training_data(exp.names)
-    assert top.y.size == bd.y.size == 40 and not bd.skipped
+    assert top.y.size == bd.y.size == rate.size >= 40 and not bd.skipped  # every done run records it
     for rid, t in zip(top.run_ids, top.y):
         s = sums[int(rid)]
         assert t + s["parameters"]["particles"]["diameter_m"] == pytest.approx(s["discharge"]["reinsert_box_m"][1], abs=1e-15)
@@ -294,8 +294,16 @@ def test_shipped_single_observable_log_prob_unchanged():
     assert exp.observables == ()
     with CampaignStore.open(exp.store_path()) as st:
         st.check_experiment(exp)
-        X, y, _ = st.training_data(exp.names)
+        X, y, run_ids = st.training_data(exp.names)
         od = observable_training_data(st, exp.names, "bulk_density")
+        point_of = {r.run_id: r.point_index for r in st.runs("done")}
+    # the regression numbers are those of the 40 runs of the Latin-hypercube design (points 0-31); later
+    # refinement points are left out so the store can grow
+    lhs = np.array([point_of[int(r)] < 32 for r in run_ids])
+    X, y = X[lhs], y[lhs]
+    keep = np.array([point_of[int(r)] < 32 for r in od.run_ids])
+    od = replace(od, X=od.X[keep], y=od.y[keep], run_ids=od.run_ids[keep], points=od.points[keep])
+    assert y.size == od.y.size == 40
     sur = RateSurrogate(exp.lows, exp.highs, exp.names, n_restarts_optimizer=0, random_state=1).fit(X, y)
     theta = np.array(THETA_SHIPPED)
     lp = PosteriorModel(exp, sur).log_prob(theta)

@@ -142,7 +142,11 @@ def test_every_section_is_there(shipped):
     assert "Replicate scatter" in page and "Pooled run-to-run sd" in page
     assert "leave-one-point-out" in page and "runs inside their 95 % band" in page  # surrogate checks
     assert "R-hat" in page and "ESS bulk" in page and "kept draws" in page  # posterior summary + convergence
-    assert "Show all 40 runs" in page
+    from bayescal.store import CampaignStore
+
+    with CampaignStore.open(REPO / "experiments" / "proppant_silo_campaign.sqlite") as st:
+        n_runs = len(st.runs())
+    assert f"Show all {n_runs} runs" in page
     for fig in ("design_runs", "replicates", "parity", "residuals", "marginals", "corner", "predictive",
                 "solution_bands", "trace"):
         assert f'id="fig-{fig}"' in page, fig
