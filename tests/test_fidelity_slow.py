@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ STUDY = Path(__file__).resolve().parents[1] / "experiments" / "fidelity" / "stud
 def _study():
     spec = importlib.util.spec_from_file_location("fidelity_study", STUDY)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules["fidelity_study"] = mod  # dataclasses look their module up while the class is made
     spec.loader.exec_module(mod)
     return mod
 
