@@ -82,7 +82,8 @@ def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
     paths = []
     for ext in ("png", "pdf"):
         p = out_dir / f"{stem}.{ext}"
-        fig.savefig(p, bbox_inches="tight")
+        # no creation date in the PDF: the same figure gives the same file
+        fig.savefig(p, bbox_inches="tight", metadata={"CreationDate": None} if ext == "pdf" else None)
         paths.append(p)
     import matplotlib.pyplot as plt
 

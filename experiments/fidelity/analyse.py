@@ -289,6 +289,15 @@ def figures(res: dict, fits: dict, runs: list) -> list[Path]:
 
     plt = _mpl()
     files = []
+
+    def finish(fig, ax, xlabel: str, ylabel: str, title: str, stem: str) -> list[Path]:
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.legend(frameon=False, fontsize=7)
+        fig.tight_layout()
+        return _save(fig, HERE, stem)
+
     if fits:
         fig, ax = plt.subplots(figsize=(5.2, 3.6))
         dd = np.linspace(0.0008, 0.0032, 100)
@@ -310,23 +319,15 @@ def figures(res: dict, fits: dict, runs: list) -> list[Path]:
             d = res["direct_1mm"]
             ax.errorbar([1.0], [d["rate_kg_s"]], yerr=[2 * d["stderr_kg_s"]], fmt="*", color="k", ms=9,
                         label="direct 1 mm run")
-        ax.set_xlabel("grain diameter d (mm)")
-        ax.set_ylabel("steady discharge rate W (kg/s)")
-        ax.set_title("design silo (E/10, steady column): rate against grain size")
-        ax.legend(frameon=False, fontsize=7)
-        fig.tight_layout()
-        files += _save(fig, HERE, "rate_vs_size")
+        files += finish(fig, ax, "grain diameter d (mm)", "steady discharge rate W (kg/s)",
+                        "design silo (E/10, steady column): rate against grain size", "rate_vs_size")
     if res.get("emptying_linearity"):
         fig, ax = plt.subplots(figsize=(4.6, 3.2))
         for e in res["emptying_linearity"]:
             t, m = _mass_time(next(r for r in runs if r.name == e["run"]))
             ax.plot(t, m, lw=1, label=f"{e['run']}: {e['rate_kg_s']:.3f} kg/s")
-        ax.set_xlabel("time since opening (s)")
-        ax.set_ylabel("mass in the silo (kg)")
-        ax.set_title("emptying silo, 3 mm design grains")
-        ax.legend(frameon=False, fontsize=7)
-        fig.tight_layout()
-        files += _save(fig, HERE, "emptying_mass_time")
+        files += finish(fig, ax, "time since opening (s)", "mass in the silo (kg)",
+                        "emptying silo, 3 mm design grains", "emptying_mass_time")
     if res["models"]:
         fig, ax = plt.subplots(figsize=(5.6, 3.4))
         y, s = MEASURED
