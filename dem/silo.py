@@ -243,16 +243,16 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None 
 
 
 def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None = None,
-              on_chunk=None) -> tuple[np.ndarray, dict]:
+              on_chunk=None, chunk_s: float = 0.05) -> tuple[np.ndarray, dict]:
     """Remove the plug and record the mass above the outlet until the silo is empty or max_time_s.
 
     resume: the loop state a checkpoint saved (the opening is not redone); on_chunk(state): called after
-    every chunk of ~0.05 s (checkpoints)."""
+    every chunk of `chunk_s` simulated seconds (checkpoints; the empty-silo stop is checked there too)."""
     d = cfg.discharge
     dt = sim.dt_s
     record_every = max(1, round(1.0 / (d.record_hz * dt)))
     n_max = round(d.max_time_s / dt)
-    chunk = record_every * max(1, round(0.05 / (record_every * dt)))  # ~0.05 s per call
+    chunk = max(1, round(chunk_s / dt))  # records follow the step counter, not the chunk boundaries
     report = None
     if resume is not None:
         records, above, t_open, steps = resume["records"], resume["above"], resume["t_open"], resume["steps"]
@@ -314,6 +314,7 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
     from dem.checkpoint import Checkpointer, CheckpointError, reseed, restore
 
     seed = cfg.run.seed if seed is None else int(seed)
+    version = code_version()  # of the code this process imported, not of the checkout when the run ends
     t_start = time.perf_counter()
     sim, build_info = build_simulation(cfg, threads=threads, seed=seed)
     out = Path(out_dir) if out_dir is not None else None
@@ -325,7 +326,7 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
     if checkpoint is not None:
         if not checkpoint_every_s > 0:
             raise ConfigError(f"checkpoint_every_s = {checkpoint_every_s}: must be > 0 (simulated seconds)")
-        identity = {"config": config_to_dict(cfg), "seed": seed, "threads": sim.threads, "dem_version": code_version()}
+        identity = {"config": config_to_dict(cfg), "seed": seed, "threads": sim.threads, "dem_version": version}
         ckpt = Checkpointer(checkpoint, max(1, round(checkpoint_every_s / sim.dt_s)), identity)
         try:
             saved = ckpt.load()
@@ -374,8 +375,10 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
     status, reason, fit = "ok", "", None
     if settle_info["ok"]:
         phase = _Phase(sim, "discharge", progress, vtk, vtk_every, cfg.discharge.max_time_s)
+        # checkpoints are taken between chunks: no longer than the checkpoint interval
+        chunk_s = 0.05 if ckpt is None else min(0.05, checkpoint_every_s)
         rec, discharge_info = discharge(sim, cfg, phase, resume=saved["phase_state"] if in_discharge else None,
-                                        on_chunk=checkpoint_hook("discharge"))
+                                        on_chunk=checkpoint_hook("discharge"), chunk_s=chunk_s)
         discharge_perf = phase.close()
         if discharge_info["ok"]:
             try:
@@ -414,7 +417,7 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
         "threads": sim.threads,
         "seed": seed,
         "parameters": config_to_dict(cfg),
-        "dem_version": code_version(),
+        "dem_version": version,
         "package_version": dem.__version__,
         "versions": {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
         "host": platform.node(),

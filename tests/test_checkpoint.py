@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dem import checkpoint, silo
+from dem import checkpoint, engine, silo
 from dem.config import ConfigError, load_config, with_overrides
 
 TINY = Path(__file__).resolve().parents[1] / "experiments" / "tiny-silo.toml"
@@ -37,7 +37,7 @@ def _interrupt_after(monkeypatch, n_saves):
 def test_interrupted_run_resumes_to_identical_numbers(tmp_path, monkeypatch, n_saves, phase):
     cfg = with_overrides(load_config(TINY), SHORT)
     # every 0.01 simulated seconds, at the ends of the phases' chunks (settle checks every 0.005 s, the
-    # discharge runs in ~0.05 s chunks): 6 checkpoints in the settle, then 2 in the discharge
+    # discharge runs in chunks of the checkpoint interval): 6 checkpoints in the settle, then 11 in the discharge
     every = 0.01
     ref = silo.run_silo(cfg, threads=1, seed=4, checkpoint=tmp_path / "ref.ckpt", checkpoint_every_s=every)
     assert ref.status == "ok" and not (tmp_path / "ref.ckpt").exists()  # removed once the run is done
@@ -68,3 +68,33 @@ def test_checkpoint_of_another_run_is_refused(tmp_path, monkeypatch):
     (tmp_path / "bad.ckpt").write_bytes(b"not a pickle")
     with pytest.raises(ConfigError, match="unreadable checkpoint"):
         silo.run_silo(cfg, threads=1, seed=4, checkpoint=tmp_path / "bad.ckpt")
+
+
+def test_checkpoints_keep_their_interval_in_the_discharge(tmp_path, monkeypatch):
+    # a 1 mm run takes ~20 min of wall time per 0.05 s of discharge: a checkpoint interval shorter than
+    # that must be honoured there too, or a crash loses up to 20 min
+    cfg = with_overrides(load_config(TINY), SHORT)
+    saves = []
+    real = checkpoint.Checkpointer.save
+
+    def save(self, sim, phase, *args, **kwargs):
+        saves.append((phase, int(sim.counters[engine.C_STEPS]), self.every_steps))
+        real(self, sim, phase, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoint.Checkpointer, "save", save)
+    res = silo.run_silo(cfg, threads=1, seed=4, checkpoint=tmp_path / "run.ckpt", checkpoint_every_s=0.01)
+    steps = [step for phase, step, _ in saves if phase == "discharge"]
+    every = saves[0][2]
+    # 0.12 s of discharge at 0.01 s: one checkpoint per interval (the last chunk ends the run instead)
+    assert len(steps) >= round(0.12 / 0.01) - 1
+    assert max(np.diff(steps)) <= every
+    assert res.status == "ok"
+
+
+def test_run_records_the_dem_version_it_started_with(tmp_path, monkeypatch):
+    # a long run must not take the version of a checkout that changed under it while it ran
+    versions = iter(["0.1.0+gstart", "0.1.0+glater", "0.1.0+glater"])
+    monkeypatch.setattr(silo, "code_version", lambda: next(versions))
+    cfg = with_overrides(load_config(TINY), SHORT)
+    res = silo.run_silo(cfg, threads=1, seed=4, checkpoint=tmp_path / "run.ckpt", checkpoint_every_s=0.05)
+    assert res.summary["dem_version"] == "0.1.0+gstart"
