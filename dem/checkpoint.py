@@ -1,8 +1,8 @@
 """Checkpoints of a silo run, so an hours-long run survives a crash or the end of a session.
 
 A checkpoint is one pickle file (written to a temporary name and `os.replace`d, so it is whole or absent)
-holding the `Simulation`'s arrays and counters, the phase the run is in with that phase's loop state, and
-the run's identity (config, seed, thread count, DEM version). `run_silo(..., checkpoint=path)` writes one
+holding the `Simulation`'s state (arrays and counters, not its work arrays), the phase the run is in with
+that phase's loop state, and the run's identity (config, seed, thread count, DEM version). `run_silo(..., checkpoint=path)` writes one
 every `every_steps` steps and, when it finds a matching file at start, continues from it; a file of
 another run is refused with a message rather than silently used or overwritten.
 
@@ -24,7 +24,7 @@ import numpy as np
 
 from dem import engine
 
-FORMAT = 1
+FORMAT = 2  # 2: the Simulation's state() without its work arrays
 
 
 class CheckpointError(ValueError):
@@ -53,7 +53,7 @@ class Checkpointer:
         return step // self.every_steps > last_step // self.every_steps
 
     def save(self, sim: Any, phase: str, phase_state: dict, run_state: dict) -> None:
-        blob = {"format": FORMAT, "identity": self.identity, "sim": dict(sim.__dict__), "phase": phase,
+        blob = {"format": FORMAT, "identity": self.identity, "sim": sim.state(), "phase": phase,
                 "phase_state": phase_state, "run_state": run_state}
         tmp = self.path.with_name(self.path.name + f".tmp-{os.getpid()}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -89,5 +89,4 @@ class Checkpointer:
 
 def restore(sim: Any, saved: dict) -> None:
     """Put a checkpoint's arrays and counters into a freshly built Simulation of the same run."""
-    for key, value in saved["sim"].items():
-        setattr(sim, key, value)
+    sim.load_state(saved["sim"])

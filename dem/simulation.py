@@ -111,6 +111,27 @@ class Simulation:
         self.spare_nbr = np.zeros(capacity, dtype=np.int32)
         self.spare_hist = np.zeros((capacity, self.history_width))
 
+    # work arrays the compiled loop overwrites before it reads them (force buffers are zero between steps,
+    # the spare list is written at each rebuild): not part of the state
+    _SCRATCH = ("fbuf", "tbuf", "spare_nbr", "spare_hist")
+
+    def state(self) -> dict:
+        """Everything that determines the rest of the run, for checkpoints: the attributes without the
+        work arrays, the pair list cut to the pairs it holds (about 40 % of the full arrays at 1 mm)."""
+        state = {k: v for k, v in self.__dict__.items() if k not in self._SCRATCH}
+        n_pairs = int(self.row_start[-1])
+        state["nbr"], state["hist"] = self.nbr[:n_pairs], self.hist[:n_pairs]
+        state["list_capacity"] = int(self.nbr.shape[0])
+        return state
+
+    def load_state(self, state: dict) -> None:
+        """Continue from a `state()` of the same run (same config, seed and thread count)."""
+        state = dict(state)
+        capacity = state.pop("list_capacity")
+        for key, value in state.items():
+            setattr(self, key, value)
+        self._allocate_list(capacity)  # the full-size list back, with its spare
+
     @property
     def particle_steps(self) -> int:
         """Sum over steps of the spheres in the system, as LIGGGHTS counts them."""

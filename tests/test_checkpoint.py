@@ -48,7 +48,11 @@ def test_interrupted_run_resumes_to_identical_numbers(tmp_path, monkeypatch, n_s
     assert checkpoint.Checkpointer(tmp_path / "run.ckpt", 1, {}).path.exists()
     import pickle
 
-    assert pickle.loads((tmp_path / "run.ckpt").read_bytes())["phase"] == phase
+    blob = pickle.loads((tmp_path / "run.ckpt").read_bytes())
+    assert blob["phase"] == phase
+    # only the state is saved: no work arrays, the pair list cut to its pairs
+    assert not {"fbuf", "tbuf", "spare_nbr", "spare_hist"} & set(blob["sim"])
+    assert len(blob["sim"]["nbr"]) == blob["sim"]["row_start"][-1] < blob["sim"]["list_capacity"]
     res = silo.run_silo(cfg, threads=1, seed=4, checkpoint=tmp_path / "run.ckpt", checkpoint_every_s=every)
     assert res.summary["checkpoint"]["resumed"] == 1
     assert res.rate_kg_s == ref.rate_kg_s  # bit for bit
