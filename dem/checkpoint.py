@@ -25,6 +25,8 @@ import numpy as np
 from dem import engine
 
 FORMAT = 2  # 2: the Simulation's state() without its work arrays
+# identity fields a run may be continued across on request: the physics (config, seed) stays the same
+RESUMABLE_CHANGES = ("threads", "dem_version")
 
 
 class CheckpointError(ValueError):
@@ -64,8 +66,12 @@ class Checkpointer:
         os.replace(tmp, self.path)
         self.written += 1
 
-    def load(self) -> dict | None:
-        """The saved state of this run, None if there is no checkpoint; CheckpointError if it is another's."""
+    def load(self, accept_changed: tuple[str, ...] = ()) -> dict | None:
+        """The saved state of this run, None if there is no checkpoint; CheckpointError if it is another's.
+
+        accept_changed: identity fields allowed to differ (RESUMABLE_CHANGES: continue a run on more
+        threads or after a DEM fix); the run then goes on with the same physics but is no longer
+        bit-reproducible from scratch, which the caller records."""
         if not self.path.exists():
             return None
         try:
@@ -74,17 +80,37 @@ class Checkpointer:
         except Exception as exc:
             raise CheckpointError(f"{self.path}: unreadable checkpoint ({type(exc).__name__}: {exc}); move it "
                                   f"away to start the run afresh") from None
+        if isinstance(blob, dict) and blob.get("format") == 1:
+            blob = _upgrade_format_1(blob)
         if not isinstance(blob, dict) or blob.get("format") != FORMAT:
             raise CheckpointError(f"{self.path}: not a checkpoint of this DEM version; move it away to start afresh")
         theirs = blob["identity"]
-        if theirs != self.identity:
-            diff = sorted(k for k in set(theirs) | set(self.identity) if theirs.get(k) != self.identity.get(k))
-            raise CheckpointError(f"{self.path} is a checkpoint of another run (differs in: {', '.join(diff)}); "
-                                  f"use another output folder, or move it away to start afresh")
+        diff = sorted(k for k in set(theirs) | set(self.identity) if theirs.get(k) != self.identity.get(k))
+        refused = [k for k in diff if k not in accept_changed]
+        if refused:
+            hint = (" (a thread count or DEM version alone may be continued with --resume-across-versions)"
+                    if set(refused) <= set(RESUMABLE_CHANGES) else "")
+            raise CheckpointError(f"{self.path} is a checkpoint of another run (differs in: {', '.join(refused)}); "
+                                  f"use another output folder, or move it away to start afresh{hint}")
         return blob
 
     def remove(self) -> None:
         self.path.unlink(missing_ok=True)
+
+
+def _upgrade_format_1(blob: dict) -> dict:
+    """Format 1 (DEM 0.1.0 up to commit 35c3cbc) saved the Simulation's whole __dict__, work arrays included,
+    and 9 counters (no C_PENDING_SINCE: spheres were re-inserted at once, so any waiting start now)."""
+    from dem.simulation import Simulation
+
+    sim = {k: v for k, v in blob["sim"].items() if k not in Simulation.NOT_STATE}
+    sim["list_capacity"] = int(sim["nbr"].shape[0])
+    old = sim["counters"]
+    counters = np.zeros(engine.N_COUNTERS)
+    counters[: old.shape[0]] = old
+    counters[engine.C_PENDING_SINCE] = old[engine.C_STEPS]
+    sim["counters"] = counters
+    return dict(blob, sim=sim, format=FORMAT)
 
 
 def restore(sim: Any, saved: dict) -> None:

@@ -69,6 +69,12 @@ def _parser() -> argparse.ArgumentParser:
         help="save the run's state to DIR/checkpoint.pkl every S seconds of simulated time; rerunning the "
         "same command resumes from it (for long runs)",
     )
+    run.add_argument(
+        "--resume-across-versions",
+        action="store_true",
+        help="continue a checkpoint written at another thread count or DEM version (same config and seed); "
+        "summary.json records the earlier segments, and the run is no longer bit-reproducible from scratch",
+    )
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.set_defaults(command=_cmd_run)
 
@@ -101,6 +107,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         checkpoint=checkpoint,
         checkpoint_every_s=args.checkpoint_every or 0.01,
+        resume_across_versions=args.resume_across_versions,
     )
     if result.status != "ok":
         print(f"dem: run failed: {result.reason} (see {args.out / 'summary.json'})", file=sys.stderr)

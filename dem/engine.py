@@ -42,8 +42,15 @@ EXIT_REMOVE, EXIT_RECIRCULATE = 0, 1
 N_STATS = 11
 # counters carried across calls
 (C_REMOVED, C_EXIT_MASS, C_EXITS, C_STEPS, C_PENDING, C_REBUILDS, C_NEED_REBUILD, C_PARTICLE_STEPS,
- C_RECORD_ORIGIN) = range(9)
-N_COUNTERS = 9
+ C_RECORD_ORIGIN, C_PENDING_SINCE) = range(10)
+N_COUNTERS = 10
+# Recirculation: re-inserting spheres forces a neighbour-list rebuild, and at 1 mm a sphere leaves the
+# silo every other step, so re-inserting each at once rebuilt the list nearly every step (60 % of the run
+# time). Exited spheres therefore wait, out of the system, for the next rebuild the motion needs anyway,
+# or until REINSERT_BATCH of them wait or the first has waited REINSERT_WAIT_STEPS (a few 0.1 ms; a grain
+# takes ~0.1 s to cross the column, so the delay does not change the flow).
+REINSERT_BATCH = 64
+REINSERT_WAIT_STEPS = 200
 # Spatial sort: every REORDER_EVERY list rebuilds the spheres are renumbered in cell order, so that
 # neighbours sit close in memory (the pair loop's loads of sphere j then mostly hit cache). Small systems
 # fit in cache anyway and keep their numbering.
@@ -335,9 +342,9 @@ def _reinsert(pos, vel, omega, radius, active, wall_hist, n_walls, reinsert_box,
     """Put every EXITED sphere back at a random free spot of the top band (recirculating silo).
 
     reinsert_box = (r_max, z_lo, z_hi). Spheres that find no free spot in 100 tries stay EXITED and are
-    retried next step. Returns the number re-inserted.
+    retried at the next re-insertion. Returns the number re-inserted.
     """
-    placed = np.empty(64, dtype=np.int64)
+    placed = np.empty(REINSERT_BATCH, dtype=np.int64)
     n_placed = 0
     r_max, z_lo, z_hi = reinsert_box[0], reinsert_box[1], reinsert_box[2]
     for i in range(pos.shape[0]):
@@ -499,14 +506,19 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
                         active[i] = REMOVED
                         counters[C_REMOVED] += 1.0
             else:
+                if counters[C_PENDING] == 0.0:
+                    counters[C_PENDING_SINCE] = counters[C_STEPS]
                 counters[C_PENDING] += n_exits
-        if counters[C_PENDING] > 0.0:
+        moved = stats[:, S_MAX_DISP2].max() > half_skin2
+        if counters[C_PENDING] > 0.0 and (moved or counters[C_PENDING] >= REINSERT_BATCH
+                                          or counters[C_STEPS] - counters[C_PENDING_SINCE] >= REINSERT_WAIT_STEPS):
             placed = _reinsert(pos, vel, omega, radius, active, wall_hist, n_walls, reinsert_box, lo, dims,
                                cell_size, cell_start, cell_items)
             if placed > 0:
                 counters[C_PENDING] -= placed
                 counters[C_NEED_REBUILD] = 1.0
-        if stats[:, S_MAX_DISP2].max() > half_skin2:
+            counters[C_PENDING_SINCE] = counters[C_STEPS]  # the ones left (no free spot) wait again
+        if moved:
             counters[C_NEED_REBUILD] = 1.0
         since_origin = counters[C_STEPS] - counters[C_RECORD_ORIGIN]
         if record_every > 0 and since_origin % record_every == 0 and n_records < records.shape[0]:

@@ -301,7 +301,8 @@ def fit_rate(rec: np.ndarray, cfg: SiloConfig) -> analysis.RateFit:
 
 def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int | None = None,
              seed: int | None = None, vtk_every: int | None = None, progress: bool = False,
-             checkpoint: str | Path | None = None, checkpoint_every_s: float = 0.01) -> SiloResult:
+             checkpoint: str | Path | None = None, checkpoint_every_s: float = 0.01,
+             resume_across_versions: bool = False) -> SiloResult:
     """Fill, settle, open and discharge the silo of `cfg`; fit the discharge rate.
 
     Raises ConfigError for an invalid config (before any compute). A run that blows up or cannot settle
@@ -310,8 +311,10 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
 
     checkpoint: a file to save the run's state in every `checkpoint_every_s` of simulated time and to
     resume from when it exists (see dem.checkpoint); it is removed once the run has finished.
+    resume_across_versions: accept a checkpoint written at another thread count or DEM version (same config
+    and seed); the summary's checkpoint.lineage lists the earlier (dem_version, threads, steps) segments.
     """
-    from dem.checkpoint import Checkpointer, CheckpointError, reseed, restore
+    from dem.checkpoint import RESUMABLE_CHANGES, Checkpointer, CheckpointError, reseed, restore
 
     seed = cfg.run.seed if seed is None else int(seed)
     version = code_version()  # of the code this process imported, not of the checkout when the run ends
@@ -329,13 +332,19 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
         identity = {"config": config_to_dict(cfg), "seed": seed, "threads": sim.threads, "dem_version": version}
         ckpt = Checkpointer(checkpoint, max(1, round(checkpoint_every_s / sim.dt_s)), identity)
         try:
-            saved = ckpt.load()
+            saved = ckpt.load(RESUMABLE_CHANGES if resume_across_versions else ())
         except CheckpointError as exc:
             raise ConfigError(str(exc)) from None
         if saved is not None:
             restore(sim, saved)
             run_state = saved["run_state"]
             run_state["resumed"] += 1
+            theirs = saved["identity"]
+            if any(theirs[k] != identity[k] for k in RESUMABLE_CHANGES):
+                run_state.setdefault("lineage", []).append(
+                    {"dem_version": theirs["dem_version"], "threads": theirs["threads"],
+                     "until_step": int(sim.counters[engine.C_STEPS]),
+                     "wall_s": run_state["wall_before_s"] - sum(x["wall_s"] for x in run_state.get("lineage", []))})
             reseed(seed, int(sim.counters[engine.C_STEPS]))
     vtk = output.VtkSeriesWriter(out) if (out is not None and vtk_every) else None
     if vtk is not None:
@@ -424,7 +433,8 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "state_bytes_per_particle": sim.state_bytes_per_particle(),
         "checkpoint": None if ckpt is None else {"every_steps": ckpt.every_steps, "resumed": run_state["resumed"],
-                                                 "written_this_session": ckpt.written},
+                                                 "written_this_session": ckpt.written,
+                                                 "lineage": run_state.get("lineage", [])},
     }
     if out is not None:
         output.write_mass_time_csv(out / "mass_time.csv", rec[:, 0] if len(rec) else [], mass_in_silo, discharged)

@@ -111,14 +111,15 @@ class Simulation:
         self.spare_nbr = np.zeros(capacity, dtype=np.int32)
         self.spare_hist = np.zeros((capacity, self.history_width))
 
-    # work arrays the compiled loop overwrites before it reads them (force buffers are zero between steps,
-    # the spare list is written at each rebuild): not part of the state
-    _SCRATCH = ("fbuf", "tbuf", "spare_nbr", "spare_hist")
+    # not part of the state: work arrays the compiled loop overwrites before it reads them (force buffers
+    # are zero between steps, the spare list is written at each rebuild, the statistics at each step), and
+    # what the thread count of this process sets
+    NOT_STATE = ("fbuf", "tbuf", "spare_nbr", "spare_hist", "stats", "threads", "chunk_bounds")
 
     def state(self) -> dict:
         """Everything that determines the rest of the run, for checkpoints: the attributes without the
         work arrays, the pair list cut to the pairs it holds (about 40 % of the full arrays at 1 mm)."""
-        state = {k: v for k, v in self.__dict__.items() if k not in self._SCRATCH}
+        state = {k: v for k, v in self.__dict__.items() if k not in self.NOT_STATE}
         n_pairs = int(self.row_start[-1])
         state["nbr"], state["hist"] = self.nbr[:n_pairs], self.hist[:n_pairs]
         state["list_capacity"] = int(self.nbr.shape[0])

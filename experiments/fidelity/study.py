@@ -115,19 +115,19 @@ def _claim(run: Run) -> Path | None:
     return None
 
 
-def _execute(doc: dict, run: Run, threads: int) -> tuple[str, str]:
+def _execute(doc: dict, run: Run, threads: int, across_versions: bool = False) -> tuple[str, str]:
     lock = _claim(run)
     if lock is None:
         return run.name, "skipped: another process is running it"
     try:
         if read_summary(run) is not None:
             return run.name, "skipped: done meanwhile"
-        return _execute_locked(doc, run, threads)
+        return _execute_locked(doc, run, threads, across_versions)
     finally:
         lock.unlink(missing_ok=True)
 
 
-def _execute_locked(doc: dict, run: Run, threads: int) -> tuple[str, str]:
+def _execute_locked(doc: dict, run: Run, threads: int, across_versions: bool) -> tuple[str, str]:
     from dem.silo import run_silo
 
     cfg = run_config(doc, run)
@@ -137,7 +137,7 @@ def _execute_locked(doc: dict, run: Run, threads: int) -> tuple[str, str]:
     if ckpt is None or not ckpt.exists():
         shutil.rmtree(tmp, ignore_errors=True)  # a killed run without a checkpoint starts afresh
     result = run_silo(cfg, out_dir=tmp, threads=threads, seed=run.seed, checkpoint=ckpt,
-                      checkpoint_every_s=every or 0.01)
+                      checkpoint_every_s=every or 0.01, resume_across_versions=across_versions)
     os.replace(tmp, run.folder)  # the folder appears whole, with its summary, or not at all
     return run.name, f"{result.status} rate {result.rate_kg_s} +- {result.rate_stderr_kg_s} kg/s, {result.wall_s:.0f} s"
 
@@ -204,7 +204,7 @@ def _run_all(doc: dict, runs: list[Run], args) -> int:
         inflight = set()
         while queue or inflight:
             while queue and len(inflight) < args.workers:
-                inflight.add(pool.submit(_execute, doc, queue.pop(0), args.threads))
+                inflight.add(pool.submit(_execute, doc, queue.pop(0), args.threads, args.resume_across_versions))
             finished, inflight = wait(inflight, return_when=FIRST_COMPLETED)
             for fut in finished:
                 name, text = fut.result()
@@ -222,6 +222,9 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=1, help="runs at once (processes; default 1)")
     p.add_argument("--threads", type=int, default=1, help="threads per run (default 1)")
     p.add_argument("--retry-failed", action="store_true", help="rerun runs whose status is failed")
+    p.add_argument("--resume-across-versions", action="store_true",
+                   help="continue checkpoints written at another thread count or DEM version (recorded in the "
+                        "run's summary.json, see dem run --resume-across-versions)")
     sub.add_parser("analyse", help="Beverloo fit, checks, plots and results.json from the done runs")
     args = ap.parse_args(argv)
     doc, runs = load_study()
