@@ -138,10 +138,21 @@ def analyse(doc: dict, runs: list) -> int:
 
     base3 = [s["rate_kg_s"] for r, s in _done(runs, "scaling_edem_modified") if r.diameter_m == DESIGN_D_M]
     factors = {}
+    direct = _done(runs, "direct_1mm")
     if "edem_modified" in fits:
         f = fits["edem_modified"]
         factors["size"] = {"value": f["size_factor"], "sd": f["size_factor_sd"],
                            "from": "Beverloo fit W^0.4 = a (D0 - k d), EDEM modified set, W(1 mm) / W(3 mm)"}
+        if direct and base3:
+            # the direct 1 mm run measures the same ratio without the Beverloo form: half the difference
+            # joins the factor's sd as the uncertainty of the extrapolation's form
+            e = factors["size"]
+            e["direct_value"] = direct[0][1]["rate_kg_s"] / float(np.mean(base3))
+            e["sd_fit"] = e["sd"]
+            e["sd_form"] = 0.5 * abs(e["direct_value"] - e["value"])
+            e["sd"] = math.hypot(e["sd_fit"], e["sd_form"])
+            e["from"] += (f"; sd includes half its difference from the direct 1 mm run's "
+                          f"W(1 mm) / W(3 mm) = {e['direct_value']:.4f}")
     for key, series, what in (("stiffness", "full_stiffness", "W(E = 8.95e8 Pa) / W(E/10), 3 mm"),
                               ("emptying", "emptying", "W(emptying silo, linear fit 20-80 %) / W(steady column), 3 mm")):
         num = series_rates(series)
@@ -172,7 +183,6 @@ def analyse(doc: dict, runs: list) -> int:
 
     results["emptying_linearity"] = lin
 
-    direct = _done(runs, "direct_1mm")
     if direct and "edem_modified" in fits:
         s = direct[0][1]
         f = fits["edem_modified"]
@@ -182,7 +192,8 @@ def analyse(doc: dict, runs: list) -> int:
                                  "inside_band": bool(lo - 2 * s["rate_stderr_kg_s"] <= s["rate_kg_s"] <= hi + 2 * s["rate_stderr_kg_s"]),
                                  "n_particles": s["n_particles"], "wall_s": s["wall_s"],
                                  "particle_steps_per_s": s["particle_steps_per_s"],
-                                 "resumed": (s.get("checkpoint") or {}).get("resumed")}
+                                 "resumed": (s.get("checkpoint") or {}).get("resumed"),
+                                 "segments": run_segments(s)}
 
     models = []
     for series, spec in doc["series"].items():
@@ -209,6 +220,23 @@ def analyse(doc: dict, runs: list) -> int:
         print(f"correction: factor {c['factor']:.4f}, sigma {c['sigma']:.4f} (relative); from {', '.join(c['factors_used'])}"
               + (f"; missing {', '.join(c['factors_missing'])}" if c["factors_missing"] else ""))
     return 0
+
+
+def run_segments(summary: dict) -> list[dict]:
+    """The pieces of a checkpointed run made with different DEM versions or thread counts (the summary's
+    checkpoint.lineage, then the last piece), each with its steps, wall time and particle-steps per second
+    (the grain count is constant in the recirculating column, so particle-steps = steps x grains)."""
+    lineage = (summary.get("checkpoint") or {}).get("lineage") or []
+    total_steps = summary["steps"]["settle"] + summary["steps"]["discharge"]
+    pieces = [dict(x) for x in lineage] + [{"dem_version": summary["dem_version"], "threads": summary["threads"],
+                                            "until_step": total_steps,
+                                            "wall_s": summary["wall_s"] - sum(x["wall_s"] for x in lineage)}]
+    start = 0
+    for x in pieces:
+        x["steps"] = x["until_step"] - start
+        x["particle_steps_per_s"] = x["steps"] * summary["n_particles"] / x["wall_s"] if x["wall_s"] > 0 else None
+        start = x["until_step"]
+    return pieces
 
 
 def _mass_time(run) -> tuple[np.ndarray, np.ndarray]:
@@ -274,7 +302,12 @@ def markdown(res: dict) -> str:
         lines += ["", "## Direct 1 mm run", "", f"{d['n_particles']} grains: W = {d['rate_kg_s']:.4f} ± "
                   f"{d['stderr_kg_s']:.4f} kg/s against the extrapolated {d['extrapolated_kg_s']:.4f} (95 % {lo:.4f}–"
                   f"{hi:.4f}): {'consistent' if d['inside_band'] else 'NOT consistent'}; wall {d['wall_s']:.0f} s, "
-                  f"{d['particle_steps_per_s']:.3g} particle-steps/s."]
+                  f"{d['particle_steps_per_s']:.3g} particle-steps/s over the whole run."]
+        if len(d["segments"]) > 1:
+            lines += ["", "It was made in pieces (checkpoint lineage):", "",
+                      "| DEM version | threads | steps | wall (s) | particle-steps/s |", "|---|---|---|---|---|"]
+            lines += [f"| {x['dem_version']} | {x['threads']} | {x['steps']} | {x['wall_s']:.0f} | "
+                      f"{x['particle_steps_per_s']:.3g} |" for x in d["segments"]]
     if res["models"]:
         lines += ["", "## Both contact models on the paper's tables (3 mm design silo, model rates)", "",
                   "| model | parameter set | rate (kg/s) | s.e. | seeds |", "|---|---|---|---|---|"]
