@@ -266,14 +266,15 @@ def emptying_linearity(runs) -> list[dict]:
 def markdown(res: dict) -> str:
     lines = ["# Fidelity study results", "", "Computed by `python experiments/fidelity/study.py analyse` from the run "
              "folders in `runs/` (provenance of every run in its `summary.json`).", "", "## Runs", "",
-             "| series | d (mm) | grains | seeds | rate (kg/s) | s.e. | wall per run (s) | particle-steps/s |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| series | d (mm) | grains | seeds | rate (kg/s) | s.e. | wall per run (s) | particle-steps/s | DEM |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for series, rows in res["series"].items():
         for r in rows:
             se = "-" if r["rate_se_kg_s"] is None else f"{r['rate_se_kg_s']:.4f}"
             pss = ", ".join(f"{p:.2e}" for p in r["particle_steps_per_s"])
             lines.append(f"| {series} | {r['diameter_m'] * 1e3:g} | {r['n_particles']} | {r['n_seeds']} | "
-                         f"{r['rate_mean_kg_s']:.4f} | {se} | {', '.join(map(str, r['wall_s']))} | {pss} |")
+                         f"{r['rate_mean_kg_s']:.4f} | {se} | {', '.join(map(str, r['wall_s']))} | {pss} | "
+                         f"{', '.join(v.split('+')[-1] for v in r['dem_versions'])} |")
     for name, f in res["beverloo"].items():
         lo, hi = f["rate_1mm_band95_kg_s"]
         lines += ["", f"## Beverloo fit, {name} ({f['n_runs']} runs)", "",
