@@ -2,9 +2,10 @@
 
 A checkpoint is one pickle file (written to a temporary name and `os.replace`d, so it is whole or absent)
 holding the `Simulation`'s state (arrays and counters, not its work arrays), the phase the run is in with
-that phase's loop state, and the run's identity (config, seed, thread count, DEM version). `run_silo(..., checkpoint=path)` writes one
-every `every_steps` steps and, when it finds a matching file at start, continues from it; a file of
-another run is refused with a message rather than silently used or overwritten.
+that phase's loop state, and the run's identity (config, seed, thread count, DEM version).
+`run_silo(..., checkpoint=path)` writes one every `every_steps` steps and, when it finds a matching file at
+start, continues from it; a file of another run is refused with a message rather than silently used or
+overwritten.
 
 Determinism: the compiled loop draws re-insertion spots from Numba's own generator, whose state cannot be
 saved, so at every checkpoint step the generator is reseeded from (seed, step) whether or not the run
@@ -100,7 +101,8 @@ class Checkpointer:
 
 def _upgrade_format_1(blob: dict) -> dict:
     """Format 1 (DEM 0.1.0 up to commit 35c3cbc) saved the Simulation's whole __dict__, work arrays included,
-    and 9 counters (no C_PENDING_SINCE: spheres were re-inserted at once, so any waiting start now)."""
+    and 9 counters (no C_PENDING_SINCE: that code re-inserted spheres at once, so any still waiting count
+    their wait from the checkpoint's step)."""
     from dem.simulation import Simulation
 
     sim = {k: v for k, v in blob["sim"].items() if k not in Simulation.NOT_STATE}

@@ -242,8 +242,12 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None 
     return info
 
 
+# the discharge runs in calls of this much simulated time (shorter when checkpoints are due more often)
+DISCHARGE_CHUNK_S = 0.05
+
+
 def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None = None,
-              on_chunk=None, chunk_s: float = 0.05) -> tuple[np.ndarray, dict]:
+              on_chunk=None, chunk_s: float = DISCHARGE_CHUNK_S) -> tuple[np.ndarray, dict]:
     """Remove the plug and record the mass above the outlet until the silo is empty or max_time_s.
 
     resume: the loop state a checkpoint saved (the opening is not redone); on_chunk(state): called after
@@ -385,7 +389,7 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
     if settle_info["ok"]:
         phase = _Phase(sim, "discharge", progress, vtk, vtk_every, cfg.discharge.max_time_s)
         # checkpoints are taken between chunks: no longer than the checkpoint interval
-        chunk_s = 0.05 if ckpt is None else min(0.05, checkpoint_every_s)
+        chunk_s = DISCHARGE_CHUNK_S if ckpt is None else min(DISCHARGE_CHUNK_S, checkpoint_every_s)
         rec, discharge_info = discharge(sim, cfg, phase, resume=saved["phase_state"] if in_discharge else None,
                                         on_chunk=checkpoint_hook("discharge"), chunk_s=chunk_s)
         discharge_perf = phase.close()

@@ -118,7 +118,7 @@ class Simulation:
 
     def state(self) -> dict:
         """Everything that determines the rest of the run, for checkpoints: the attributes without the
-        work arrays, the pair list cut to the pairs it holds (about 40 % of the full arrays at 1 mm)."""
+        work arrays, the pair list cut to the pairs it holds (at 1 mm: 52 MB instead of 96 MB)."""
         state = {k: v for k, v in self.__dict__.items() if k not in self.NOT_STATE}
         n_pairs = int(self.row_start[-1])
         state["nbr"], state["hist"] = self.nbr[:n_pairs], self.hist[:n_pairs]
