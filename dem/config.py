@@ -87,8 +87,14 @@ class ContactConfig:
     model: Annotated[Literal["hertz_mindlin", "linear_cundall_strack"], Field(description=(
         "Hertz–Mindlin no slip (EDEM, LIGGGHTS `hertz tangential history`, restitution through dashpots), or "
         "YADE's FrictMat \"ball\" law (linear springs in series, ks from ν, no dashpot)"))] = "hertz_mindlin"
-    rolling_model: Annotated[Literal["cdt", "epsd", "none"], Field(description=(
-        "constant directional torque (EDEM type A), elastic–plastic spring–dashpot, or none"))] = "cdt"
+    rolling_model: Annotated[Literal["cdt", "cdt_liggghts", "epsd", "none"], Field(description=(
+        "constant directional torque (EDEM type A) against the rolling spin; `cdt_liggghts`: LIGGGHTS 3.8's "
+        "`cdt`, along the whole relative spin with its twist part dropped (smaller when the pair also "
+        "twists); elastic–plastic spring–dashpot; or none"))] = "cdt"
+    tangential_cap: Annotated[Literal["total", "spring"], Field(description=(
+        "what the Coulomb limit μ|Fn| caps: the whole tangential force, spring + dashpot (EDEM, docs/physics.md), "
+        "or the spring force alone, the dashpot added only while the contact sticks (LIGGGHTS 3.8 "
+        "`tangential history`)"))] = "total"
     epsd_damping_ratio: Annotated[Number, Field(ge=0, le=1, description=(
         "EPSD only: the rolling dashpot as a fraction of critical"))] = 0.0
     nonviscous_damping: Annotated[Number, Field(ge=0, lt=1, description=(
@@ -277,7 +283,8 @@ def fill_z_range_m(cfg: SiloConfig) -> tuple[float, float]:
 def contact_laws(cfg: SiloConfig) -> tuple[PairLaw, PairLaw]:
     """(particle-particle, particle-wall) `PairLaw`s of the config's materials and contact model."""
     p, w, c = cfg.particles, cfg.wall, cfg.contact
-    common = dict(rolling_model=c.rolling_model, rolling_damping_ratio=c.epsd_damping_ratio, contact_model=c.model)
+    common = dict(rolling_model=c.rolling_model, rolling_damping_ratio=c.epsd_damping_ratio, contact_model=c.model,
+                  tangential_cap=c.tangential_cap)
     pp, pw = cfg.particle_particle, cfg.particle_wall
     law_pp = pair_law(p.youngs_modulus_pa, p.poisson_ratio, p.youngs_modulus_pa, p.poisson_ratio,
                       pp.restitution, pp.static_friction, pp.rolling_friction, **common)

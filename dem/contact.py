@@ -32,8 +32,9 @@ from numba import njit
 
 from dem.jit import KERNEL
 
-from dem.materials import (MODEL_LINEAR, P_DAMP_N, P_DAMP_T, P_E_EFF, P_G_EFF, P_KN_PER_R, P_KS_PER_R, P_MODEL,
-                           P_MU, P_MU_ROLL, P_ROLL_DAMP, P_ROLL_MODEL, ROLL_CDT, ROLL_EPSD, ROLL_NONE)
+from dem.materials import (MODEL_LINEAR, P_CAP_SPRING, P_DAMP_N, P_DAMP_T, P_E_EFF, P_G_EFF, P_KN_PER_R,
+                           P_KS_PER_R, P_MODEL, P_MU, P_MU_ROLL, P_ROLL_DAMP, P_ROLL_MODEL, ROLL_CDT,
+                           ROLL_CDT_FULL_SPIN, ROLL_EPSD, ROLL_NONE)
 
 # Columns of a contact's history row: the tangential spring in hist[k, 0:3], and with the EPSD rolling model
 # its rolling spring in hist[k, 3:6]
@@ -68,7 +69,7 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
     fn_elastic = kn * delta
     fn = fn_elastic - gamma_n * vn
     ftx, fty, ftz, sx, sy, sz = _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t,
-                                            law[P_MU] * abs(fn), dt)
+                                            law[P_MU] * abs(fn), dt, law[P_CAP_SPRING] != 0.0)
     return fn, fn_elastic, ftx, fty, ftz, sx, sy, sz
 
 
@@ -84,14 +85,19 @@ def linear_cundall_strack(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_ef
     ks = law[P_KS_PER_R] * r_eff
     fn = kn * delta
     vn = vx * nx + vy * ny + vz * nz
-    ftx, fty, ftz, sx, sy, sz = _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, ks, 0.0, law[P_MU] * fn, dt)
+    ftx, fty, ftz, sx, sy, sz = _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, ks, 0.0, law[P_MU] * fn, dt,
+                                            False)  # no dashpot: both caps are the same
     return fn, fn, ftx, fty, ftz, sx, sy, sz
 
 
 @njit(inline="always", **KERNEL)
-def _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t, ft_max, dt):
+def _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t, ft_max, dt, cap_spring):
     """Tangential spring-dashpot with a Coulomb cap: Ft = -St s - gamma_t vt, |Ft| <= ft_max, the spring
-    reset to -Ft/St while sliding (no dashpot then). Returns (ftx, fty, ftz, sx, sy, sz)."""
+    reset to -Ft/St while sliding (no dashpot then). Returns (ftx, fty, ftz, sx, sy, sz).
+
+    cap_spring (LIGGGHTS 3.8 `tangential history`): the cap tests and scales the spring force -St s alone,
+    and the dashpot is added only while it holds, so a sticking contact can carry up to
+    ft_max + gamma_t |vt|."""
     vtx = vx - vn * nx
     vty = vy - vn * ny
     vtz = vz - vn * nz
@@ -104,6 +110,15 @@ def _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t, ft_max, dt)
     sx += vtx * dt
     sy += vty * dt
     sz += vtz * dt
+    if cap_spring:
+        ftx = -st * sx
+        fty = -st * sy
+        ftz = -st * sz
+        fs2 = ftx * ftx + fty * fty + ftz * ftz
+        if fs2 > ft_max * ft_max:
+            scale = ft_max / math.sqrt(fs2)
+            return ftx * scale, fty * scale, ftz * scale, sx * scale, sy * scale, sz * scale
+        return ftx - gamma_t * vtx, fty - gamma_t * vty, ftz - gamma_t * vtz, sx, sy, sz
 
     ftx = -st * sx - gamma_t * vtx
     fty = -st * sy - gamma_t * vty
@@ -137,6 +152,9 @@ def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inv_inertia
 
     CDT: M = -mu_r |Fn,el| R* w_t/|w_t| (w_t: w projected on the tangent plane); it cannot hold a sphere
     at rest, which is the documented behaviour of EDEM type A / LIGGGHTS cdt.
+    CDT as LIGGGHTS 3.8 computes it (rolling_model_cdt.h, without its torsionTorque option): the torque is
+    taken along the whole relative spin and its part along n dropped, M = -mu_r |Fn,el| R* w_t/|w|, so
+    it shrinks by |w_t|/|w| when the pair also twists about n.
     EPSD: spring M_k+1 = M_k - k_r w_t dt, k_r = 2.25 kn mu_r^2 R*^2, capped at mu_r R* |Fn,el|, plus an
     optional dashpot 2 eta sqrt(I* k_r) w_t while not fully mobilised (Ai et al. 2011), with
     1/I* = inv_inertia_sum (1/I_i + 1/I_j; 1/I_i against a wall). Its spring is kept
@@ -153,6 +171,12 @@ def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inv_inertia
     m_max = mu_r * abs(fn_elastic) * r_eff
     if model == ROLL_CDT:
         w_len = math.sqrt(wtx * wtx + wty * wty + wtz * wtz)
+        if w_len == 0.0:
+            return 0.0, 0.0, 0.0
+        f = -m_max / w_len
+        return f * wtx, f * wty, f * wtz
+    if model == ROLL_CDT_FULL_SPIN:
+        w_len = math.sqrt(wx * wx + wy * wy + wz * wz)
         if w_len == 0.0:
             return 0.0, 0.0, 0.0
         f = -m_max / w_len

@@ -26,10 +26,13 @@ import numpy as np
 
 # Parameter vector layout shared by the compiled kernels (dem.contact / dem.engine).
 (P_E_EFF, P_G_EFF, P_BETA, P_MU, P_MU_ROLL, P_ROLL_MODEL, P_ROLL_DAMP, P_DAMP_N, P_DAMP_T, P_MODEL,
- P_KN_PER_R, P_KS_PER_R) = range(12)
-N_PAIR_PARAMS = 12
-ROLL_NONE, ROLL_CDT, ROLL_EPSD = 0, 1, 2
-ROLLING_MODEL_CODES = {"none": ROLL_NONE, "cdt": ROLL_CDT, "epsd": ROLL_EPSD}
+ P_KN_PER_R, P_KS_PER_R, P_CAP_SPRING) = range(13)
+N_PAIR_PARAMS = 13
+ROLL_NONE, ROLL_CDT, ROLL_EPSD, ROLL_CDT_FULL_SPIN = 0, 1, 2, 3
+ROLLING_MODEL_CODES = {"none": ROLL_NONE, "cdt": ROLL_CDT, "epsd": ROLL_EPSD, "cdt_liggghts": ROLL_CDT_FULL_SPIN}
+# where the Coulomb limit applies: to the whole tangential force (spring + dashpot), or to the spring force
+# alone with the dashpot added only while the contact sticks (LIGGGHTS 3.8 `tangential history`)
+TANGENTIAL_CAP_CODES = {"total": 0.0, "spring": 1.0}
 MODEL_HERTZ_MINDLIN, MODEL_LINEAR = 0, 1
 CONTACT_MODEL_CODES = {"hertz_mindlin": MODEL_HERTZ_MINDLIN, "linear_cundall_strack": MODEL_LINEAR}
 
@@ -98,6 +101,7 @@ class PairLaw:
     rolling_model: str = "cdt"
     rolling_damping_ratio: float = 0.0
     contact_model: str = "hertz_mindlin"
+    tangential_cap: str = "total"
     # linear model only: kn / R and ks / R (N/m per m of the radius the kernel uses, see
     # series_stiffness_per_radius)
     kn_per_radius_pa: float = 0.0
@@ -120,12 +124,13 @@ class PairLaw:
         p[P_MODEL] = CONTACT_MODEL_CODES[self.contact_model]
         p[P_KN_PER_R] = self.kn_per_radius_pa
         p[P_KS_PER_R] = self.ks_per_radius_pa
+        p[P_CAP_SPRING] = TANGENTIAL_CAP_CODES[self.tangential_cap]
         return p
 
 
 def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_friction,
              rolling_model="cdt", rolling_damping_ratio=0.0, contact_model="hertz_mindlin",
-             against_wall=False) -> PairLaw:
+             against_wall=False, tangential_cap="total") -> PairLaw:
     """Constants of an interaction between material i (a sphere) and j (a sphere or, with against_wall, a
     wall). The linear model ignores the restitution (it has no dashpot; energy goes through friction and
     the integrator's non-viscous damping)."""
@@ -139,6 +144,7 @@ def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_frictio
         rolling_model=rolling_model,
         rolling_damping_ratio=rolling_damping_ratio,
         contact_model=contact_model,
+        tangential_cap=tangential_cap,
         kn_per_radius_pa=series_stiffness_per_radius(e_i, e_j, against_wall) if linear else 0.0,
         ks_per_radius_pa=series_stiffness_per_radius(e_i * nu_i, e_j * nu_j, against_wall) if linear else 0.0,
     )

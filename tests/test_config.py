@@ -185,7 +185,7 @@ BAD = [
     ({"geometry": {"cylinder_height_m": 0.01}}, "geometry.cylinder_height_m", "hopper height"),
     ({"geometry": {"cylinder_height_m": 0.07}}, "geometry.cylinder_height_m", "too short to hold the fill"),
     ({"contact": {"model": "linear"}}, "contact.model", '"hertz_mindlin"'),
-    ({"contact": {"rolling_model": "epsd2"}}, "contact.rolling_model", '"cdt", "epsd", "none"'),
+    ({"contact": {"rolling_model": "epsd2"}}, "contact.rolling_model", '"cdt", "cdt_liggghts", "epsd", "none"'),
     ({"contact": {"epsd_damping_ratio": -0.1}}, "contact.epsd_damping_ratio", "[0, 1]"),
     ({"settle": {"mode": "static"}}, "settle.mode", '"quasi_static", "fixed_time"'),
     ({"discharge": {"mode": "steady"}}, "discharge.mode", '"empty", "recirculating"'),

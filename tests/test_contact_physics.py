@@ -196,3 +196,65 @@ def test_epsd_holds_a_sphere_on_a_gentle_slope_cdt_does_not():
     assert abs(held.pos[0, 0]) < 1e-3 * free_roll
     # CDT's chattering torque lets it creep downhill (measured ~5x EPSD's elastic deflection at 0.05 s)
     assert crept.pos[0, 0] > 3 * abs(held.pos[0, 0])
+
+
+# ---- the two conventions LIGGGHTS 3.8 computes otherwise (docs/physics.md; studies/agreement) -----------
+
+def _roll_and_twist(rolling_model, v0, twist_rad_s, mu_r, t_end, dt=1e-6):
+    """A sphere rolling without slip along x on the floor while it spins about the vertical (the contact
+    normal); returns (x(t_end), the twist spin at t_end)."""
+    law = pair_law(E_PA, NU, E_WALL, NU_WALL, 0.5, 0.5, mu_r, rolling_model=rolling_model)
+    radius = 0.5 * D_M
+    m = RHO * math.pi / 6 * D_M**3
+    delta0 = (m * 9.81 / (4.0 / 3.0 * law.e_eff_pa * math.sqrt(radius))) ** (2.0 / 3.0)
+    sim = Simulation([[0.0, 0.0, radius - delta0]], radius, RHO, law, law, [walls.plane((0, 0, 0), (0, 0, 1))], dt,
+                     velocities_m_s=[[v0, 0.0, 0.0]], threads=1, **FAR)
+    sim.omega[0] = (0.0, v0 / radius, twist_rad_s)  # v = w_y R: no slip at the start
+    sim.run(round(t_end / dt))
+    return sim.pos[0, 0], sim.omega[0, 2]
+
+
+def test_cdt_brakes_a_twisting_sphere_like_a_plain_one_liggghts_cdt_does_not():
+    # Published CDT (Ai et al. 2011 model A; Zhou et al. 1999): a torque of size mu_r Fn R against the
+    # rolling, so a rolling sphere stops after v0^2 / (2 a0), a0 = (5/7) mu_r g, whatever it spins about
+    # the contact normal (no torque acts on that spin). LIGGGHTS 3.8's cdt takes the torque along the whole
+    # spin and drops its normal part: size mu_r Fn R w_t/|w|, so a0 becomes a0 v / sqrt(v^2 + c^2), c = twist
+    # R, and the sphere rolls d = (v0 sqrt(v0^2 + c^2) + c^2 asinh(v0 / c)) / (2 a0) (2.30 d0 at c = v0),
+    # approached exponentially with time constant c / a0. 1 %: the start-up of the contact, and (LIGGGHTS
+    # form) the 0.3 % still to roll at t_end = 0.6 s (8 time constants).
+    v0, mu_r, g = 0.05, 0.1, 9.81
+    radius = 0.5 * D_M
+    twist = v0 / radius
+    a0 = 5 / 7 * mu_r * g
+    x_cdt, twist_cdt = _roll_and_twist("cdt", v0, twist, mu_r, t_end=0.2)
+    assert x_cdt == pytest.approx(v0**2 / (2 * a0), rel=0.01)
+    c = twist * radius
+    x_lig, twist_lig = _roll_and_twist("cdt_liggghts", v0, twist, mu_r, t_end=0.6)
+    assert x_lig == pytest.approx((v0 * math.hypot(v0, c) + c**2 * math.asinh(v0 / c)) / (2 * a0), rel=0.01)
+    # neither model puts a torque on the twist: it is kept (to the contact's tiny tangential coupling)
+    assert twist_cdt == pytest.approx(twist, rel=1e-6) and twist_lig == pytest.approx(twist, rel=1e-6)
+
+
+def test_coulomb_caps_the_whole_tangential_force_the_spring_cap_lets_the_dashpot_exceed_it():
+    # Coulomb's law |Ft| <= mu |Fn| for the whole tangential force (Cundall & Strack 1979; EDEM's
+    # Hertz-Mindlin no slip): with a spring force of 0.9 mu Fn and a dashpot force of 0.5 mu Fn on top, the
+    # default cap returns exactly mu Fn. LIGGGHTS 3.8's history model caps the spring alone and adds the
+    # dashpot while the spring is below the cap: 1.4 mu Fn. dt = 1e-15 s keeps the spring's own increment
+    # out of the numbers (relative 1e-9).
+    from dem.contact import hertz_mindlin
+    from dem.materials import P_DAMP_T
+
+    mu = 0.5
+    r_eff, m_eff, delta = 0.25 * D_M, 0.5 * RHO * math.pi / 6 * D_M**3, 1e-6
+    sqrt_rd = math.sqrt(r_eff * delta)
+    for cap, expected in (("total", 1.0), ("spring", 1.4)):
+        law = pair_law(E_PA, NU, E_PA, NU, 0.5, mu, 0.0, tangential_cap=cap)
+        p = law.as_array()
+        fn = 4 / 3 * law.e_eff_pa * sqrt_rd * delta
+        st = 8 * law.g_eff_pa * sqrt_rd
+        gamma_t = p[P_DAMP_T] * math.sqrt(sqrt_rd * m_eff)  # -2 sqrt(5/6) beta sqrt(St m*)
+        spring = 0.9 * mu * fn / st  # spring force +0.9 mu Fn along x: s = -Ft/St
+        vt = -0.5 * mu * fn / gamma_t  # dashpot force -gamma_t vt = +0.5 mu Fn along x
+        out = hertz_mindlin(delta, 0.0, 0.0, 1.0, vt, 0.0, 0.0, -spring, 0.0, 0.0, r_eff, m_eff, p, 1e-15)
+        assert out[0] == pytest.approx(fn, rel=1e-12)  # no normal motion: Fn = kn delta
+        assert math.hypot(out[2], out[3], out[4]) == pytest.approx(expected * mu * fn, rel=1e-9)

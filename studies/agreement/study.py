@@ -43,6 +43,10 @@ LIGGGHTS_FIELDS = {"particle_particle.static_friction": "static_friction_pp",
                    "particle_particle.rolling_friction": "rolling_friction_pp",
                    "particle_particle.restitution": "restitution_pp",
                    "particles.density_kg_m3": "density_kg_m3"}
+# ours-only switches a set may change: the contact-law conventions that differ between the two codes
+# (docs/physics.md, "Two conventions LIGGGHTS 3.8 computes otherwise"); such a set names, as `liggghts_set`,
+# the set whose LIGGGHTS runs it is compared with, since in.silo's contact law has no such switch
+OURS_ONLY_FIELDS = ("contact.rolling_model", "contact.tangential_cap")
 
 
 @dataclass(frozen=True)
@@ -63,24 +67,42 @@ def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
     with open(path, "rb") as fh:
         doc = tomllib.load(fh)
     for name, values in doc["sets"].items():
-        unknown = set(values) - set(LIGGGHTS_FIELDS) - {"label"}
+        unknown = set(values) - set(LIGGGHTS_FIELDS) - set(OURS_ONLY_FIELDS) - {"label", "liggghts_set"}
         if unknown:
             raise SystemExit(f"study.toml: sets.{name} sets {sorted(unknown)}; in.silo takes only "
-                             f"{sorted(LIGGGHTS_FIELDS)}")
+                             f"{sorted(LIGGGHTS_FIELDS)} (and ours only {list(OURS_ONLY_FIELDS)})")
+        ours_only = set(values) & set(OURS_ONLY_FIELDS)
+        twin = values.get("liggghts_set")
+        if ours_only and twin is None:
+            raise SystemExit(f"study.toml: sets.{name} changes {sorted(ours_only)}, which LIGGGHTS cannot: "
+                             "name the set whose LIGGGHTS runs it is compared with as liggghts_set")
+        if twin is not None:
+            other = doc["sets"].get(twin)
+            if other is None or any(other.get(k) != v for k, v in values.items() if k in LIGGGHTS_FIELDS) \
+                    or any(k in LIGGGHTS_FIELDS and k not in values for k in other):
+                raise SystemExit(f"study.toml: sets.{name}.liggghts_set = {twin!r} must name a set with the same "
+                                 f"{sorted(LIGGGHTS_FIELDS)} values")
     runs = []
     for series, spec in doc["series"].items():
         for set_name in spec["sets"]:
             if set_name not in doc["sets"]:
                 raise SystemExit(f"study.toml: series.{series}.sets names {set_name!r}, not a [sets.*] table")
             for code in CODES:
+                # LIGGGHTS runs of an ours-only variant are its twin's (one folder, listed once)
+                folder_set = doc["sets"][set_name].get("liggghts_set", set_name) if code == "liggghts" else set_name
                 for k, seed in enumerate(spec[f"{code}_seeds"]):
-                    runs.append(Run(f"{series}-{set_name}-{code}-s{seed}", series, set_name, code, int(seed), k))
+                    runs.append(Run(f"{series}-{folder_set}-{code}-s{seed}", series, set_name, code, int(seed), k))
     return doc, runs
 
 
+def runs_to_do(runs: list[Run]) -> list[Run]:
+    """Each run folder once: a variant's LIGGGHTS runs are its twin's."""
+    return list({r.name: r for r in runs}.values())
+
+
 def set_values(doc: dict, run: Run) -> dict:
-    """The set's dotted DEM config fields (without its label)."""
-    return {k: v for k, v in doc["sets"][run.set_name].items() if k != "label"}
+    """The set's dotted DEM config fields (without its label and twin)."""
+    return {k: v for k, v in doc["sets"][run.set_name].items() if k not in ("label", "liggghts_set")}
 
 
 def ours_config(doc: dict, run: Run):
@@ -110,7 +132,8 @@ def liggghts_case(doc: dict, run: Run) -> run_reference.Case:
     return run_reference.Case(seed=run.seed, n_particles=int(spec["particles"]),
                               settle_steps=int(spec["settle_steps"]), discharge_steps=int(spec["discharge_steps"]),
                               thermo_steps=int(spec["sample_steps"]),
-                              **{LIGGGHTS_FIELDS[k]: float(v) for k, v in set_values(doc, run).items()})
+                              **{LIGGGHTS_FIELDS[k]: float(v) for k, v in set_values(doc, run).items()
+                                 if k in LIGGGHTS_FIELDS})
 
 
 def read_summary(run: Run) -> dict | None:
@@ -189,7 +212,7 @@ def _run_liggghts(doc: dict, run: Run, out: Path) -> dict:
 
 def cmd_status(doc: dict, runs: list[Run], _args) -> int:
     for series in doc["series"]:
-        items = [(r, read_summary(r)) for r in runs if r.series == series]
+        items = [(r, read_summary(r)) for r in runs_to_do(runs) if r.series == series]
         done = [(r, s) for r, s in items if s and s["status"] == "ok"]
         failed = [r.name for r, s in items if s and s["status"] != "ok"]
         print(f"{series}: {len(done)}/{len(items)} done" + (f", failed: {', '.join(failed)}" if failed else ""))
@@ -202,7 +225,7 @@ def cmd_status(doc: dict, runs: list[Run], _args) -> int:
 def cmd_run(doc: dict, runs: list[Run], args) -> int:
     wanted = args.series or doc["study"]["default_series"]
     todo = []
-    for r in runs:
+    for r in runs_to_do(runs):
         if r.series not in wanted:
             continue
         s = read_summary(r)
