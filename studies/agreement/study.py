@@ -84,13 +84,17 @@ def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
                                  f"{sorted(LIGGGHTS_FIELDS)} values")
     runs = []
     for series, spec in doc["series"].items():
+        for set_name in spec.get("extra_seeds", {}):
+            if set_name not in spec["sets"]:
+                raise SystemExit(f"study.toml: series.{series}.extra_seeds names {set_name!r}, not one of its sets")
         for set_name in spec["sets"]:
             if set_name not in doc["sets"]:
                 raise SystemExit(f"study.toml: series.{series}.sets names {set_name!r}, not a [sets.*] table")
             for code in CODES:
                 # LIGGGHTS runs of an ours-only variant are its twin's (one folder, listed once)
                 folder_set = doc["sets"][set_name].get("liggghts_set", set_name) if code == "liggghts" else set_name
-                for k, seed in enumerate(spec[f"{code}_seeds"]):
+                extra = spec.get("extra_seeds", {}).get(folder_set, {}).get(f"{code}_seeds", [])
+                for k, seed in enumerate(spec[f"{code}_seeds"] + extra):
                     runs.append(Run(f"{series}-{folder_set}-{code}-s{seed}", series, set_name, code, int(seed), k))
     return doc, runs
 
