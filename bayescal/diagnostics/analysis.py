@@ -7,7 +7,9 @@ beside it (``<stem>.surrogate.json``) and puts together
   range of the corrected model rate ``f mu`` as the parameter sweeps its box with the others held at posterior
   draws, in units of the likelihood's sigma_meas (median and 90 % range over draws). The measurement, its
   sigma and the correction factor are those of the experiment stored in the posterior file, i.e. the ones its
-  likelihood was built from (the file's own attributes are checked against them);
+  likelihood was built from (the file's own attributes are checked against them). With paired runs in
+  ``[correction]`` the factor is the ratio model's f(theta) at each swept point, and the Sobol' indices below
+  are of the corrected mean f(theta) mu(theta);
 * Sobol' S1 / ST of the surrogate mean rate (:mod:`bayescal.diagnostics.sensitivity`) over the **prior box** (which
   parameters the rate depends on at all) and over the **bounding box of the posterior's central 95 %**
   (how its variance splits where the posterior lives; inputs uniform there, see the module for why not the
@@ -44,18 +46,33 @@ from bayescal.errors import BayescalError
 from bayescal.diagnostics.verdict import CONFOUNDED, DETERMINED, INERT, WEAK, Thresholds, classify, on_ridge
 
 
-def _rate_fn(surrogate: Any, factor: float, rel_sigma: float) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+def _rate_fn(surrogate: Any, correction: Any) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """Corrected model rate f mu and its model sd sqrt((f sigma_GP)^2 + (s_f f mu)^2), the rate term of
     :meth:`bayescal.inference.posterior.PosteriorModel.rate` (built here directly so that a posterior with further
-    observables does not need their surrogates)."""
+    observables does not need their surrogates); f, s_f the constant factor, or the ratio model's at each row."""
 
-    from bayescal.inference.posterior import corrected_rate
+    from bayescal.inference.posterior import correction_at, corrected_rate
 
     def fn(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        mu, sd = surrogate.predict(np.atleast_2d(theta), return_std=True)
-        return corrected_rate(mu, sd, factor, rel_sigma)
+        theta = np.atleast_2d(theta)
+        mu, sd = surrogate.predict(theta, return_std=True)
+        if hasattr(correction, "predict"):
+            return corrected_rate(mu, sd, *correction_at(correction, theta))
+        return corrected_rate(mu, sd, correction.factor, correction.sigma)
 
     return fn
+
+
+class _CorrectedMean:
+    """The corrected mean rate f(theta) mu(theta) of a surrogate and a ratio correction, as a surrogate-like
+    ``predict(X)``: with a parameter-dependent factor the effects and Sobol' indices are of this (factor 1)."""
+
+    def __init__(self, surrogate: Any, correction: Any):
+        self.surrogate, self.correction = surrogate, correction
+
+    def predict(self, X: Any) -> np.ndarray:
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return self.correction.predict(X)[0] * np.asarray(self.surrogate.predict(X), dtype=float)
 
 
 def _fmt(v: float, unit: str = "") -> str:
@@ -73,9 +90,11 @@ def _share(v: float, threshold: float) -> str:
     return f"{100 * v:.1f} %" if round(100 * v) == round(100 * threshold) else f"{100 * v:.0f} %"
 
 
-def _sobol_scaled(res: Any, factor: float, sigma: float, box: str, box_lows: Any, box_highs: Any) -> dict[str, Any]:
+def _sobol_scaled(res: Any, factor: float, sigma: float, box: str, box_lows: Any, box_highs: Any,
+                  per_theta: bool = False) -> dict[str, Any]:
     """Sobol' result as a dict, plus the scale in sigma_meas: the corrected rate's sd over the box and, per
-    parameter, sqrt(ST V) (the part of that sd x_i is involved in)."""
+    parameter, sqrt(ST V) (the part of that sd x_i is involved in). ``per_theta``: ``res`` is already of the
+    corrected rate f(theta) mu(theta) (a ratio correction; ``factor`` 1)."""
     d = res.as_dict()
     sd = factor * math.sqrt(max(res.output_var, 0.0)) / sigma
     d["box"] = box
@@ -86,22 +105,42 @@ def _sobol_scaled(res: Any, factor: float, sigma: float, box: str, box_lows: Any
         d["indices"][n]["ST_sd_sigma_meas"] = sd * math.sqrt(max(float(res.ST[i]), 0.0))
     d["scale_note"] = ("corrected_rate_sd_sigma_meas = f sqrt(Var of the surrogate mean over the box) / sigma_meas; "
                        "ST_sd_sigma_meas = that times sqrt(ST)")
+    if per_theta:
+        d["output"] = "corrected mean rate f(theta) mu(theta) (kg/s)"
+        d["scale_note"] = ("the indices are of the corrected mean rate f(theta) mu(theta), f the paired runs' ratio "
+                           "model; corrected_rate_sd_sigma_meas = sqrt(its Var over the box) / sigma_meas; "
+                           "ST_sd_sigma_meas = that times sqrt(ST)")
     return d
 
 
-def _measurement(bundle: Any) -> tuple[float, float, float, float]:
-    """(measured rate, sigma_meas, correction factor, its relative sd) of the likelihood: from the experiment
-    stored in the posterior file; the file's own attributes, where present, must agree."""
+def _measurement(bundle: Any) -> tuple[float, float, Any]:
+    """(measured rate, sigma_meas, correction) of the likelihood: from the experiment stored in the posterior
+    file (the correction: its constant ``[correction]``, or the ratio model of its paired runs,
+    :func:`bayescal.emulator.correction.correction_for`); the file's own attributes, where present, must
+    agree."""
+    from bayescal.emulator.correction import correction_for
+
     exp, a = bundle.experiment, bundle.idata.posterior.attrs
+    correction = correction_for(exp)
+    ratio = hasattr(correction, "predict")
     vals = {"measurement_rate_kg_s": exp.measurement.rate_kg_s,
             "measurement_sigma_kg_s": exp.measurement.sigma_eff_kg_s,
-            "correction_factor": exp.correction.factor, "correction_sigma": exp.correction.sigma}
+            **({} if ratio else {"correction_factor": exp.correction.factor,
+                                 "correction_sigma": exp.correction.sigma})}
     for k, v in vals.items():
         if k in a and not math.isclose(float(a[k]), float(v), rel_tol=1e-9, abs_tol=1e-15):
             raise BayescalError(f"{bundle.path}: attribute {k} = {a[k]} disagrees with the stored experiment "
                                 f"({v}); the file is inconsistent, refit it")
-    return (float(vals["measurement_rate_kg_s"]), float(vals["measurement_sigma_kg_s"]),
-            float(vals["correction_factor"]), float(vals["correction_sigma"]))
+    if ratio and "correction_factor" in a:
+        raise BayescalError(f"{bundle.path}: attribute correction_factor = {a['correction_factor']} but the stored "
+                            f"experiment's correction has paired runs; the file is inconsistent, refit it")
+    if ratio and "correction" in a:
+        rec = json.loads(a["correction"])
+        if rec.get("pairs_sha256") != correction.pairs.sha256 or rec.get("n_pairs") != correction.pairs.n:
+            raise BayescalError(f"{bundle.path}: attribute correction (pairs {rec.get('pairs_file')}, sha256 "
+                                f"{rec.get('pairs_sha256')}) disagrees with the stored experiment's paired runs; "
+                                f"the file is inconsistent, refit it")
+    return float(vals["measurement_rate_kg_s"]), float(vals["measurement_sigma_kg_s"]), correction
 
 
 @dataclass
@@ -334,6 +373,7 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     parameter in order of its total index. ``thresholds``: the verdict's rules (default
     :class:`bayescal.diagnostics.verdict.Thresholds`).
     """
+    from bayescal.emulator.correction import correction_record, correction_text
     from bayescal.inference.posterior import load_posterior
     from bayescal.diagnostics.ridge import profile_curve
     from bayescal.diagnostics.sensitivity import posterior_box, surrogate_effects, surrogate_sobol
@@ -349,24 +389,32 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     lows, highs = exp.lows, exp.highs
     units = [p.unit for p in exp.parameters]
     labels = json.loads(a.get("labels", json.dumps([p.axis_label for p in exp.parameters])))
-    measured, sigma, factor, rel_sigma = _measurement(bundle)
+    measured, sigma, correction = _measurement(bundle)
+    per_theta = hasattr(correction, "predict")  # paired runs: f(theta), folded into the rate the effects see
+    if per_theta:
+        factor, rel_sigma, mean_model = 1.0, None, _CorrectedMean(sur, correction)
+        record = correction_record(correction)
+        corr_txt = "correction " + correction_text(record)
+    else:
+        factor, rel_sigma, mean_model = float(correction.factor), float(correction.sigma), sur
+        corr_txt = f"correction factor {factor:g}"
     extra_obs = [o["name"] for o in json.loads(a.get("observables", "[]"))]
     flat = bundle.draws
     prior = (np.column_stack([np.asarray(idata.prior[n].values, dtype=float).ravel() for n in names])
              if "prior" in idata.groups() else None)
     log(f"analysing {posterior_path}: {flat.shape[0]} posterior draws of {', '.join(names)}; sigma_meas "
-        f"{sigma:g} kg/s, correction factor {factor:g}")
+        f"{sigma:g} kg/s, {corr_txt}")
 
     t = time.perf_counter()
-    effects = surrogate_effects(sur, exp, flat, sigma, factor, n_draws=n_effect_draws, n_grid=n_effect_grid,
+    effects = surrogate_effects(mean_model, exp, flat, sigma, factor, n_draws=n_effect_draws, n_grid=n_effect_grid,
                                 seed=seed)
     log(effects.table())
     effect_s = time.perf_counter() - t
     t = time.perf_counter()
-    sobol = surrogate_sobol(sur, exp, n_base=n_base, seed=seed)
+    sobol = surrogate_sobol(mean_model, exp, n_base=n_base, seed=seed)
     log("prior box: " + sobol.table())
     plo, phi = posterior_box(flat, lows, highs, posterior_level)
-    sobol_p = surrogate_sobol(sur, exp, lows=plo, highs=phi, n_base=n_base, seed=seed)
+    sobol_p = surrogate_sobol(mean_model, exp, lows=plo, highs=phi, n_base=n_base, seed=seed)
     sobol_p.note = (f"inputs uniform and independent over the bounding box of the posterior's central "
                     f"{100 * posterior_level:g} % (per parameter the {50 * (1 - posterior_level):g} and "
                     f"{50 * (1 + posterior_level):g} % quantiles of the draws); not the posterior itself, whose "
@@ -374,13 +422,13 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
                     f"the indices split the rate's variance over the region the posterior occupies")
     log("posterior box: " + sobol_p.table())
     sobol_s = time.perf_counter() - t
-    sob_prior = _sobol_scaled(sobol, factor, sigma, "prior", lows, highs)
+    sob_prior = _sobol_scaled(sobol, factor, sigma, "prior", lows, highs, per_theta)
     sob_post = _sobol_scaled(sobol_p, factor, sigma, f"posterior central {100 * posterior_level:g} % bounding box",
-                             plo, phi)
-    ass = assess(sur.predict, flat, lows, highs, names, sigma, factor=factor, prior_draws=prior, thresholds=th,
-                 effects=effects)
+                             plo, phi, per_theta)
+    ass = assess(mean_model.predict, flat, lows, highs, names, sigma, factor=factor, prior_draws=prior,
+                 thresholds=th, effects=effects)
     median = np.median(flat, axis=0)
-    rate = _rate_fn(sur, factor, rel_sigma)
+    rate = _rate_fn(sur, correction)
     if pairs is None:
         order = sobol.order()
         pairs = [(names[order[0]], names[j]) for j in order[1:]]
@@ -404,14 +452,16 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
         "surrogate_description": sur.describe(),
         "experiment": exp.name, "parameters": names, "labels": labels, "units": units,
         "bounds_low": lows.tolist(), "bounds_high": highs.tolist(),
-        "measurement": {"rate_kg_s": measured, "sigma_kg_s": sigma, "correction_factor": factor,
-                        "correction_sigma": rel_sigma,
+        "measurement": {"rate_kg_s": measured, "sigma_kg_s": sigma,
+                        # the constant factor as always; a ratio model's record where it depends on the parameters
+                        **({"correction": record} if per_theta else
+                           {"correction_factor": factor, "correction_sigma": rel_sigma}),
                         "source": "the experiment stored in the posterior file (the likelihood's), checked against "
                                   "the file's attributes"},
         "converged": bool(int(a.get("converged", 0))), "n_draws": int(flat.shape[0]),
         "posterior_median": {n: float(v) for n, v in zip(names, median)},
         "references": json.loads(a.get("references", "[]")),
-        "effects": effects.as_dict(),
+        "effects": _effects_dict(effects, per_theta),
         "sobol": sob_prior,
         "sobol_posterior": sob_post,
         "correlations": ass.correlations,
@@ -440,6 +490,17 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     return result
 
 
+def _effects_dict(effects: Any, per_theta: bool) -> dict[str, Any]:
+    """The effects' dict; with a ratio correction the factor is inside the swept rate, not one number."""
+    d = effects.as_dict()
+    if per_theta:
+        d["correction_factor"] = None
+        d["definition"] = d["definition"].replace(
+            "(f: the correction factor, mu: the surrogate mean)",
+            "(f = f(theta): the paired runs' ratio model at each swept point, mu: the surrogate mean)")
+    return d
+
+
 def _md_num(v: Any, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
@@ -456,6 +517,12 @@ def _md_sig(v: Any) -> str:
     return "–" if not isinstance(v, (int, float)) or not math.isfinite(v) else _sig(v)
 
 
+def _correction_md(record: dict[str, Any]) -> str:
+    from bayescal.emulator.correction import correction_text
+
+    return correction_text(record)
+
+
 def analysis_markdown(result: dict[str, Any], out_dir: str | Path | None = None) -> str:
     """``analysis.md``: the verdict sentences and the tables behind them, from an :func:`analyse_posterior`
     result (or its analysis.json); figure links relative to ``out_dir``."""
@@ -467,8 +534,9 @@ def analysis_markdown(result: dict[str, Any], out_dir: str | Path | None = None)
          f"Posterior `{result['posterior']}` ({result['n_draws']} draws, "
          f"{'converged' if result.get('converged') else 'NOT converged'}); measured "
          f"{_md_num(m['rate_kg_s'])} ± {_md_num(m['sigma_kg_s'])} kg/s (σ_meas of the likelihood), correction "
-         f"factor f = {_md_num(m['correction_factor'], 4)} ± {_md_num(100 * m['correction_sigma'], 3)} %. "
-         f"bayescal {result.get('bayescal_version', '?')}.", "", "## Verdict", ""]
+         + (f"factor f = {_md_num(m['correction_factor'], 4)} ± {_md_num(100 * m['correction_sigma'], 3)} %. "
+            if "correction" not in m else _correction_md(m["correction"]) + ". ")
+         + f"bayescal {result.get('bayescal_version', '?')}.", "", "## Verdict", ""]
     L += [f"- {s}" for s in V["sentences"]]
     L += ["", "## Per parameter", "",
           "| parameter | verdict | effect (σ_meas, median) | effect 90 % of draws | posterior sd / prior sd | "

@@ -18,7 +18,8 @@ folder is refused).
 
 Per point: the corrected surrogate prediction f mu_GP +- f sigma_GP, the corrected simulator rate f W (mean
 of the replicates, with its standard error from their scatter, or the run's own batch-means error for a
-single run), and
+single run), and (f, s_f: the likelihood's correction at the point's parameters, the constant ``[correction]``
+factor or the paired runs' ratio model, :func:`bayescal.inference.posterior.correction_at`)
 
 * the surrogate's z-score z = (f W - f mu_GP) / sqrt((f sigma_GP)^2 + (f sigma_DEM)^2), where sigma_DEM is
   the larger of the standard error above and the run-to-run scatter the surrogate's white-noise term
@@ -257,10 +258,10 @@ def measurement_verdict(rows: list[dict]) -> dict:
 
 def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
     """The validation table and both verdicts from the store's runs and the posterior (see module doc)."""
-    from bayescal.inference.posterior import corrected_rate, total_variance
+    from bayescal.emulator.correction import correction_for, correction_record
+    from bayescal.inference.posterior import correction_at, corrected_rate, total_variance
 
     exp = bundle.experiment
-    f, s_f = exp.correction.factor, exp.correction.sigma
     y, sig = exp.measurement.rate_kg_s, exp.measurement.sigma_eff_kg_s
     origins = store.point_origins()
     if model is None:
@@ -268,11 +269,15 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
             model = posterior_model(bundle)
         except BayescalError:
             model = None
+    # the likelihood's correction: the constant factor, or the paired runs' ratio model, taken at each point
+    correction = model.correction if model is not None else correction_for(exp)
+    per_theta = hasattr(correction, "predict")
     thr = hpd_threshold(bundle, model) if model is not None else None
     rows = []
     for i, runs in sorted(_point_rows(store).items()):
         params = runs[0].params
         theta = np.array([[params[n] for n in exp.names]])
+        f, s_f = (float(v[0]) for v in correction_at(correction, theta))
         mu, sd = bundle.surrogate.predict(theta, return_std=True)
         mu, sd = float(mu[0]), float(sd[0])
         done = [r.rate_kg_s for r in runs if r.status == "done"]
@@ -303,7 +308,9 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
                      "n_runs": len(done), "n_failed": sum(r.status == "failed" for r in runs),
                      "log_posterior": lp if lp is None or math.isfinite(lp) else None,
                      "in_hpd": None if lp is None else bool(lp >= thr),
-                     "inside_band": inside})
+                     "inside_band": inside,
+                     # the factor at this point, where it depends on the parameters (the constant one is below)
+                     **({"correction_factor": f, "correction_sigma": s_f} if per_theta else {})})
     ran = [r for r in rows if r["z"] is not None]
     err = np.array([r["surrogate_mean_kg_s"] - r["dem_rate_kg_s"] for r in ran])
     sur_v = surrogate_verdict([r["z"] for r in ran], [-e for e in err], [r["kind"] for r in ran])
@@ -311,7 +318,7 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
     return {
         "rows": rows,
         "measurement": {"rate_kg_s": y, "sigma_kg_s": sig, "band_sigmas": BAND_SIGMAS},
-        "correction": {"factor": f, "sigma": s_f},
+        "correction": correction_record(correction),
         "hpd_mass": HPD_MASS,
         "hpd_log_posterior_threshold": thr,
         "surrogate_check": sur_v,
@@ -321,7 +328,9 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
         "surrogate_rmse_kg_s": float(np.sqrt(np.mean(err ** 2))) if err.size else None,
         "surrogate_max_abs_error_kg_s": float(np.max(np.abs(err))) if err.size else None,
         "surrogate_z": [r["z"] for r in ran],
-        "note": ("rates are corrected (factor x model rate). z = (f W - f mu) / sqrt((f sigma_GP)^2 + "
+        "note": ("rates are corrected (factor x model rate"
+                 + ("; f and s_f at each point's parameters, correction_factor / correction_sigma of its row, as in "
+                    "the likelihood" if per_theta else "") + "). z = (f W - f mu) / sqrt((f sigma_GP)^2 + "
                  "(f sigma_DEM)^2), sigma_DEM = max(se, run scatter of the GP's white-noise term / sqrt(n runs)), at "
                  "every rerun point; "
                  "inside_band: |f W - y| <= 2 sqrt(sigma_meas^2 + (s_f f W)^2 + (f se)^2 [+ (sigma_delta f W)^2 with a "

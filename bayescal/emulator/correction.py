@@ -13,16 +13,26 @@ factor and its relative sd, the two numbers the constant correction has).
 along the others. A handful of paired runs cannot learn four length scales: on the synthetic two-fidelity
 simulator of the tests (ratio depending on the two frictions), 14 pairs cover the true ratio at 89-100 % of
 held-out points with ``over = [mu0, mur]`` but at 49-96 % with all four parameters.
+
+From the experiment file: ``[correction] paired_runs = "pairs.csv"`` (and ``over``), read and checked by
+:mod:`bayescal.experiment.paired_runs` when the experiment is loaded. :func:`correction_for` is the one place
+an experiment's correction becomes the object the likelihood uses (the constant :class:`Correction` itself,
+or a :class:`RatioCorrection` fitted on the pairs with fixed restarts and seed, so every command that rebuilds
+it from the same pairs gets the same model); :func:`correction_record` is what the outputs record of it.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
 
 from bayescal.emulator.surrogate import RateSurrogate
 from bayescal.errors import SurrogateError
+
+RATIO_RESTARTS = 4  # optimiser restarts of the ratio GP built from an experiment's paired runs
+RATIO_SEED = 0  # its random_state: the same pairs give the same model in every command
 
 
 class RatioCorrection:
@@ -32,6 +42,8 @@ class RatioCorrection:
                  n_restarts_optimizer: int = 4, random_state: int = 0):
         self.names = list(names)
         self.over = list(over) if over is not None else list(self.names)
+        self.pairs = None  # the experiment's PairedRuns when built by correction_for (provenance)
+        self._cv = None
         unknown = [n for n in self.over if n not in self.names]
         if unknown:
             raise SurrogateError(f"correction 'over' names {unknown[0]!r}, which is not a parameter "
@@ -53,6 +65,7 @@ class RatioCorrection:
         if np.any(w_design <= 0) or np.any(w_fine <= 0):
             raise SurrogateError("paired runs: every rate must be > 0 (the ratio is modelled in log)")
         self.gp.fit(X[:, self._idx], w_fine / w_design, groups=groups)
+        self._cv = None
         return self
 
     def predict(self, X: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -61,8 +74,69 @@ class RatioCorrection:
         return mean, sd / mean
 
     def cross_validate(self):
-        """Held-out check of the ratio (leave one pair, or one group of pairs, out): see RateSurrogate."""
-        return self.gp.cross_validate()
+        """Held-out check of the ratio (leave one pair, or one group of pairs, out): see RateSurrogate. Its
+        ``rmse_kg_s`` is of the ratio (no unit)."""
+        if self._cv is None:
+            self._cv = self.gp.cross_validate()
+        return self._cv
 
     def describe(self) -> str:
         return "fine/design ratio " + self.gp.describe().replace(" kg/s", "")
+
+
+def correction_for(experiment: Any) -> Any:
+    """The correction the likelihood uses for ``experiment``: its constant ``[correction]`` (factor, sigma)
+    as it is, or, with paired runs, the :class:`RatioCorrection` fitted on them (``over`` as configured,
+    :data:`RATIO_RESTARTS` restarts, random_state :data:`RATIO_SEED`). Fitted once per distinct set of pairs
+    and box (cached): the analyses that rebuild it from a posterior's stored experiment get the very model
+    the fit used."""
+    c = experiment.correction
+    pairs = getattr(c, "paired", None)
+    if pairs is None:
+        return c
+    return _fitted_ratio(tuple(experiment.names), tuple(float(v) for v in experiment.lows),
+                         tuple(float(v) for v in experiment.highs), None if c.over is None else tuple(c.over), pairs)
+
+
+@functools.lru_cache(maxsize=16)
+def _fitted_ratio(names: tuple, lows: tuple, highs: tuple, over: tuple | None, pairs: Any) -> RatioCorrection:
+    rc = RatioCorrection(lows, highs, list(names), over=None if over is None else list(over),
+                         n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
+    X, w_design, w_fine, groups = pairs.arrays()
+    try:
+        rc.fit(X, w_design, w_fine, groups=groups)
+    except SurrogateError as e:
+        where = f"correction.paired_runs {pairs.file}" if pairs.file else "correction.pairs"
+        raise SurrogateError(f"{where}: the ratio model cannot be fitted: {e}") from None
+    rc.pairs = pairs
+    return rc
+
+
+def correction_record(correction: Any) -> dict[str, Any]:
+    """What an output records of the correction it used (JSON-able): ``{"factor", "sigma"}`` for the
+    constant one (as the outputs always had), or, for a ratio model, its description, ``over``, the pairs
+    (their file and the sha256 of its bytes, when they came from one) and its held-out check."""
+    if not hasattr(correction, "predict"):
+        return {"factor": float(correction.factor), "sigma": float(correction.sigma)}
+    cv = correction.cross_validate()
+    d = cv.as_dict()
+    pairs = getattr(correction, "pairs", None)
+    return {"kind": "ratio", "model": correction.describe(), "over": list(correction.over),
+            "n_pairs": int(correction.gp.y_.size),
+            "pairs_file": None if pairs is None else pairs.file,
+            "pairs_sha256": None if pairs is None else pairs.sha256,
+            "cross_validation": {"method": cv.method, "n": cv.n, "coverage95": d["coverage95"],
+                                 "rmse_ratio": d["rmse_kg_s"], "std_residual_mean": d["std_residual_mean"],
+                                 "std_residual_sd": d["std_residual_sd"]}}
+
+
+def correction_text(record: dict[str, Any]) -> str:
+    """One line on a :func:`correction_record` (for logs, Markdown and the report)."""
+    if record.get("kind") != "ratio":
+        return f"factor {record['factor']:g} ± {100 * record['sigma']:.1f} % (relative)"
+    cv = record["cross_validation"]
+    src = (f"{record['pairs_file']}, sha256 {str(record['pairs_sha256'])[:12]}" if record.get("pairs_file")
+           else "given inline")
+    return (f"parameter-dependent factor f(theta) over {', '.join(record['over'])} from {record['n_pairs']} paired "
+            f"runs ({src}): {record['model']}; {cv['method']} check: {100 * cv['coverage95']:.0f} % of the "
+            f"held-out pairs inside the 95 % band, RMSE {cv['rmse_ratio']:.3g} (ratio)")

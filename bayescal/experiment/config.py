@@ -25,6 +25,7 @@ import numpy as np
 
 from bayescal.errors import ExperimentConfigError
 from bayescal.experiment.measurement_files import MASS_UNITS, TIME_UNITS, measurement_from_files
+from bayescal.experiment.paired_runs import PairedRuns, pairs_from_columns, read_paired_runs
 from dem import schema
 from dem.schema import Field, Flag, FractionWindow, Identifier, Integer, Number, Text, TimeWindow, table
 
@@ -236,10 +237,40 @@ class Measurement:
 @table
 class Correction:
     """Model-to-experiment correction of the rate: the measured rate is compared with `factor` times the
-    model rate."""
+    model rate. Or, with paired runs (`paired_runs`: both fidelities at the same parameter sets; see
+    [calibration.md](calibration.md#paired-runs-a-parameter-dependent-correction)), with f(θ) times it: f(θ)
+    is a Gaussian process of the pairs' ratio fine / design rate over the parameters in `over`, and its own
+    uncertainty takes the place of `sigma`. The correction is not part of the campaign's identity."""
 
-    factor: Annotated[Number, Field(gt=0, description="the factor")] = 1.0
-    sigma: Annotated[Number, Field(ge=0, description="relative standard uncertainty of the factor")] = 0.0
+    factor: Annotated[Number, Field(gt=0, description="the factor (not with paired runs)")] = 1.0
+    sigma: Annotated[Number, Field(ge=0, description=(
+        "relative standard uncertainty of the factor (not with paired runs)"))] = 0.0
+    paired_runs: Annotated[Text | None, Field(description=(
+        "CSV of paired runs, relative to the experiment file: a column per parameter NAME (in its unit, inside "
+        "its box), `design_rate_kg_s`, `fine_rate_kg_s` (> 0) and optionally `group` (pairs held out together "
+        "in the ratio's cross-validation); at least 3 pairs and 2 more than the parameters in `over`; unset: "
+        "the constant `factor`"))] = None
+    over: Annotated[list[Identifier] | None, Field(description=(
+        "with paired runs: the parameters the ratio depends on (it is constant along the others); unset: "
+        "all"))] = None
+    pairs: Annotated[dict[Text, list[Number | Text]] | None, Field(description=(
+        "the paired runs inline instead of `paired_runs`: one list per CSV column, one value per pair "
+        "(`pairs = {mu0 = [...], ..., fine_rate_kg_s = [...]}`); a campaign store keeps them this way"))] = None
+    pairs_file: Annotated[Text | None, Field(description=(
+        "with `pairs`: the CSV they were read from (a record, not read)"))] = None
+    pairs_sha256: Annotated[Text | None, Field(description=(
+        "with `pairs`: the sha256 of that CSV's bytes (a record)"))] = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class CorrectionSpec(Correction):
+    """[correction] with paired runs, read and checked: factor 1 and sigma 0 (unused), `over` as given and
+    the pairs (from `paired_runs` or `pairs`, the file's name and hash with them). The ratio model is fitted
+    from them in the emulator layer (:func:`bayescal.emulator.correction.correction_for`); a consumer that
+    reads `factor` from a spec would be wrong, so :func:`bayescal.inference.posterior.correction_at` refuses
+    one."""
+
+    paired: PairedRuns
 
 
 @table
@@ -510,7 +541,15 @@ class Experiment:
         m = self.measurement
         d["measurement"] = {"rate_kg_s": m.rate_kg_s, "sigma_kg_s": m.sigma_kg_s, "repeats": m.repeats,
                             "sigma_is": m.sigma_is}
-        d["correction"] = {"factor": self.correction.factor, "sigma": self.correction.sigma}
+        pairs = getattr(self.correction, "paired", None)
+        if pairs is None:
+            d["correction"] = {"factor": self.correction.factor, "sigma": self.correction.sigma}
+        else:  # the rows themselves, so that a campaign store reads them back without the file
+            d["correction"] = {"pairs": pairs.columns(self.names)}
+            if self.correction.over is not None:
+                d["correction"]["over"] = list(self.correction.over)
+            if pairs.file is not None:
+                d["correction"].update(pairs_file=pairs.file, pairs_sha256=pairs.sha256)
         ds = self.design
         d["design"] = {"n": ds.n, "replicates": ds.replicates, "seed": ds.seed}
         if ds.replicated_points is not None:
@@ -555,6 +594,7 @@ def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: 
     params = _parameters(f.parameters, simulator.name, doc.get("parameters", {}))
     names = [p.name for p in params]
     measurement = _measurement(f.measurement, doc.get("measurement", {}), base)
+    correction = _correction(f.correction, params, base)
     discrepancy = Discrepancy() if f.discrepancy is None else _discrepancy(f.discrepancy, doc["discrepancy"])
     design = f.design
     if base is not None and design.store is None:
@@ -564,7 +604,7 @@ def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: 
     # NAME_model becomes a posterior variable beside the parameters and rate_model
     reserved = {*names, "rate"} | {n[: -len("_model")] for n in names if n.endswith("_model")}
     return Experiment(name=name, description=f.experiment.description, parameters=tuple(params),
-                      measurement=measurement, correction=f.correction, design=design, fit=fit,
+                      measurement=measurement, correction=correction, design=design, fit=fit,
                       references=tuple(_references(f.references, names)), dem_model=dem_model,
                       dem_config=f.dem.config, source=source, base_dir=str(base) if base is not None else None,
                       observables=tuple(_observable(n, t, reserved) for n, t in f.observables.items()),
@@ -699,6 +739,52 @@ def _measurement(t: MeasurementTable, given: dict, base: Path | None) -> Measure
                        files=tuple(t.files), repeat_rates_kg_s=fm.repeat_rates_kg_s,
                        ci95_halfwidth_kg_s=fm.ci95_halfwidth_kg_s, fit_window=fm.fits[0].window,
                        repeat_fits=fm.fits)
+
+
+def _correction(t: Correction, params: list[ParameterSpec], base: Path | None) -> Correction:
+    """`t` itself for a constant factor; with paired runs (a file or inline), a :class:`CorrectionSpec` with
+    the pairs read and checked against the parameters."""
+    if t.paired_runs is None and t.pairs is None:
+        for key in ("over", "pairs_file", "pairs_sha256"):
+            if getattr(t, key) is not None:
+                raise ExperimentConfigError(schema.not_allowed(
+                    f"correction.{key}", getattr(t, key),
+                    "without paired_runs (it belongs to a parameter-dependent correction; drop it, or give the "
+                    "paired runs)"))
+        return t
+    if t.paired_runs is not None and t.pairs is not None:
+        raise _err("correction.pairs", "not allowed with paired_runs: give the paired runs once, as a CSV file "
+                                       "(paired_runs) or inline (pairs)")
+    for key, default in (("factor", 1.0), ("sigma", 0.0)):
+        if getattr(t, key) != default:
+            raise ExperimentConfigError(schema.not_allowed(
+                f"correction.{key}", getattr(t, key),
+                "with paired runs (the ratio model of the pairs is the factor and its uncertainty): drop it, or "
+                "drop the paired runs"))
+    if t.paired_runs is not None:
+        for key in ("pairs_file", "pairs_sha256"):
+            if getattr(t, key) is not None:
+                raise ExperimentConfigError(schema.not_allowed(
+                    f"correction.{key}", getattr(t, key), "with paired_runs (it records where inline pairs came "
+                                                          "from): drop it"))
+    names = [p.name for p in params]
+    if t.over is not None:
+        if not t.over:
+            raise ExperimentConfigError(schema.out_of_range(
+                "correction.over", t.over, f"must name at least one parameter ({', '.join(names)}), or be unset "
+                                           "for all"))
+        for n in t.over:
+            if n not in names:
+                raise _err("correction.over", schema.unknown("parameter", n, names) + " (over names the "
+                                              "parameters the ratio depends on)")
+        twice = sorted({n for n in t.over if t.over.count(n) > 1})
+        if twice:
+            raise _err("correction.over", f"names {twice[0]} twice; name each parameter once")
+    if t.paired_runs is not None:
+        pairs = read_paired_runs(t.paired_runs, base, params, t.over)
+    else:
+        pairs = pairs_from_columns(t.pairs, params, t.over, file=t.pairs_file, sha256=t.pairs_sha256)
+    return CorrectionSpec(over=None if t.over is None else list(t.over), paired=pairs)
 
 
 def _discrepancy(t: Discrepancy, given: dict) -> Discrepancy:

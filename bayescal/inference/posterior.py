@@ -6,7 +6,8 @@ Model (theta = the experiment's parameters, y = measured mean rate):
     var(theta)       = sigma_meas^2 + (f sigma_GP(theta))^2 + (s_f f mu(theta))^2 + (sigma_delta f mu(theta))^2
 
 with mu, sigma_GP the surrogate's mean rate and its latent (GP) standard deviation, f the correction factor
-and s_f its relative uncertainty (``[correction]``), sigma_meas the measurement's standard uncertainty of the
+and s_f its relative uncertainty (``[correction]``: constant, or with paired runs f(theta) and s_f(theta) of
+the ratio model, :func:`correction_at`), sigma_meas the measurement's standard uncertainty of the
 mean (``Measurement.sigma_eff_kg_s``). Because var depends on theta, its log enters the likelihood; where
 the design is thin sigma_GP grows and the posterior widens instead of trusting an extrapolation. The one
 home of var is :meth:`PosteriorModel.total_variance`; the likelihood, the replicated measurements and the
@@ -126,6 +127,10 @@ def correction_at(correction: Any, theta: np.ndarray) -> tuple[np.ndarray, np.nd
     theta = np.atleast_2d(theta)
     if hasattr(correction, "predict"):
         return correction.predict(theta)
+    if getattr(correction, "paired", None) is not None:  # an experiment's [correction] with paired runs
+        raise ValueError("correction_at: this [correction] has paired runs, so its factor depends on the "
+                         "parameters; build its ratio model with bayescal.emulator.correction.correction_for("
+                         "experiment) and pass that")
     n = theta.shape[0]
     return np.full(n, float(correction.factor)), np.full(n, float(correction.sigma))
 
@@ -140,10 +145,13 @@ class PosteriorModel:
 
     def __init__(self, experiment: Experiment, rate_model: Any, measurement: Any = None, correction: Any = None,
                  observable_models: dict[str, Any] | None = None, discrepancy: Any = None):
+        from bayescal.emulator.correction import correction_for
+
         self.experiment = experiment
         self.rate_model = rate_model
         self.measurement = measurement or experiment.measurement
-        self.correction = correction or experiment.correction
+        # unset: the experiment's own, its paired runs' ratio model where it has them
+        self.correction = correction if correction is not None else correction_for(experiment)
         models = dict(observable_models or {})
         specs = {o.name: o for o in experiment.observables}
         unknown = sorted(set(models) - set(specs))
@@ -701,7 +709,7 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
         "labels": json.dumps([p.axis_label for p in exp.parameters]),
         "references": json.dumps([{"key": r.key, "label": r.label, "values": r.values} for r in exp.references]),
         "measurement_rate_kg_s": model.measurement.rate_kg_s, "measurement_sigma_kg_s": sig_m,
-        "correction_factor": model.correction.factor, "correction_sigma": model.correction.sigma,
+        **correction_attrs(model.correction),
         "converged": int(result.converged),
         "likelihood": model.likelihood_text(),
     }
@@ -730,6 +738,18 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
                       for k, v in provenance.items()})
     idata.posterior.attrs.update(attrs)
     return idata
+
+
+def correction_attrs(correction: Any) -> dict[str, Any]:
+    """The posterior attributes that say which correction the likelihood used: ``correction_factor`` and
+    ``correction_sigma`` for the constant one (as always), ``correction`` (its
+    :func:`bayescal.emulator.correction.correction_record`, JSON) for a ratio model."""
+    from bayescal.emulator.correction import correction_record
+
+    rec = correction_record(correction)
+    if rec.get("kind") != "ratio":
+        return {"correction_factor": correction.factor, "correction_sigma": correction.sigma}
+    return {"correction": json.dumps(rec)}
 
 
 def summary_table(idata: Any, names: list[str]) -> Any:
@@ -926,6 +946,10 @@ def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progres
     log(cv.text())
     extra = fit_observable_surrogates(store, experiment, fs, log)
     model = PosteriorModel(experiment, sur, observable_models={k: v["surrogate"] for k, v in extra.items()})
+    if hasattr(model.correction, "predict"):  # [correction] with paired runs: say which model the factor is
+        from bayescal.emulator.correction import correction_record, correction_text
+
+        log("correction: " + correction_text(correction_record(model.correction)))
     res = sample_ensembles(model, ensembles=fs.ensembles, walkers=fs.walkers, block_steps=fs.block_steps,
                            max_steps=fs.max_steps, autocorr_multiple=fs.autocorr_multiple, seed=fs.seed,
                            progress=progress, log=log)

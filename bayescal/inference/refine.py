@@ -6,7 +6,8 @@ the Gaussian process is least sure (:func:`bayescal.campaign.selection.variance_
 conditioning the GP on the previous ones, so a batch does not pile up in one spot), runs them in the
 campaign store with the same runner as the design, refits surrogate and posterior, and measures:
 
-* ``sigma_gp_p95_kg_s``: the 95th percentile over the region's draws of the corrected GP sd f sigma_GP,
+* ``sigma_gp_p95_kg_s``: the 95th percentile over the region's draws of the corrected GP sd f sigma_GP (f at
+  each draw: the constant factor, or the paired runs' ratio model),
   compared with ``target_ratio`` x the measurement sigma (default 0.25): the stopping rule;
 * ``sigma_gp_max_kg_s``: its maximum; ``loo_rmse_kg_s``: the surrogate's leave-one-point-out error;
 * ``posterior_volume``: sqrt(det cov) of the posterior in the unit box over that of the prior (1 = the
@@ -45,9 +46,12 @@ def _unit_volume(unit_draws: np.ndarray) -> float:
 
 def refinement_metrics(bundle: Any, n_runs: int) -> dict:
     """The round's numbers (see module doc) for a loaded posterior (:func:`bayescal.inference.posterior.load_posterior`)."""
+    from bayescal.emulator.correction import correction_for
+    from bayescal.inference.posterior import correction_at
+
     exp = bundle.experiment
-    f = exp.correction.factor
     D = _region(bundle)
+    f, _ = correction_at(correction_for(exp), D)  # the factor at each draw (constant, or the ratio model's)
     _, sd = bundle.surrogate.predict(D, return_std=True)
     sd = f * sd
     sigma = exp.measurement.sigma_eff_kg_s

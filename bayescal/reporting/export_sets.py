@@ -12,7 +12,8 @@ validation's K. The marginal median of a ridge-shaped posterior can lie off the 
 
 Predicted rates. The surrogate's mean and latent sd at each set, corrected to the experiment's scale by the
 likelihood's own model (:func:`bayescal.diagnostics.validate.posterior_model`, whose ``rate`` is
-:func:`bayescal.inference.posterior.corrected_rate`: f mu and sqrt((f sigma_GP)^2 + (s_f f mu)^2)), the
+:func:`bayescal.inference.posterior.corrected_rate`: f mu and sqrt((f sigma_GP)^2 + (s_f f mu)^2), with f and
+s_f at the set's parameters where ``[correction]`` has paired runs), the
 predictive sd of the measured mean rate about it (its ``total_variance``, i.e.
 :func:`bayescal.inference.posterior.total_variance`: measurement, GP, correction and discrepancy terms) and
 z = (f mu - y) / that sd.
@@ -280,6 +281,7 @@ def export_sets(posterior_path: str | Path, out_dir: str | Path, *, n_members: i
     and its surrogate, the DEM model, the validation) before anything is computed or written."""
     import logging
 
+    from bayescal.emulator.correction import correction_for, correction_record
     from bayescal.inference.posterior import load_posterior
 
     log = log or logging.getLogger(__name__).info
@@ -316,7 +318,7 @@ def export_sets(posterior_path: str | Path, out_dir: str | Path, *, n_members: i
            "parameters": [{"name": p.name, "dem_field": p.dem_field, "unit": p.unit, "low": p.low, "high": p.high}
                           for p in exp.parameters],
            "measurement": {"rate_kg_s": exp.measurement.rate_kg_s, "sigma_kg_s": exp.measurement.sigma_eff_kg_s},
-           "correction": {"factor": exp.correction.factor, "sigma": exp.correction.sigma},
+           "correction": correction_record(correction_for(exp)),  # the model's (the sets' rates used it)
            "note": ("rate_kg_s: the surrogate's mean corrected to the experiment (factor x mu), rate_sd_kg_s its "
                     "model sd (GP and correction), predictive_sd_kg_s the sd of the measured mean rate about it (the "
                     "likelihood's variance), z_measurement = (rate - measured) / predictive sd; members: "

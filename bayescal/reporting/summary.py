@@ -34,9 +34,14 @@ def paragraph(analysis: dict, validation: dict, analysis_path: Path = ANALYSIS,
     m = analysis["measurement"]
     units = dict(zip(analysis["parameters"], analysis["units"]))
     verdict = analysis["verdict"]["parameters"]
+    if "correction" in m:  # paired runs: a parameter-dependent factor (bayescal.emulator.correction)
+        from bayescal.emulator.correction import correction_text
+
+        by = f"corrected by the {correction_text(m['correction'])}"
+    else:
+        by = f"corrected by f = {m['correction_factor']:g} ± {100 * m['correction_sigma']:.1f} %"
     out = [f"Against the measured {m['rate_kg_s']:g} ± {m['sigma_kg_s']:g} kg/s, with the design model's rate "
-           f"corrected by f = {m['correction_factor']:g} ± {100 * m['correction_sigma']:.1f} % "
-           f"(`{analysis_path}`, `{validation_path}`):"]
+           f"{by} (`{analysis_path}`, `{validation_path}`):"]
     for name, v in verdict.items():
         sym, unit = SYMBOL.get(name, name), units[name] if units[name] not in ("-", "") else ""
         lo, hi = v["posterior_90"]

@@ -48,7 +48,13 @@ def _experiment_section(c: _Ctx) -> list[Block]:
     b.append(Para(f"**Measurement.** Discharge rate {given(m.rate_kg_s)} ± {given(m.sigma_kg_s)} kg/s over "
                   f"{m.repeats} repeat(s); the ± is read as {how}."))
     cf = exp.correction
-    if cf.factor != 1.0 or cf.sigma != 0.0:
+    if getattr(cf, "paired", None) is not None:  # paired runs: the ratio model the likelihood used
+        from bayescal.emulator.correction import correction_for, correction_record, correction_text
+
+        b.append(Para(["**Model correction.** Parameter-dependent: the measured rate is compared with f(θ) × the "
+                       "model rate, f(θ) the ratio of the fine to the design model's rate learnt from paired runs; ",
+                       Lit(correction_text(correction_record(correction_for(exp)))), "."]))
+    elif cf.factor != 1.0 or cf.sigma != 0.0:
         b.append(Para(f"**Model correction.** The measured rate is compared with {given(cf.factor)} × the model rate, "
                       f"the factor known to ± {pct(cf.sigma, 1)} (relative)."))
     else:
