@@ -172,3 +172,30 @@ def test_a_failed_liggghts_run_is_recorded_and_not_redone(tmp_path, monkeypatch,
     assert not run.folder.with_name(run.folder.name + ".partial").exists()
     study.cmd_status(doc, runs, None)
     assert f"smoke: 0/2 done, failed: {run.name}" in capsys.readouterr().out
+
+
+def test_an_ours_only_variant_is_compared_with_its_twins_liggghts_runs():
+    # the variant changes a contact convention in.silo has no switch for: its LIGGGHTS runs are the twin's
+    # folders (listed once to run), and the twin's extra seeds count for both
+    doc, runs = study.load_study()
+    lig = sorted(r.name for r in runs if r.set_name == "high_liggghts_conventions" and r.code == "liggghts")
+    assert lig == sorted(r.name for r in runs if r.set_name == "high" and r.code == "liggghts")
+    assert len(lig) == 4
+    todo = study.runs_to_do(runs)
+    assert len({r.name for r in todo}) == len(todo) and len(todo) < len(runs)
+    variant = next(r for r in runs if r.set_name == "high_liggghts_conventions" and r.code == "ours")
+    cfg = study.ours_config(doc, variant)
+    assert (cfg.contact.rolling_model, cfg.contact.tangential_cap) == ("cdt_liggghts", "spring")
+    assert "tangential" not in " ".join(study.liggghts_case(doc, next(r for r in runs if r.name == lig[0])).command())
+
+
+@pytest.mark.parametrize("body, message", [
+    ('[sets.a]\nlabel = "a"\n"contact.tangential_cap" = "spring"\n', "name the set whose LIGGGHTS runs"),
+    ('[sets.a]\nlabel = "a"\n"particle_particle.static_friction" = 0.3\n[sets.b]\nlabel = "b"\nliggghts_set = "a"\n'
+     '"particle_particle.static_friction" = 0.6\n"contact.tangential_cap" = "spring"\n', "must name a set with the same"),
+])
+def test_a_variant_without_a_matching_twin_is_refused(tmp_path, body, message):
+    toml = tmp_path / "study.toml"
+    toml.write_text('[study]\nbase_config = "x"\ndefault_series = []\n' + body + '[series]\n')
+    with pytest.raises(SystemExit, match=message):
+        study.load_study(toml)
