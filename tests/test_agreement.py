@@ -108,8 +108,13 @@ label = "close"
 [sets.far]
 label = "far"
 "particle_particle.static_friction" = 0.6
+[sets.far_cap]
+label = "far_cap"
+liggghts_set = "far"
+"particle_particle.static_friction" = 0.6
+"contact.tangential_cap" = "spring"
 [series.t]
-sets = ["close", "far"]
+sets = ["close", "far", "far_cap"]
 particles = 2000
 settle_steps = 40000
 discharge_steps = 40000
@@ -121,7 +126,8 @@ ours_seeds = [1, 2]
 # per-seed rates (kg/s): "close" is 0.25 % high, inside the target and the scatter; "far" is 2.5 % low, outside
 # both. LIGGGHTS' third seed is left undone (pending).
 RATES = {("close", "liggghts"): [0.400, 0.404], ("close", "ours"): [0.401, 0.405],
-         ("far", "liggghts"): [0.400, 0.402], ("far", "ours"): [0.390, 0.392]}
+         ("far", "liggghts"): [0.400, 0.402], ("far", "ours"): [0.390, 0.392],
+         ("far_cap", "liggghts"): [0.400, 0.402], ("far_cap", "ours"): [0.398, 0.400]}  # far_cap: far's LIGGGHTS
 
 
 def test_analyse_gives_the_table_and_both_verdicts(tmp_path, monkeypatch):
@@ -149,10 +155,16 @@ def test_analyse_gives_the_table_and_both_verdicts(tmp_path, monkeypatch):
     assert close["within_target"] is True and close["beyond_scatter"] is False
     assert far["rel_diff"] == pytest.approx(0.391 / 0.401 - 1)
     assert far["within_target"] is False and far["beyond_scatter"] is True
+    # the variant is compared with far's LIGGGHTS runs, and with our runs of far: +2.05 %, beyond the scatter
+    cap = rows["far_cap"]
+    assert cap["liggghts"]["rates_kg_s"] == far["liggghts"]["rates_kg_s"]
+    assert cap["vs_twin_ours"]["rel_diff"] == pytest.approx(0.399 / 0.391 - 1)
+    assert cap["vs_twin_ours"]["beyond_scatter"] is True and "vs_twin_ours" not in far
     assert [x["run"] for x in res["not_done"]] == ["t-close-liggghts-s86028121", "t-far-liggghts-s86028121"]
     md = (out / "results.md").read_text()
     assert "| close | 0.4020 ± 0.0020 | 2 | 0.4030 ± 0.0020 | 2 | +0.25 % ± 0.70 % | yes | no |" in md
     assert "| far | 0.4010 ± 0.0010 | 2 | 0.3910 ± 0.0010 | 2 | -2.49 % ± 0.35 % | **no** | **yes** |" in md
+    assert "| far_cap | far | +2.05 % ± 0.37 % | **yes** |" in md
     assert "- t: 2 pending" in md
     assert (out / "agreement.png").exists() and (out / "agreement.pdf").exists()
 

@@ -28,21 +28,26 @@ def _mean_se(values: list[float]) -> tuple[float, float | None]:
     return float(v.mean()), float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else None
 
 
+def relative_difference(reference_kg_s: list[float], rates_kg_s: list[float]) -> dict:
+    """mean(rates) / mean(reference) - 1, its first-order standard error (None with fewer than 2 of either)
+    and whether it is beyond the scatter."""
+    (m_ref, se_ref), (m, se) = _mean_se(reference_kg_s), _mean_se(rates_kg_s)
+    ratio = m / m_ref
+    out = {"rel_diff": ratio - 1.0, "rel_diff_se": None, "beyond_scatter": None}
+    if se_ref is not None and se is not None:
+        out["rel_diff_se"] = ratio * math.hypot(se / m, se_ref / m_ref)
+        out["beyond_scatter"] = abs(out["rel_diff"]) > SCATTER_SIGMAS * out["rel_diff_se"]
+    return out
+
+
 def compare(liggghts_kg_s: list[float], ours_kg_s: list[float]) -> dict:
     """One row of the table from the two codes' per-seed rates."""
     row: dict = {}
     for code, rates in zip(CODES, (liggghts_kg_s, ours_kg_s)):
         mean, se = _mean_se(rates)
         row[code] = {"rates_kg_s": list(rates), "n": len(rates), "mean_kg_s": mean, "se_kg_s": se}
-    lig, ours = row["liggghts"], row["ours"]
-    ratio = ours["mean_kg_s"] / lig["mean_kg_s"]
-    row["rel_diff"] = ratio - 1.0
+    row.update(relative_difference(liggghts_kg_s, ours_kg_s))
     row["within_target"] = abs(row["rel_diff"]) <= TARGET_REL
-    if lig["se_kg_s"] is None or ours["se_kg_s"] is None:
-        row["rel_diff_se"], row["beyond_scatter"] = None, None
-    else:
-        row["rel_diff_se"] = ratio * math.hypot(ours["se_kg_s"] / ours["mean_kg_s"], lig["se_kg_s"] / lig["mean_kg_s"])
-        row["beyond_scatter"] = abs(row["rel_diff"]) > SCATTER_SIGMAS * row["rel_diff_se"]
     return row
 
 
@@ -59,8 +64,9 @@ def table(doc: dict, runs: list) -> dict:
                     continue
                 s = read_summary(r)
                 if s is None or s["status"] != "ok":
-                    out["not_done"].append({"run": r.name, "series": series,
-                                            "status": "pending" if s is None else s["status"]})
+                    if r.name not in {x["run"] for x in out["not_done"]}:  # a twin's runs are listed once
+                        out["not_done"].append({"run": r.name, "series": series,
+                                                "status": "pending" if s is None else s["status"]})
                     continue
                 rates[r.code].append(run_rate(doc, r).rate_kg_s)
                 seeds[r.code].append(r.seed)
@@ -69,6 +75,13 @@ def table(doc: dict, runs: list) -> dict:
                 for code in CODES:
                     row[code]["seeds"] = seeds[code]
                 rows.append(row)
+        # an ours-only variant against our runs of its twin: what the convention switch does to our rate
+        by_set = {row["set"]: row for row in rows}
+        for row in rows:
+            twin = by_set.get(doc["sets"][row["set"]].get("liggghts_set"))
+            if twin is not None:
+                row["vs_twin_ours"] = {"twin": twin["set"], **relative_difference(twin["ours"]["rates_kg_s"],
+                                                                                  row["ours"]["rates_kg_s"])}
         if rows:
             out["series"][series] = {"window_s": list(spec["window_s"]), "particles": spec["particles"], "rows": rows}
     return out
@@ -103,6 +116,15 @@ def markdown(res: dict) -> str:
                          f"{ours['mean_kg_s']:.4f} ± {_fmt_se(ours['se_kg_s'])} | {ours['n']} | "
                          f"{100 * row['rel_diff']:+.2f} % ± {_fmt_se(row['rel_diff_se'], 100, 2)} % | "
                          f"{_verdict(row['within_target'], bad=False)} | {_verdict(row['beyond_scatter'], bad=True)} |")
+        variants = [row for row in block["rows"] if "vs_twin_ours" in row]
+        if variants:
+            lines += ["", "Ours with a LIGGGHTS convention against ours with the default (same code, same seeds' "
+                          "fills): what the switch does to our rate", "",
+                      "| variant | against | ours, variant / default - 1 | beyond scatter |", "|---|---|---|---|"]
+            for row in variants:
+                v = row["vs_twin_ours"]
+                lines.append(f"| {row['label']} | {v['twin']} | {100 * v['rel_diff']:+.2f} % ± "
+                             f"{_fmt_se(v['rel_diff_se'], 100, 2)} % | {_verdict(v['beyond_scatter'], bad=True)} |")
     if res["not_done"]:
         lines += ["", "Not done (the list in results.json):"]
         for series in dict.fromkeys(x["series"] for x in res["not_done"]):
