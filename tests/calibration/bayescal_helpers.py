@@ -116,3 +116,21 @@ def biased_beverloo(params, seed, threads=1):
 
     out = beverloo_ridge(params, seed)
     return replace(out, rate_kg_s=1.05 * out.rate_kg_s, rate_stderr_kg_s=1.05 * out.rate_stderr_kg_s)
+
+
+def one_line_error(path, *needles: str) -> str:
+    """The ExperimentConfigError of loading the experiment at `path`: one line, starting with the path and
+    containing every needle."""
+    import pytest
+
+    from bayescal.errors import ExperimentConfigError
+    from bayescal.experiment.config import load_experiment
+
+    with pytest.raises(ExperimentConfigError) as e:
+        load_experiment(path)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(str(path)), msg
+    for needle in needles:
+        assert needle in msg, msg
+    return msg
+

@@ -12,14 +12,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bayescal_helpers import PARAMS_2, experiment_text
+from bayescal_helpers import PARAMS_2, experiment_text, one_line_error
 
-from bayescal.errors import ExperimentConfigError
 from bayescal.experiment.config import Correction, CorrectionSpec, experiment_from_dict, load_experiment
 
 SIM = "bayescal.testing:beverloo_ridge"
@@ -51,16 +49,6 @@ def write_case(tmp_path, csv_text=None, correction='paired_runs = "pairs.csv"\no
 
 
 GOOD = HEADER + "\n" + "\n".join(pairs_rows()) + "\n"
-
-
-def _one_line_error(path, *needles):
-    with pytest.raises(ExperimentConfigError) as e:
-        load_experiment(path)
-    msg = str(e.value)
-    assert "\n" not in msg and msg.startswith(str(path)), msg
-    for needle in needles:
-        assert needle in msg, msg
-    return msg
 
 
 def _replace_cell(text, line, col, value):
@@ -111,7 +99,7 @@ BAD = [
 @pytest.mark.parametrize("csv_text, correction, needles", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
 def test_each_bad_input_is_one_line_when_the_experiment_is_loaded(tmp_path, csv_text, correction, needles):
     kw = {} if correction is None else {"correction": correction}
-    _one_line_error(write_case(tmp_path, csv_text, **kw), *needles)
+    one_line_error(write_case(tmp_path, csv_text, **kw), *needles)
 
 
 def test_a_good_file_is_read_with_its_name_hash_and_groups(tmp_path):

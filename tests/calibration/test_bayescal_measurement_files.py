@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from scipy.stats import t as student_t
 
+from bayescal_helpers import one_line_error
+
 from bayescal.errors import ExperimentConfigError
 from bayescal.experiment.config import load_experiment
 from bayescal.reporting.plots import measurement_figure
@@ -45,16 +47,6 @@ def _exp(tmp: Path, meas: str) -> Path:
     p = tmp / "exp.toml"
     p.write_text(BASE.format(meas=meas))
     return p
-
-
-def _one_line_error(p: Path, *needles: str) -> str:
-    with pytest.raises(ExperimentConfigError) as e:
-        load_experiment(p)
-    msg = str(e.value)
-    assert "\n" not in msg and msg.startswith(str(p)), msg
-    for s in needles:
-        assert s in msg, msg
-    return msg
 
 
 def test_rate_and_standard_error_match_a_hand_computation(tmp_path):
@@ -117,14 +109,14 @@ def test_a_malformed_file_is_one_line_naming_it(tmp_path, bad, needle):
     if bad is not None:
         _write(tmp_path, "bad.csv", bad)
     p = _exp(tmp_path, f'files = ["{good}", "bad.csv"]')
-    _one_line_error(p, "measurement.files", "bad.csv", needle)
+    one_line_error(p, "measurement.files", "bad.csv", needle)
 
 
 def test_window_outside_the_data_is_refused(tmp_path):
     a = _write(tmp_path, "a.csv", _record(-0.47))  # 0 .. 2 s
     b = _write(tmp_path, "b.csv", _record(-0.46))
-    _one_line_error(_exp(tmp_path, f'files = ["{a}", "{b}"]\nfit_time_s = [0.5, 2.5]'), "a.csv", "outside the data")
-    _one_line_error(_exp(tmp_path, f'files = ["{a}", "{b}"]\nfit_fraction = [0.2, 1.3]'), "fit_fraction")
+    one_line_error(_exp(tmp_path, f'files = ["{a}", "{b}"]\nfit_time_s = [0.5, 2.5]'), "a.csv", "outside the data")
+    one_line_error(_exp(tmp_path, f'files = ["{a}", "{b}"]\nfit_fraction = [0.2, 1.3]'), "fit_fraction")
 
 
 @pytest.mark.parametrize("meas, field", [
@@ -138,7 +130,7 @@ def test_window_outside_the_data_is_refused(tmp_path):
 def test_inconsistent_measurement_tables_are_refused(tmp_path, meas, field):
     _write(tmp_path, "a.csv", _record(-0.47))
     _write(tmp_path, "b.csv", _record(-0.46))
-    _one_line_error(_exp(tmp_path, meas), field)
+    one_line_error(_exp(tmp_path, meas), field)
 
 
 def test_shipped_stand_ins_and_figure(tmp_path):
