@@ -169,14 +169,11 @@ def rolling_torque(wx, wy, wz, nx, ny, nz, fn_elastic, delta, r_eff, inv_inertia
     wty = wy - wn * ny
     wtz = wz - wn * nz
     m_max = mu_r * abs(fn_elastic) * r_eff
-    if model == ROLL_CDT:
-        w_len = math.sqrt(wtx * wtx + wty * wty + wtz * wtz)
-        if w_len == 0.0:
-            return 0.0, 0.0, 0.0
-        f = -m_max / w_len
-        return f * wtx, f * wty, f * wtz
-    if model == ROLL_CDT_FULL_SPIN:
-        w_len = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if model == ROLL_CDT or model == ROLL_CDT_FULL_SPIN:
+        if model == ROLL_CDT:  # the size m_max against the rolling
+            w_len = math.sqrt(wtx * wtx + wty * wty + wtz * wtz)
+        else:  # LIGGGHTS: along the whole spin, its twist part dropped
+            w_len = math.sqrt(wx * wx + wy * wy + wz * wz)
         if w_len == 0.0:
             return 0.0, 0.0, 0.0
         f = -m_max / w_len
