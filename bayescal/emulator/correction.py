@@ -39,8 +39,13 @@ class RatioCorrection:
     """GP model of the fine-to-design rate ratio over the box ``[lows, highs]`` (see module doc)."""
 
     def __init__(self, lows: Any, highs: Any, names: list[str], over: list[str] | None = None,
-                 n_restarts_optimizer: int = 4, random_state: int = 0):
+                 n_restarts_optimizer: int = 4, random_state: int = 0, factor: float = 1.0,
+                 factor_sigma: float = 0.0):
         self.names = list(names)
+        # a constant factor the ratio is multiplied by (the parts of the correction the pairs do not cover),
+        # with its relative sd: f(theta) = factor r(theta), relative sd sqrt(s_r^2 + factor_sigma^2)
+        self.factor = float(factor)
+        self.factor_sigma = float(factor_sigma)
         self.over = list(over) if over is not None else list(self.names)
         self.pairs = None  # the experiment's PairedRuns when built by correction_for (provenance)
         self._cv = None
@@ -69,9 +74,10 @@ class RatioCorrection:
         return self
 
     def predict(self, X: Any) -> tuple[np.ndarray, np.ndarray]:
-        """The factor f(theta) (mean of the log-normal ratio) and its relative latent sd at each row."""
+        """The factor f(theta) = factor x r(theta) (r: mean of the log-normal ratio) and its relative sd at
+        each row, the ratio's latent sd and factor_sigma added in quadrature."""
         mean, sd = self.gp.predict(np.atleast_2d(np.asarray(X, dtype=float))[:, self._idx], return_std=True)
-        return mean, sd / mean
+        return self.factor * mean, np.hypot(sd / mean, self.factor_sigma)
 
     def cross_validate(self):
         """Held-out check of the ratio (leave one pair, or one group of pairs, out): see RateSurrogate. Its
@@ -95,13 +101,16 @@ def correction_for(experiment: Any) -> Any:
     if pairs is None:
         return c
     return _fitted_ratio(tuple(experiment.names), tuple(float(v) for v in experiment.lows),
-                         tuple(float(v) for v in experiment.highs), None if c.over is None else tuple(c.over), pairs)
+                         tuple(float(v) for v in experiment.highs), None if c.over is None else tuple(c.over), pairs,
+                         float(c.factor), float(c.sigma))
 
 
 @functools.lru_cache(maxsize=16)
-def _fitted_ratio(names: tuple, lows: tuple, highs: tuple, over: tuple | None, pairs: Any) -> RatioCorrection:
+def _fitted_ratio(names: tuple, lows: tuple, highs: tuple, over: tuple | None, pairs: Any, factor: float,
+                  factor_sigma: float) -> RatioCorrection:
     rc = RatioCorrection(lows, highs, list(names), over=None if over is None else list(over),
-                         n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
+                         n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED, factor=factor,
+                         factor_sigma=factor_sigma)
     X, w_design, w_fine, groups = pairs.arrays()
     try:
         rc.fit(X, w_design, w_fine, groups=groups)
@@ -122,6 +131,7 @@ def correction_record(correction: Any) -> dict[str, Any]:
     d = cv.as_dict()
     pairs = getattr(correction, "pairs", None)
     return {"kind": "ratio", "model": correction.describe(), "over": list(correction.over),
+            "factor": correction.factor, "sigma": correction.factor_sigma,
             "n_pairs": int(correction.gp.y_.size),
             "pairs_file": None if pairs is None else pairs.file,
             "pairs_sha256": None if pairs is None else pairs.sha256,
@@ -137,6 +147,8 @@ def correction_text(record: dict[str, Any]) -> str:
     cv = record["cross_validation"]
     src = (f"{record['pairs_file']}, sha256 {str(record['pairs_sha256'])[:12]}" if record.get("pairs_file")
            else "given inline")
+    const = ("" if record.get("factor", 1.0) == 1.0 and record.get("sigma", 0.0) == 0.0 else
+             f" times factor {record['factor']:g} ± {100 * record['sigma']:.1f} %")
     return (f"parameter-dependent factor f(theta) over {', '.join(record['over'])} from {record['n_pairs']} paired "
-            f"runs ({src}): {record['model']}; {cv['method']} check: {100 * cv['coverage95']:.0f} % of the "
+            f"runs ({src}){const}: {record['model']}; {cv['method']} check: {100 * cv['coverage95']:.0f} % of the "
             f"held-out pairs inside the 95 % band, RMSE {cv['rmse_ratio']:.3g} (ratio)")

@@ -238,13 +238,17 @@ class Measurement:
 class Correction:
     """Model-to-experiment correction of the rate: the measured rate is compared with `factor` times the
     model rate. Or, with paired runs (`paired_runs`: both fidelities at the same parameter sets; see
-    [calibration.md](calibration.md#paired-runs-a-parameter-dependent-correction)), with f(θ) times it: f(θ)
-    is a Gaussian process of the pairs' ratio fine / design rate over the parameters in `over`, and its own
-    uncertainty takes the place of `sigma`. The correction is not part of the campaign's identity."""
+    [calibration.md](calibration.md#paired-runs-a-parameter-dependent-correction)), with `factor` × r(θ) times
+    it: r(θ) is a Gaussian process of the pairs' ratio fine / design rate over the parameters in `over`, and
+    `factor` the part of the correction the pairs do not cover (e.g. the grain size when the fine runs are
+    coarse-grained), their relative uncertainties added in quadrature. The correction is not part of the
+    campaign's identity."""
 
-    factor: Annotated[Number, Field(gt=0, description="the factor (not with paired runs)")] = 1.0
+    factor: Annotated[Number, Field(gt=0, description=(
+        "the factor; with paired runs, the constant factor their ratio model is multiplied by"))] = 1.0
     sigma: Annotated[Number, Field(ge=0, description=(
-        "relative standard uncertainty of the factor (not with paired runs)"))] = 0.0
+        "relative standard uncertainty of the factor; with paired runs added in quadrature to the ratio "
+        "model's"))] = 0.0
     paired_runs: Annotated[Text | None, Field(description=(
         "CSV of paired runs, relative to the experiment file: a column per parameter NAME (in its unit, inside "
         "its box), `design_rate_kg_s`, `fine_rate_kg_s` (> 0) and optionally `group` (pairs held out together "
@@ -264,11 +268,11 @@ class Correction:
 
 @dataclass(frozen=True, kw_only=True)
 class CorrectionSpec(Correction):
-    """[correction] with paired runs, read and checked: factor 1 and sigma 0 (unused), `over` as given and
-    the pairs (from `paired_runs` or `pairs`, the file's name and hash with them). The ratio model is fitted
-    from them in the emulator layer (:func:`bayescal.emulator.correction.correction_for`); a consumer that
-    reads `factor` from a spec would be wrong, so :func:`bayescal.inference.posterior.correction_at` refuses
-    one."""
+    """[correction] with paired runs, read and checked: the constant factor and sigma that multiply the ratio
+    model, `over` as given and the pairs (from `paired_runs` or `pairs`, the file's name and hash with them).
+    The ratio model is fitted from them in the emulator layer (:func:`bayescal.emulator.correction.correction_for`);
+    a consumer that read `factor` alone from a spec would miss the ratio, so
+    :func:`bayescal.inference.posterior.correction_at` refuses one."""
 
     paired: PairedRuns
 
@@ -545,7 +549,8 @@ class Experiment:
         if pairs is None:
             d["correction"] = {"factor": self.correction.factor, "sigma": self.correction.sigma}
         else:  # the rows themselves, so that a campaign store reads them back without the file
-            d["correction"] = {"pairs": pairs.columns(self.names)}
+            d["correction"] = {"factor": self.correction.factor, "sigma": self.correction.sigma,
+                               "pairs": pairs.columns(self.names)}
             if self.correction.over is not None:
                 d["correction"]["over"] = list(self.correction.over)
             if pairs.file is not None:
@@ -755,12 +760,6 @@ def _correction(t: Correction, params: list[ParameterSpec], base: Path | None) -
     if t.paired_runs is not None and t.pairs is not None:
         raise _err("correction.pairs", "not allowed with paired_runs: give the paired runs once, as a CSV file "
                                        "(paired_runs) or inline (pairs)")
-    for key, default in (("factor", 1.0), ("sigma", 0.0)):
-        if getattr(t, key) != default:
-            raise ExperimentConfigError(schema.not_allowed(
-                f"correction.{key}", getattr(t, key),
-                "with paired runs (the ratio model of the pairs is the factor and its uncertainty): drop it, or "
-                "drop the paired runs"))
     if t.paired_runs is not None:
         for key in ("pairs_file", "pairs_sha256"):
             if getattr(t, key) is not None:
@@ -784,7 +783,8 @@ def _correction(t: Correction, params: list[ParameterSpec], base: Path | None) -
         pairs = read_paired_runs(t.paired_runs, base, params, t.over)
     else:
         pairs = pairs_from_columns(t.pairs, params, t.over, file=t.pairs_file, sha256=t.pairs_sha256)
-    return CorrectionSpec(over=None if t.over is None else list(t.over), paired=pairs)
+    return CorrectionSpec(factor=t.factor, sigma=t.sigma, over=None if t.over is None else list(t.over),
+                          paired=pairs)
 
 
 def _discrepancy(t: Discrepancy, given: dict) -> Discrepancy:

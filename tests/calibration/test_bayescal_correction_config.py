@@ -81,10 +81,6 @@ BAD = [
      ["pairs.csv: 2 pair(s)", "needs at least 3", "add paired runs"]),
     ("fewer than over + 2", HEADER + "\n" + "\n".join(pairs_rows()[:3]) + "\n", 'paired_runs = "pairs.csv"',
      ["pairs.csv: 3 pair(s): the ratio model over 2 parameter(s) needs at least 4", "correction.over"]),
-    ("factor with paired runs", GOOD, 'paired_runs = "pairs.csv"\nfactor = 1.2',
-     ["correction.factor = 1.2 is not allowed with paired runs", "drop it"]),
-    ("sigma with paired runs", GOOD, 'paired_runs = "pairs.csv"\nsigma = 0.02',
-     ["correction.sigma = 0.02 is not allowed with paired runs"]),
     ("over without paired runs", None, 'factor = 1.2\nover = ["mu0"]',
      ['correction.over = ["mu0"] is not allowed without paired_runs']),
     ("file and inline", GOOD, 'paired_runs = "pairs.csv"\npairs = {mu0 = [0.1]}',
@@ -148,6 +144,24 @@ def test_constant_correction_is_as_before(tmp_path):
     ratio = load_experiment(write_case(tmp_path, GOOD, name="ratio.toml"))
     with pytest.raises(ValueError, match="correction_for"):
         correction_at(ratio.correction, np.array([[0.1, 2000.0]]))
+
+
+def test_a_constant_factor_multiplies_the_ratio_model(tmp_path):
+    # paired runs that cover only part of the chain (e.g. coarse grains at both fidelities): the rest is a
+    # constant factor, f = factor r(theta) with relative sds in quadrature, and it survives the round trip
+    from bayescal.emulator.correction import correction_for, correction_record
+
+    theta = np.array([[0.1, 3000.0], [0.75, 2000.0]])
+    r, s_r = correction_for(load_experiment(write_case(tmp_path, GOOD))).predict(theta)
+    exp = load_experiment(write_case(tmp_path, None, correction='paired_runs = "pairs.csv"\nover = ["mu0"]\n'
+                                                               'factor = 1.5\nsigma = 0.02', name="scaled.toml"))
+    f, s_f = correction_for(exp).predict(theta)
+    assert f == pytest.approx(1.5 * r, rel=1e-12)
+    assert s_f == pytest.approx(np.hypot(s_r, 0.02), rel=1e-12) and np.all(s_f > 0.02)
+    rec = correction_record(correction_for(exp))
+    assert (rec["factor"], rec["sigma"]) == (1.5, 0.02)
+    back = experiment_from_dict(json.loads(json.dumps(exp.to_dict())))
+    assert correction_for(back).predict(theta)[0] == pytest.approx(f, rel=1e-12)
 
 
 def test_inline_pairs_are_the_same_as_the_file(tmp_path):
