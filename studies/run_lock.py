@@ -30,17 +30,27 @@ def claim_run(folder: Path) -> Path | None:
     return None
 
 
-def run_in_pool(todo: list, workers: int, task: Callable) -> None:
+def run_in_pool(todo: list, workers: int, task: Callable) -> int:
     """Run ``task(run)`` (picklable, returning (name, text)) for each run of ``todo`` in ``workers``
-    processes, in order, printing each result as it arrives."""
+    processes, in order, printing each result as it arrives. A run whose task raises is reported at once,
+    in one line with its name, and the others go on (a refused checkpoint of one run must not hide the
+    rest until they end); returns the number of such runs."""
     t0 = time.time()
+    failed = 0
     with ProcessPoolExecutor(workers) as pool:
         queue = list(todo)
-        inflight = set()
+        inflight: dict = {}
         while queue or inflight:
             while queue and len(inflight) < workers:
-                inflight.add(pool.submit(task, queue.pop(0)))
-            finished, inflight = wait(inflight, return_when=FIRST_COMPLETED)
+                run = queue.pop(0)
+                inflight[pool.submit(task, run)] = getattr(run, "name", str(run))
+            finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
             for fut in finished:
-                name, text = fut.result()
+                name = inflight.pop(fut)
+                try:
+                    name, text = fut.result()
+                except Exception as exc:  # the run's own error; the pool itself is still sound
+                    failed += 1
+                    text = f"error: {type(exc).__name__}: {exc}"
                 print(f"[{time.time() - t0:7.0f} s] {name}: {text}", flush=True)
+    return failed

@@ -111,3 +111,19 @@ def test_run_lock_refuses_a_live_holder_and_takes_over_a_dead_ones(tmp_path):
     dead.wait()
     lock.write_text(str(dead.pid))  # a holder that has exited
     assert claim_run(folder) == lock and lock.read_text() == str(os.getpid())
+
+
+def _task_that_refuses_b(name):
+    if name == "b":
+        raise ValueError("checkpoint of another run")
+    return name, "ok"
+
+
+def test_a_run_that_raises_is_reported_at_once_and_the_others_go_on(capsys):
+    # one run's refused checkpoint used to end the pool's loop, unreported until the other runs had finished
+    from studies.run_lock import run_in_pool
+
+    assert run_in_pool(["a", "b", "c"], 2, _task_that_refuses_b) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 3 and sum(line.endswith(": ok") for line in lines) == 2
+    assert any("b: error: ValueError: checkpoint of another run" in line for line in lines)

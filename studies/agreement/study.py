@@ -241,8 +241,7 @@ def cmd_run(doc: dict, runs: list[Run], args) -> int:
     print(f"{len(todo)} run(s) to do with {args.workers} worker(s), each 1 process / 1 thread", flush=True)
     if not todo:
         return 0
-    run_in_pool(todo, args.workers, functools.partial(_execute, doc))
-    return 0
+    return 1 if run_in_pool(todo, args.workers, functools.partial(_execute, doc)) else 0
 
 
 def main(argv=None) -> int:

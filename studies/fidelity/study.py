@@ -179,9 +179,9 @@ def _run_all(doc: dict, runs: list[Run], args) -> int:
     print(f"{len(todo)} run(s) to do with {args.workers} worker(s) x {args.threads} thread(s)", flush=True)
     if not todo:
         return 0
-    run_in_pool(todo, args.workers, functools.partial(_execute, doc, threads=args.threads,
-                                                      across_versions=args.resume_across_versions))
-    return 0
+    failed = run_in_pool(todo, args.workers, functools.partial(_execute, doc, threads=args.threads,
+                                                               across_versions=args.resume_across_versions))
+    return 1 if failed else 0
 
 
 def main(argv=None) -> int:
