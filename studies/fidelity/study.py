@@ -23,6 +23,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from studies.run_lock import claim_run, run_in_pool
 
 HERE = Path(__file__).resolve().parent
@@ -53,14 +55,41 @@ def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
         if spec["set"] not in doc["sets"]:
             raise SystemExit(f"study.toml: series.{series}.set = {spec['set']!r} is not a [sets.*] table")
         params = {k: v for k, v in doc["sets"][spec["set"]].items() if k != "label"}
-        for d in spec["diameters_m"]:
-            for seed in spec["seeds"]:
-                ov = {**params, "particles.diameter_m": float(d), "run.seed": int(seed)}
-                if spec.get("scale_count", True):
-                    ov["particles.count"] = round(n_ref * (d_ref / float(d)) ** 3)
-                ov.update(spec.get("overrides", {}))
-                runs.append(Run(f"{series}-d{float(d) * 1e3:g}-s{seed}", series, spec["set"], float(d), int(seed), ov))
+        # a series over a point set: one run per point, its fields on top of the set's values
+        points = point_set(doc, spec["points"], f"series.{series}.points") if "points" in spec else [None]
+        for k, point in enumerate(points):
+            tag = "" if point is None else f"-p{k:02d}"
+            for d in spec["diameters_m"]:
+                for seed in spec["seeds"]:
+                    ov = {**params, **(point or {}), "particles.diameter_m": float(d), "run.seed": int(seed)}
+                    if spec.get("scale_count", True):
+                        ov["particles.count"] = round(n_ref * (d_ref / float(d)) ** 3)
+                    ov.update(spec.get("overrides", {}))
+                    runs.append(Run(f"{series}{tag}-d{float(d) * 1e3:g}-s{seed}", series, spec["set"], float(d),
+                                    int(seed), ov))
     return doc, runs
+
+
+def point_set(doc: dict, name: str, where: str) -> list[dict]:
+    """The points of ``[point_sets.NAME]``: a seeded Latin hypercube of ``n`` points over ``box`` (dotted DEM
+    fields and their [low, high]), then the ``extra`` points (values in the box's field order), each value
+    rounded to 4 decimals so the run's parameters read as they were meant."""
+    from scipy.stats import qmc
+
+    ps = doc.get("point_sets", {}).get(name)
+    if ps is None:
+        raise SystemExit(f"study.toml: {where} = {name!r} is not a [point_sets.*] table")
+    fields = list(ps["box"])
+    lo = np.array([ps["box"][f][0] for f in fields], dtype=float)
+    hi = np.array([ps["box"][f][1] for f in fields], dtype=float)
+    unit = qmc.LatinHypercube(d=len(fields), seed=int(ps["seed"])).random(int(ps["n"]))
+    rows = [list(lo + u * (hi - lo)) for u in unit]
+    for extra in ps.get("extra", []):
+        if len(extra) != len(fields) or np.any(np.asarray(extra) < lo) or np.any(np.asarray(extra) > hi):
+            raise SystemExit(f"study.toml: point_sets.{name}.extra {extra} must give {len(fields)} values "
+                             f"({', '.join(fields)}) inside the box")
+        rows.append([float(v) for v in extra])
+    return [{f: round(float(v), 4) for f, v in zip(fields, row)} for row in rows]
 
 
 def base_config(doc: dict):
