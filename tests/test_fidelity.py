@@ -127,3 +127,45 @@ def test_a_run_that_raises_is_reported_at_once_and_the_others_go_on(capsys):
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 3 and sum(line.endswith(": ok") for line in lines) == 2
     assert any("b: error: ValueError: checkpoint of another run" in line for line in lines)
+
+
+def test_a_point_set_series_runs_each_point_inside_its_box(tmp_path):
+    # [point_sets.NAME]: a seeded Latin hypercube (one point per row and column stratum) plus extra points,
+    # each run the set's values with the point's fields on top; the same toml gives the same points
+    from studies.fidelity.study import load_study
+
+    toml = tmp_path / "study.toml"
+    toml.write_text('''
+[study]
+base_config = "x.toml"
+reference_diameter_m = 0.003
+reference_count = 5000
+[sets.a]
+label = "a"
+"particle_particle.static_friction" = 0.3
+"particles.density_kg_m3" = 2000.0
+[point_sets.p]
+n = 5
+seed = 3
+box = { "particle_particle.static_friction" = [0.05, 0.8], "particle_particle.rolling_friction" = [0.0, 0.1] }
+extra = [[0.05, 0.05]]
+[series.s]
+set = "a"
+points = "p"
+diameters_m = [0.003]
+seeds = [1]
+''')
+    _, runs = load_study(toml)
+    assert [r.name for r in runs] == [f"s-p{k:02d}-d3-s1" for k in range(6)]
+    mu = np.array([r.overrides["particle_particle.static_friction"] for r in runs])
+    mur = np.array([r.overrides["particle_particle.rolling_friction"] for r in runs])
+    assert sorted(np.floor((mu[:5] - 0.05) / 0.75 * 5).astype(int)) == list(range(5))
+    assert sorted(np.floor(mur[:5] / 0.1 * 5).astype(int)) == list(range(5))
+    assert (mu[5], mur[5]) == (0.05, 0.05) and all(r.overrides["particles.density_kg_m3"] == 2000.0 for r in runs)
+    assert [r.overrides for r in load_study(toml)[1]] == [r.overrides for r in runs]
+    toml.write_text(toml.read_text().replace("extra = [[0.05, 0.05]]", "extra = [[0.9, 0.05]]"))
+    with pytest.raises(SystemExit, match="inside the box"):
+        load_study(toml)
+    toml.write_text(toml.read_text().replace('points = "p"', 'points = "q"'))
+    with pytest.raises(SystemExit, match="not a \\[point_sets"):
+        load_study(toml)
