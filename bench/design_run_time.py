@@ -1,7 +1,7 @@
 """Wall time of one design run: a head-study run of studies/fidelity (default: the 12000-grain steady column
 of the EDEM modified set, seed 1) from fill to fitted rate, at one thread, without checkpoints.
 
-    python bench/design_run_time.py [--run head_edem_modified_n12000-d3-s1] [--threads 1] [--label TEXT]
+    python -m bench.design_run_time [--run head_edem_modified_n12000-d3-s1] [--threads 1] [--label TEXT]   # from the repository root
 
 Prints one JSON line (wall time, rate, steps, particle-steps/s, DEM version). For a before/after
 comparison run it from two worktrees at the same time, one per core (BENCHMARKS.md).

@@ -1,6 +1,6 @@
 """Where a time step of silo-8k goes, kernel by kernel, at 1 and 2 threads.
 
-    python bench/profile_kernels.py [--settle-steps 40000] [--flow-steps 4000] [--repeats 300]
+    python -m bench.profile_kernels [--settle-steps 40000] [--flow-steps 4000] [--repeats 300]   # from the repository root
 
 Brings silo-8k (experiments/silo-8k.toml) to a flowing state (settle, then open the plug), then times
 each kernel of the compiled loop on copies of that state, called from Python `--repeats` times: the
