@@ -196,8 +196,12 @@ def cmd_run(doc: dict, runs: list[Run], args) -> int:
 
 def _run_all(doc: dict, runs: list[Run], args) -> int:
     todo = []
+    names = {r.name for r in runs}
+    unknown = [n for n in (args.runs or []) if n not in names]
+    if unknown:
+        raise SystemExit(f"studies.fidelity: no run {unknown[0]!r} in study.toml (`status` lists them)")
     for r in runs:
-        if args.series and r.series not in args.series:
+        if (args.series and r.series not in args.series) or (args.runs and r.name not in args.runs):
             continue
         s = read_summary(r)
         if s is None or (args.retry_failed and s["status"] != "ok"):
@@ -220,6 +224,7 @@ def main(argv=None) -> int:
     sub.add_parser("status", help="done / failed / pending runs and their rates")
     p = sub.add_parser("run", help="run the runs that are not done yet, in priority order")
     p.add_argument("--series", nargs="*", help="only these series (default: all)")
+    p.add_argument("--runs", nargs="*", help="only these runs, by name (e.g. the ridge ends of a point set first)")
     p.add_argument("--workers", type=int, default=1, help="runs at once (processes; default 1)")
     p.add_argument("--threads", type=int, default=1, help="threads per run (default 1)")
     p.add_argument("--retry-failed", action="store_true", help="rerun runs whose status is failed")
