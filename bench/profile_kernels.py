@@ -94,14 +94,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=300)
     ap.add_argument("--loop-steps", type=int, default=3000)
     args = ap.parse_args(argv)
-    sim, _ = build_simulation(load_config(REFERENCE_CONFIG), threads=1, seed=1)
+    cfg = load_config(REFERENCE_CONFIG)
+    sim, _ = build_simulation(cfg, threads=1, seed=1)
     sim.run(args.settle_steps)
     sim.set_wall_active(PLUG_WALL, False)
     rebuilds0, steps0 = sim.counters[engine.C_REBUILDS], sim.counters[engine.C_STEPS]
     sim.run(args.flow_steps)
     steps_per_rebuild = (sim.counters[engine.C_STEPS] - steps0) / max(1.0, sim.counters[engine.C_REBUILDS] - rebuilds0)
     out = {"spheres": sim.n_active, "pairs": int(sim.row_start[-1]), "steps_per_rebuild": round(steps_per_rebuild, 1)}
-    cfg = load_config(REFERENCE_CONFIG)
     for threads in (1, 2):
         out[f"us_per_call_{threads}_thread"] = profile(sim, threads, args.repeats)
         # the whole compiled loop from the same state, per step
