@@ -169,3 +169,129 @@ seeds = [1]
     toml.write_text(toml.read_text().replace('points = "p"', 'points = "q"'))
     with pytest.raises(SystemExit, match="not a \\[point_sets"):
         load_study(toml)
+
+
+def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float):
+    """Made-up run folders for the paired-runs analysis: 8 pair points over (mu0, mu_r), design rate
+    g = 0.30 + 0.12 (0.8 - mu0) + 0.3 mu_r, true fine/design ratio r = 1.22 - 0.29 mu0 (1.21 at the
+    low-friction end, 0.99 at the high one, as the committed column runs), 0.3 % noise on every rate; an
+    end-to-end set at (0.3, 0.01) whose two emptying runs are design x r x (1 + e2e_offset), and the same set
+    with the proppant-steel friction 0.3 whose runs are another (1 + pw_offset) higher."""
+    from studies.fidelity import study
+
+    monkeypatch.setattr(study, "HERE", tmp_path)
+    rng = np.random.default_rng(5)
+    mu, mur = "particle_particle.static_friction", "particle_particle.rolling_friction"
+    pw = "particle_wall.static_friction"
+    fine_ov = {"particles.count": 60000, "discharge.mode": "empty"}
+    doc = {"point_sets": {"pairs": {"box": {mu: [0.05, 0.8], mur: [0.0, 0.1]}}},
+           "series": {"pairs_design": {"overrides": {"particles.count": 12000}},
+                      "pairs_fine_emptying": {"overrides": fine_ov},
+                      "end_to_end_a": {"end_to_end": True, "overrides": fine_ov},
+                      "end_to_end_a_pw03": {"end_to_end": True, "overrides": fine_ov},
+                      "end_to_end_ridge": {"end_to_end": True, "overrides": fine_ov}}}
+
+    def g(m, r):
+        return 0.30 + 0.12 * (0.8 - m) + 0.3 * r
+
+    def ratio(m):
+        return 1.22 - 0.29 * m
+
+    runs = []
+
+    def add(series, point, seed, values, rate):
+        ov = {**values, **doc["series"][series].get("overrides", {}), "run.seed": seed}
+        tag = f"-{point}" if point else ""
+        run = study.Run(f"{series}{tag}-d3-s{seed}", series, "a", 0.003, seed, ov, point)
+        run.folder.mkdir(parents=True)
+        noisy = rate * (1 + 0.003 * rng.standard_normal())
+        run.folder.joinpath("summary.json").write_text(json.dumps(
+            {"status": "ok", "rate_kg_s": noisy, "rate_stderr_kg_s": 0.003 * rate}))
+        runs.append(run)
+
+    points = [(0.05 + 0.75 * (k + 0.5) / 8, 0.1 * ((3 * k) % 8 + 0.5) / 8) for k in range(8)]
+    for k, (m, r) in enumerate(points):
+        values = {mu: round(m, 4), mur: round(r, 4), pw: 0.25}
+        add("pairs_design", f"p{k:02d}", 1, values, g(m, r))
+        add("pairs_fine_emptying", f"p{k:02d}", 1, values, g(m, r) * ratio(m))
+    # a second seed of the last pair point's emptying, as end_to_end_ridge_ends does for the ridge ends
+    add("end_to_end_ridge", "p00", 2, values, g(m, r) * ratio(m))
+    edem = {mu: 0.3, mur: 0.01, pw: 0.25}
+    for seed in (1, 2):
+        add("pairs_design", "", seed, edem, g(0.3, 0.01))  # the design model's runs at the end-to-end set
+        add("end_to_end_a", "", seed, edem, g(0.3, 0.01) * ratio(0.3) * (1 + e2e_offset))
+        add("end_to_end_a_pw03", "", seed, {**edem, pw: 0.3},
+            g(0.3, 0.01) * ratio(0.3) * (1 + e2e_offset) * (1 + pw_offset))
+    return doc, runs
+
+
+@pytest.mark.parametrize("offset, consistent", [(0.0, True), (0.08, False), (-0.08, False)])
+def test_end_to_end_verdict_says_either_way(tmp_path, monkeypatch, offset, consistent):
+    # the paper's procedure against design x ratio model (issue 10 item 2): runs that follow the simulator's
+    # true ratio are consistent (|z| <= 2); 8 % above or below it are not (the ratio model's error at 8
+    # pairs and the runs' 0.3 % scatter are ~1 %); the 0.3-friction twin has no design runs: not checked
+    from studies.fidelity import analyse
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, offset, 0.0)
+    pairs = analyse.paired_runs(doc, runs)
+    rows = pairs["fine"]["pairs_fine_emptying"]
+    assert len(rows) == 8 and all(r["ratio"] == pytest.approx(1.22 - 0.29 * r["fields"][pairs["fields"][0]], rel=0.02)
+                                  for r in rows)
+    res = analyse.end_to_end(doc, runs, pairs)
+    (edem,) = [g for g in res["groups"] if 0.3 in g["fields"].values() and g["particle_wall_friction"] == 0.25]
+    assert edem["checked"] and edem["n_training_pairs"] == 8 and len(edem["design_runs"]) == 2
+    assert edem["n_seeds"] == 2 and edem["consistent"] is consistent
+    if not consistent:
+        assert res["all_consistent"] is False
+    assert edem["ratio_model"] == pytest.approx(1.22 - 0.29 * 0.3, rel=0.02)
+    # the other pair points are not end-to-end sets (their held-out check is the ratio model's own
+    # cross-validation); the last one, run again as an end-to-end series, pools both seeds and is checked
+    # against the 7 other pairs; the 0.3-friction twin has no design runs and is not checked
+    assert len(res["groups"]) == 3
+    (ridge,) = [g for g in res["groups"] if any(n.startswith("end_to_end_ridge") for n in g["runs"])]
+    assert ridge["n_seeds"] == 2 and ridge["n_training_pairs"] == 7 and ridge["runs"][1].startswith("pairs_fine")
+    assert [g["checked"] for g in res["groups"] if g["particle_wall_friction"] == 0.3] == [False]
+
+
+@pytest.mark.parametrize("pw_offset, matters", [(0.0, False), (0.05, True), (-0.05, True)])
+def test_wall_friction_reading_verdict_says_either_way(tmp_path, monkeypatch, pw_offset, matters):
+    from studies.fidelity import analyse
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, pw_offset)
+    res = analyse.end_to_end(doc, runs, analyse.paired_runs(doc, runs))
+    (w,) = res["wall_friction"]
+    assert (w["low_friction"], w["high_friction"]) == (0.25, 0.3)
+    assert w["matters"] is matters and w["relative_change"] == pytest.approx(pw_offset, abs=0.015)
+
+
+def test_pairs_export_checks_the_design_model_and_writes_the_experiments_columns(tmp_path, monkeypatch):
+    # `python -m studies.fidelity pairs`: the committed pairs_design runs are the 12000-grain column of
+    # experiments/design-column.toml; an experiment on the 5000-grain design-silo.toml is refused in one line
+    # naming the field, one on design-column.toml gets the rows (here with the column runs as the fine half,
+    # the two ridge ends that are done)
+    import csv
+
+    from studies.fidelity import analyse, export, study
+
+    monkeypatch.setattr(export, "PAIRS_FINE_MODEL", "pairs_fine_column")
+    monkeypatch.setattr(analyse, "PAIRS_FINE_MODEL", "pairs_fine_column")
+    doc, runs = study.load_study()
+    exp_text = (REPO / "experiments" / "proppant_silo.toml").read_text()
+    with pytest.raises(SystemExit, match=r"pairs_design-p\d\d-d3-s1 is not .*particles.count = 12000 in the run, "
+                                         r"5000 in the experiment"):
+        export.pairs_rows(doc, runs, export.load_for_pairs(REPO / "experiments" / "proppant_silo.toml"))
+    column = tmp_path / "column.toml"
+    column.write_text(exp_text.replace('config = "design-silo.toml"',
+                                       f'config = "{REPO / "experiments" / "design-column.toml"}"'))
+    exp = export.load_for_pairs(column)
+    rows = export.pairs_rows(doc, runs, exp)
+    out = tmp_path / "pairs.csv"
+    out.write_text(export.pairs_csv(rows, exp.names))
+    read = list(csv.DictReader(line for line in out.read_text().splitlines() if not line.startswith("#")))
+    done = {r.point: json.loads((r.folder / "summary.json").read_text())["rate_kg_s"]
+            for r in runs if r.series == "pairs_fine_column" and (r.folder / "summary.json").exists()}
+    assert [r["group"] for r in read] == sorted(done) and list(read[0])[:4] == exp.names
+    for r in read:
+        assert float(r["fine_rate_kg_s"]) == done[r["group"]] and float(r["rho"]) == 2000.0
+    with pytest.raises(SystemExit, match="folder .* does not exist"):
+        export.cmd_pairs(doc, runs, type("A", (), {"experiment": column, "out": tmp_path / "no" / "p.csv"}))

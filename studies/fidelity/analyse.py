@@ -19,12 +19,21 @@ From the done runs in runs/ it computes, and writes to results.json / results.md
 7. Density scaling (issue 10): W against rho at fixed friction, restitution, stiffness and bed (12000
    grains), per set; the exponent a of W ~ rho^a by least squares in log-log with its t-based 95 % interval,
    and whether a = 1 lies inside it (then the surrogate may carry rho exactly).
+8. Paired runs (issue 10 item 4): at each point of [point_sets.pairs] the design model's rate
+   (PAIRS_DESIGN) and each candidate fine model's (PAIRS_FINE), their ratio with its standard error, and how
+   linear each emptying run's mass-time is.
+9. The paper's procedure end to end (issue 10 item 2): the emptying runs of the series marked
+   ``end_to_end = true`` (with the pairs' emptying runs of the same sets), pooled per parameter set, against the design
+   model's rate there times the fine/design ratio model fitted on the *other* pairs; consistent when within
+   END_TO_END_Z combined standard errors. The proppant-steel friction's two readings (0.25, 0.3) are
+   compared the same way.
 
 Everything is computed from the run folders; nothing is typed in.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -45,6 +54,14 @@ HEAD_SETS = ("edem_modified", "high_friction")
 # The density exponent is "exactly 1" when 1 lies inside its two-sided interval at this level (t, n - 2 dof).
 DENSITY_EXPONENT_LEVEL = 0.95
 DENSITY_COUNT = 12000  # the columns of the density series (and of head_<set>_n12000, their rho = 2000 point)
+# Paired runs: the design model's series and the candidate fine models' over [point_sets.PAIRS_POINTS]
+PAIRS_POINTS = "pairs"
+PAIRS_DESIGN = "pairs_design"
+PAIRS_FINE = ("pairs_fine_column", "pairs_fine_emptying")
+PAIRS_FINE_MODEL = "pairs_fine_emptying"  # the fine half the experiment's correction is trained on
+WALL_FRICTION = "particle_wall.static_friction"  # Table I reads 0.25 or 0.3 (proppant / steel column)
+# An end-to-end run agrees with design model x ratio model when within this many combined standard errors
+END_TO_END_Z = 2.0
 
 
 def _done(runs, series: str) -> list[tuple]:
@@ -224,6 +241,10 @@ def analyse(doc: dict, runs: list) -> int:
 
     results["head"] = head_curve(doc, runs)
     results["density"] = density_scaling(doc, runs)
+    results["pairs"] = paired_runs(doc, runs)
+    results["end_to_end"] = end_to_end(doc, runs, results["pairs"])
+    results["paper_procedure_linearity"] = emptying_linearity(runs, [PAIRS_FINE_MODEL] + [
+        n for n, sp in doc["series"].items() if sp.get("end_to_end")])
 
     out = HERE / "results.json"
     out.write_text(json.dumps(results, indent=2) + "\n")
@@ -309,6 +330,128 @@ def density_scaling(doc: dict, runs: list) -> dict:
     return out
 
 
+def _model_key(overrides: dict) -> tuple:
+    """A run's model (every override but its seed), hashable: the runs of one parameter set and model."""
+    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in overrides.items() if k != "run.seed"))
+
+
+def _fit_se(items: list[tuple]) -> tuple[float, float, int]:
+    """Mean rate of a group of runs and its standard error: the seeds' scatter, or with one seed the run's
+    own fit error (which understates the run-to-run scatter: flagged by n = 1 in the outputs)."""
+    m, se, n = _mean_se([s["rate_kg_s"] for _, s in items])
+    return m, float(items[0][1]["rate_stderr_kg_s"]) if n == 1 else se, n
+
+
+def paired_runs(doc: dict, runs: list) -> dict:
+    """Per fine series of PAIRS_FINE, the pairs at the points of [point_sets.PAIRS_POINTS]: the point's
+    fields, both runs' rates and errors, and the ratio fine/design with its standard error (the two runs'
+    relative errors in quadrature)."""
+    if PAIRS_POINTS not in doc.get("point_sets", {}) or PAIRS_DESIGN not in doc["series"]:
+        return {}
+    fields = list(doc["point_sets"][PAIRS_POINTS]["box"])
+    design = {r.point: (r, s) for r, s in _done(runs, PAIRS_DESIGN)}
+    out: dict = {"fields": fields, "design_series": PAIRS_DESIGN, "fine": {}}
+    for fine in PAIRS_FINE:
+        rows = []
+        for r, s in _done(runs, fine) if fine in doc["series"] else []:
+            if r.point not in design:
+                continue
+            rd, sd = design[r.point]
+            wd, wf = sd["rate_kg_s"], s["rate_kg_s"]
+            ed, ef = sd["rate_stderr_kg_s"], s["rate_stderr_kg_s"]
+            ratio = wf / wd
+            rows.append({"point": r.point, "fields": {f: r.overrides[f] for f in fields}, "design_run": rd.name,
+                         "fine_run": r.name, "design_rate_kg_s": wd, "design_se_kg_s": ed, "fine_rate_kg_s": wf,
+                         "fine_se_kg_s": ef, "ratio": ratio, "ratio_se": ratio * math.hypot(ed / wd, ef / wf)})
+        out["fine"][fine] = sorted(rows, key=lambda x: x["point"])
+    return out
+
+
+def _design_runs_like(doc: dict, runs: list, run) -> list[tuple]:
+    """The design model's done runs at ``run``'s parameters: ``run``'s overrides without its series' own
+    (the fine model's) overrides, with PAIRS_DESIGN's instead, compared field by field (seed aside)."""
+    own = doc["series"][run.series].get("overrides", {})
+    want = {k: v for k, v in run.overrides.items() if k not in own}
+    want.update(doc["series"][PAIRS_DESIGN].get("overrides", {}))
+    key = _model_key(want)
+    return [(r, s) for name in doc["series"] for r, s in _done(runs, name) if _model_key(r.overrides) == key]
+
+
+def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
+    """The paper's procedure against the design model times the fine/design ratio model (module doc, 9).
+
+    The emptying runs of every series with ``end_to_end = true`` are pooled per model and parameter set,
+    with PAIRS_FINE_MODEL's runs of the same model and set (the ridge ends' first seeds). Where the design model has runs at the same parameters, the ratio model (the
+    experiment's :class:`RatioCorrection`, over the pair fields) is fitted on the PAIRS_FINE_MODEL pairs at
+    *other* points and predicts the fine rate there; z = (fine - predicted) / combined s.e. and the group is
+    consistent when |z| <= END_TO_END_Z. Groups that differ only in the proppant-steel friction are compared
+    with each other the same way (does the reading of Table I matter?)."""
+    from bayescal.emulator.correction import RATIO_RESTARTS, RATIO_SEED, RatioCorrection
+
+    if not pairs:
+        return {}
+    fields = pairs["fields"]
+    box = doc["point_sets"][PAIRS_POINTS]["box"]
+    lows, highs = [box[f][0] for f in fields], [box[f][1] for f in fields]
+    pair_rows = pairs["fine"].get(PAIRS_FINE_MODEL, [])
+    marked = [n for n, sp in doc["series"].items() if sp.get("end_to_end")]
+    groups: dict[tuple, list] = {}
+    for name in marked:
+        for r, s in _done(runs, name):
+            groups.setdefault(_model_key(r.overrides), []).append((r, s))
+    for r, s in _done(runs, PAIRS_FINE_MODEL):  # a pair's fine run is also an end-to-end run of its set
+        if _model_key(r.overrides) in groups:
+            groups[_model_key(r.overrides)].append((r, s))
+    entries, models = [], []
+    for key, items in groups.items():
+        r0 = items[0][0]
+        theta = [float(r0.overrides[f]) for f in fields]
+        m, se, n = _fit_se(items)
+        e: dict = {"runs": [r.name for r, _ in items], "fields": dict(zip(fields, theta)),
+                   "particle_wall_friction": float(r0.overrides[WALL_FRICTION] if WALL_FRICTION in r0.overrides
+                                                   else _base_value(doc, WALL_FRICTION)),
+                   "rate_kg_s": m, "rate_se_kg_s": se, "n_seeds": n, "checked": False}
+        design = _design_runs_like(doc, runs, r0)
+        train = [p for p in pair_rows if [p["fields"][f] for f in fields] != theta]
+        if design and len(train) >= len(fields) + 2:
+            dm, dse, _ = _fit_se(design)
+            rc = RatioCorrection(lows, highs, fields, n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
+            rc.fit([[p["fields"][f] for f in fields] for p in train], [p["design_rate_kg_s"] for p in train],
+                   [p["fine_rate_kg_s"] for p in train])
+            ratio, ratio_rel_sd = (float(v[0]) for v in rc.predict([theta]))
+            pred = dm * ratio
+            pred_se = pred * math.hypot(dse / dm, ratio_rel_sd)
+            z = (m - pred) / math.hypot(se, pred_se)
+            e.update(checked=True, design_runs=[r.name for r, _ in design], design_rate_kg_s=dm,
+                     design_se_kg_s=dse, ratio_model=ratio, ratio_model_relative_sd=ratio_rel_sd,
+                     n_training_pairs=len(train), predicted_kg_s=pred, predicted_se_kg_s=pred_se, z=z,
+                     consistent=bool(abs(z) <= END_TO_END_Z))
+        entries.append(e)
+        models.append(_model_key({k: v for k, v in r0.overrides.items() if k != WALL_FRICTION}))
+    wall = []
+    for (a, ka), (b, kb) in itertools.permutations(zip(entries, models), 2):
+        if ka == kb and a["particle_wall_friction"] < b["particle_wall_friction"]:
+            d = b["rate_kg_s"] / a["rate_kg_s"] - 1.0
+            d_se = (1.0 + d) * math.hypot(a["rate_se_kg_s"] / a["rate_kg_s"], b["rate_se_kg_s"] / b["rate_kg_s"])
+            wall.append({"fields": a["fields"], "low_friction": a["particle_wall_friction"],
+                         "high_friction": b["particle_wall_friction"], "relative_change": d,
+                         "relative_change_se": d_se, "matters": bool(abs(d) > END_TO_END_Z * d_se)})
+    checked = [e for e in entries if e["checked"]]
+    return {"z_threshold": END_TO_END_Z, "fine_series": PAIRS_FINE_MODEL, "groups": entries,
+            "wall_friction": wall,
+            "all_consistent": None if not checked else all(e["consistent"] for e in checked)}
+
+
+def _base_value(doc: dict, dotted: str):
+    """A field of the study's base DEM config (the value a run has unless its set or series overrides it)."""
+    from studies.fidelity.study import base_config
+
+    value = base_config(doc)
+    for part in dotted.split("."):
+        value = getattr(value, part)
+    return value
+
+
 def run_segments(summary: dict) -> list[dict]:
     """The pieces of a checkpointed run made with different DEM versions or thread counts (the summary's
     checkpoint.lineage, then the last piece), each with its steps, wall time and particle-steps per second
@@ -331,13 +474,13 @@ def _mass_time(run) -> tuple[np.ndarray, np.ndarray]:
     return data[:, 0], data[:, 1]
 
 
-def emptying_linearity(runs) -> list[dict]:
+def emptying_linearity(runs, series=("emptying",)) -> list[dict]:
     """How linear the emptying silo's mass-time is (the paper found it linear): the rate fitted over the
     first and the second half of the 20-80 % window, and the largest deviation from the one-line fit."""
     from dem.analysis import emptying_rate
 
     out = []
-    for r, s in _done(runs, "emptying"):
+    for r, s in (item for name in series for item in _done(runs, name)):
         t, m = _mass_time(r)
         first = emptying_rate(t, m, (0.2, 0.5)).rate_kg_s
         second = emptying_rate(t, m, (0.5, 0.8)).rate_kg_s
@@ -346,6 +489,7 @@ def emptying_linearity(runs) -> list[dict]:
         line = np.polyfit(t[inside], m[inside], 1)
         dev = float(np.max(np.abs(m[inside] - np.polyval(line, t[inside]))))
         out.append({"run": r.name, "rate_kg_s": s["rate_kg_s"], "rate_20_50_kg_s": first, "rate_50_80_kg_s": second,
+                    "late_vs_early_relative": second / first - 1.0,
                     "max_deviation_from_line_kg": dev, "initial_mass_kg": float(m[0])})
     return out
 
@@ -432,6 +576,8 @@ def markdown(res: dict) -> str:
                  False: "W is not proportional to rho within its error for at least one set: rho stays a GP input",
                  None: "not judged until every set has three densities"}[dens["exact_for_all_sets"]]
         lines.append(f"\nVerdict (a = 1 inside the {lvl:g} % interval, t with n - 2 dof): {state}.")
+    lines += _pairs_markdown(res.get("pairs") or {}, res.get("end_to_end") or {},
+                             res.get("paper_procedure_linearity") or [])
     if res["models"]:
         lines += ["", "## Both contact models on the paper's tables (3 mm design silo, model rates)", "",
                   "| model | parameter set | rate (kg/s) | s.e. | seeds |", "|---|---|---|---|---|"]
@@ -439,6 +585,62 @@ def markdown(res: dict) -> str:
             se = "-" if m["rate_se_kg_s"] is None else f"{m['rate_se_kg_s']:.4f}"
             lines.append(f"| {m['model']} | {m['set_label']} | {m['rate_mean_kg_s']:.4f} | {se} | {m['n_seeds']} |")
     return "\n".join(lines)
+
+
+FIELD_LABELS = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
+
+
+def _fields_text(fields: dict) -> str:
+    return ", ".join(f"{FIELD_LABELS.get(k, k)} {v:g}" for k, v in fields.items())
+
+
+def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
+    lines: list[str] = []
+    if any(pairs.get("fine", {}).values()):
+        lines += ["", f"## Paired runs: design model ({pairs['design_series']}) and candidate fine models, 3 mm", "",
+                  "| point | parameters | design (kg/s) | fine series | fine (kg/s) | fine / design |",
+                  "|---|---|---|---|---|---|"]
+        for fine, rows in pairs["fine"].items():
+            for p in rows:
+                lines.append(f"| {p['point']} | {_fields_text(p['fields'])} | {p['design_rate_kg_s']:.4f} ± "
+                             f"{p['design_se_kg_s']:.4f} | {fine} | {p['fine_rate_kg_s']:.4f} ± {p['fine_se_kg_s']:.4f} | "
+                             f"{p['ratio']:.3f} ± {p['ratio_se']:.3f} |")
+    if lin:
+        lines += ["", "Linearity of the paper's procedure (emptying from 1.7 kg): the rate over 20–50 % and "
+                      "50–80 % discharged (the paper saw a straight mass-time line).", "",
+                  "| run | rate 20–80 % (kg/s) | 20–50 % | 50–80 % | late vs early | largest deviation (g) |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {e['run']} | {e['rate_kg_s']:.4f} | {e['rate_20_50_kg_s']:.4f} | {e['rate_50_80_kg_s']:.4f} | "
+                  f"{100 * e['late_vs_early_relative']:+.1f} % | {1e3 * e['max_deviation_from_line_kg']:.1f} |" for e in lin]
+    if e2e.get("groups"):
+        z = e2e["z_threshold"]
+        lines += ["", "## The paper's procedure end to end against design model × ratio model", "",
+                  f"Each parameter set's emptying runs against the design model's rate there times the fine/design "
+                  f"ratio model fitted on the {e2e['fine_series']} pairs at the other points; consistent when "
+                  f"|z| ≤ {z:g} (z: the difference over the combined standard error; one seed: the run's own fit "
+                  "error, which understates the run-to-run scatter).", "",
+                  "| parameters | p-w friction | seeds | emptying (kg/s) | design (kg/s) | ratio model | predicted (kg/s) | z | verdict |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for g in e2e["groups"]:
+            head = (f"| {_fields_text(g['fields'])} | {g['particle_wall_friction']:g} | {g['n_seeds']} | "
+                    f"{g['rate_kg_s']:.4f} ± {g['rate_se_kg_s']:.4f} |")
+            if g["checked"]:
+                lines.append(head + f" {g['design_rate_kg_s']:.4f} | {g['ratio_model']:.3f} ± "
+                             f"{100 * g['ratio_model_relative_sd']:.1f} % ({g['n_training_pairs']} pairs) | "
+                             f"{g['predicted_kg_s']:.4f} ± {g['predicted_se_kg_s']:.4f} | {g['z']:+.2f} | "
+                             f"{'consistent' if g['consistent'] else 'NOT consistent'} |")
+            else:
+                lines.append(head + " - | - | - | - | not checked (no design runs there, or too few other pairs) |")
+        for w in e2e["wall_friction"]:
+            lines.append(f"\nProppant-steel friction {w['low_friction']:g} → {w['high_friction']:g} at "
+                         f"{_fields_text(w['fields'])}: emptying rate {100 * w['relative_change']:+.1f} % ± "
+                         f"{100 * w['relative_change_se']:.1f} %: "
+                         + ("the reading of Table I matters (beyond " if w["matters"] else
+                            "the reading of Table I does not matter at this scatter (within ") + f"{z:g} s.e.).")
+        state = {True: "every checked set is consistent", False: "at least one checked set is NOT consistent",
+                 None: "no set checked yet"}[e2e["all_consistent"]]
+        lines.append(f"\nVerdict: {state}.")
+    return lines
 
 
 def figures(res: dict, fits: dict, runs: list) -> list[Path]:

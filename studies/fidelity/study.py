@@ -3,6 +3,7 @@
     python -m studies.fidelity status
     python -m studies.fidelity run [--series NAME ...] [--workers N] [--threads T]
     python -m studies.fidelity analyse            # Beverloo fit, checks, plots, results.json
+    python -m studies.fidelity pairs --experiment E.toml --out pairs.csv   # paired runs for [correction]
 
 A run is (series, diameter, seed); it is done when `runs/<run>/summary.json` exists (written atomically by
 `dem.silo.run_silo` at the end of the run). Done runs are never redone; a killed run leaves no summary and
@@ -39,6 +40,7 @@ class Run:
     diameter_m: float
     seed: int
     overrides: dict
+    point: str = ""  # "p03": the run's point of a point-set series (its pair across series); "" otherwise
 
     @property
     def folder(self) -> Path:
@@ -66,7 +68,7 @@ def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
                         ov["particles.count"] = round(n_ref * (d_ref / float(d)) ** 3)
                     ov.update(spec.get("overrides", {}))
                     runs.append(Run(f"{series}{tag}-d{float(d) * 1e3:g}-s{seed}", series, spec["set"], float(d),
-                                    int(seed), ov))
+                                    int(seed), ov, tag.lstrip("-")))
     return doc, runs
 
 
@@ -232,12 +234,19 @@ def main(argv=None) -> int:
                    help="continue checkpoints written at another thread count or DEM version (recorded in the "
                         "run's summary.json, see dem run --resume-across-versions)")
     sub.add_parser("analyse", help="Beverloo fit, checks, plots and results.json from the done runs")
+    p = sub.add_parser("pairs", help="write the paired runs as an experiment's [correction] paired_runs CSV")
+    p.add_argument("--experiment", required=True, help="the experiment file whose parameters and DEM model they are for")
+    p.add_argument("--out", required=True, help="the CSV to write (replaced whole)")
     args = ap.parse_args(argv)
     doc, runs = load_study()
     if args.command == "analyse":
         from studies.fidelity.analyse import analyse
 
         return analyse(doc, runs)
+    if args.command == "pairs":
+        from studies.fidelity.export import cmd_pairs
+
+        return cmd_pairs(doc, runs, args)
     return {"status": cmd_status, "run": cmd_run}[args.command](doc, runs, args)
 
 
