@@ -44,6 +44,18 @@ def test_experiment_config_carries_the_study_correction():
     assert exp.correction.sigma == pytest.approx(max(c["sigma"], 0.001), abs=5e-4)
 
 
+def test_recompute_experiment_carries_the_constant_part_beside_the_pairs():
+    # proppant_column.toml: size x stiffness only (the pairs carry head and emptying), rounded to 3 decimals
+    from bayescal.experiment.config import load_experiment
+
+    c = json.loads((FIDELITY / "results.json").read_text())["correction_beside_pairs"]
+    assert c["factors_used"] == ["size", "stiffness"]
+    exp = load_experiment(REPO / "experiments" / "proppant_column.toml")
+    assert exp.correction.factor == pytest.approx(c["factor"], abs=5e-4)
+    assert exp.correction.sigma == pytest.approx(c["sigma"], abs=5e-4)
+    assert exp.exact_powers == {"rho": 1.0}
+
+
 def test_correction_enters_the_likelihood_mean_and_variance():
     # measured ~ f x model: the model rate is scaled by f and the likelihood variance gains (s_f f mu)^2
     # next to sigma_meas^2 and (f sigma_GP)^2 (exact algebra, checked to 1e-12)
@@ -267,8 +279,8 @@ def test_wall_friction_reading_verdict_says_either_way(tmp_path, monkeypatch, pw
 def test_pairs_export_checks_the_design_model_and_writes_the_experiments_columns(tmp_path, monkeypatch):
     # `python -m studies.fidelity pairs`: the committed pairs_design runs are the 12000-grain column of
     # experiments/design-column.toml; an experiment on the 5000-grain design-silo.toml is refused in one line
-    # naming the field, one on design-column.toml gets the rows (here with the column runs as the fine half,
-    # the two ridge ends that are done)
+    # naming the field, proppant_column.toml (on design-column.toml) gets the rows (here with the column runs
+    # as the fine half: the two ridge ends that are done)
     import csv
 
     from studies.fidelity import analyse, export, study
@@ -280,9 +292,7 @@ def test_pairs_export_checks_the_design_model_and_writes_the_experiments_columns
     with pytest.raises(SystemExit, match=r"pairs_design-p\d\d-d3-s1 is not .*particles.count = 12000 in the run, "
                                          r"5000 in the experiment"):
         export.pairs_rows(doc, runs, export.load_for_pairs(REPO / "experiments" / "proppant_silo.toml"))
-    column = tmp_path / "column.toml"
-    column.write_text(exp_text.replace('config = "design-silo.toml"',
-                                       f'config = "{REPO / "experiments" / "design-column.toml"}"'))
+    column = REPO / "experiments" / "proppant_column.toml"  # the recompute's experiment, on design-column.toml
     exp = export.load_for_pairs(column)
     rows = export.pairs_rows(doc, runs, exp)
     out = tmp_path / "pairs.csv"

@@ -201,15 +201,10 @@ def analyse(doc: dict, runs: list) -> int:
         e["from"] += "; sd includes half the 20-50 % vs 50-80 % rate spread (head dependence)"
     results["factors"] = factors
     if factors:
-        value = float(np.prod([v["value"] for v in factors.values()]))
-        rel2 = sum((v["sd"] / v["value"]) ** 2 for v in factors.values())
-        spread = None
-        if "edem_modified" in fits and "high_friction" in fits:
-            spread = abs(fits["edem_modified"]["size_factor"] - fits["high_friction"]["size_factor"])
-            rel2 += (0.5 * spread / fits["edem_modified"]["size_factor"]) ** 2
-        missing = [k for k in ("size", "stiffness", "emptying") if k not in factors]
-        results["correction"] = {"factor": value, "sigma": math.sqrt(rel2), "factors_used": list(factors),
-                                 "factors_missing": missing, "size_factor_spread_between_sets": spread}
+        results["correction"] = _combined_factor(factors, ("size", "stiffness", "emptying"), fits)
+        # beside paired runs whose fine half is the paper's procedure at 3 mm and E/10 (issue 10): the pairs'
+        # ratio carries the head and the emptying, this constant the size and the stiffness
+        results["correction_beside_pairs"] = _combined_factor(factors, ("size", "stiffness"), fits)
 
     results["emptying_linearity"] = lin
 
@@ -257,6 +252,20 @@ def analyse(doc: dict, runs: list) -> int:
         print(f"correction: factor {c['factor']:.4f}, sigma {c['sigma']:.4f} (relative); from {', '.join(c['factors_used'])}"
               + (f"; missing {', '.join(c['factors_missing'])}" if c["factors_missing"] else ""))
     return 0
+
+
+def _combined_factor(factors: dict, keys: tuple, fits: dict) -> dict:
+    """The product of the measured factors among ``keys`` and its relative sigma: theirs in quadrature, plus
+    half the difference between the two sets' size factors when the size factor is among them."""
+    used = [k for k in keys if k in factors]
+    value = float(np.prod([factors[k]["value"] for k in used]))
+    rel2 = sum((factors[k]["sd"] / factors[k]["value"]) ** 2 for k in used)
+    spread = None
+    if "size" in used and "edem_modified" in fits and "high_friction" in fits:
+        spread = abs(fits["edem_modified"]["size_factor"] - fits["high_friction"]["size_factor"])
+        rel2 += (0.5 * spread / fits["edem_modified"]["size_factor"]) ** 2
+    return {"factor": value, "sigma": math.sqrt(rel2), "factors_used": used,
+            "factors_missing": [k for k in keys if k not in factors], "size_factor_spread_between_sets": spread}
 
 
 def head_curve(doc: dict, runs: list) -> dict:
@@ -523,6 +532,11 @@ def markdown(res: dict) -> str:
         lines += ["", f"**Correction** (measured ≈ f × design-model rate): f = {c['factor']:.4f}, relative σ = "
                       f"{c['sigma']:.4f} (factors: {', '.join(c['factors_used'])}"
                   + (f"; not yet measured: {', '.join(c['factors_missing'])}" if c["factors_missing"] else "") + ")."]
+    if "correction_beside_pairs" in res:
+        c = res["correction_beside_pairs"]
+        lines += ["", f"**Constant part beside paired runs** (the pairs' fine half is the paper's procedure at 3 mm and "
+                      f"E/10, so their ratio carries the head and the emptying): f = {c['factor']:.4f}, relative σ = "
+                      f"{c['sigma']:.4f} (factors: {', '.join(c['factors_used'])})."]
     for e in res.get("emptying_linearity", []):
         lines += ["", f"Emptying run {e['run']} ({e['initial_mass_kg']:.3f} kg): rate {e['rate_kg_s']:.4f} kg/s over "
                       f"20–80 % discharged; {e['rate_20_50_kg_s']:.4f} over 20–50 % and {e['rate_50_80_kg_s']:.4f} over "
