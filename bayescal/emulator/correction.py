@@ -87,7 +87,7 @@ class RatioCorrection:
         return self._cv
 
     def describe(self) -> str:
-        return "fine/design ratio " + self.gp.describe().replace(" kg/s", "")
+        return "fine/design ratio " + self.gp.describe(samples="pairs", quantity="ratio", unit="")
 
 
 def correction_for(experiment: Any) -> Any:

@@ -317,12 +317,14 @@ class RateSurrogate:
         return CVReport(method=method, n=n, rmse_kg_s=rmse, coverage95=float(inside.mean()), std_residuals=z,
                         mean=mean, lo95=lo, hi95=hi, sd=sd)
 
-    def describe(self) -> str:
+    def describe(self, samples: str = "runs", quantity: str = "rate", unit: str = " kg/s") -> str:
+        """One line on the fitted model; ``samples``, ``quantity`` and ``unit`` name what it was trained on
+        (the ratio model of :mod:`bayescal.emulator.correction` is trained on pairs, of a unitless ratio)."""
         self._check()
         ls = ", ".join(f"{n} {l:.3g}" for n, l in zip(self.gp_names, self.length_scales_))
         exact = "".join(f" x {n}^{a:g}" for n, a in self.exact_powers.items())
-        return (f"GP on {self.y_.size} runs ({self.output_} rate{exact}): amplitude {self.amp_:.3g}, length "
-                f"scales (unit box) {ls}; run scatter ~{self.noise_sd_kg_s:.3g} kg/s")
+        return (f"GP on {self.y_.size} {samples} ({self.output_} {quantity}{exact}): amplitude {self.amp_:.3g}, "
+                f"length scales (unit box) {ls}; scatter between {samples} ~{self.noise_sd_kg_s:.3g}{unit}")
 
     # ---- persistence -----------------------------------------------------------------------------
     # A saved surrogate is JSON: the training data, box and fitted hyperparameters, from which loading

@@ -801,10 +801,8 @@ def read_idata(path: str | Path):
 
 
 def describe_observable_surrogate(sur: Any, spec: Any) -> str:
-    """One line on an observable's GP (RateSurrogate.describe speaks of rates in kg/s)."""
-    ls = ", ".join(f"{n} {l:.3g}" for n, l in zip(sur.gp_names, sur.length_scales_))
-    return (f"GP of {spec.name} on {sur.y_.size} runs ({sur.output_} values): amplitude {sur.amp_:.3g}, length "
-            f"scales (unit box) {ls}; run scatter ~{sur.noise_sd_kg_s:.3g} {spec.unit or '(-)'}")
+    """One line on an observable's GP, in the observable's name and unit."""
+    return f"{spec.name}: " + sur.describe(quantity=f"{spec.name} values", unit=f" {spec.unit or '(-)'}")
 
 
 def observable_surrogate_path(out: str | Path, name: str) -> Path:

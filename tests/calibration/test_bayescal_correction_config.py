@@ -238,7 +238,7 @@ def test_the_fit_samples_with_the_ratio_and_records_it(fitted):
     assert rec["kind"] == "ratio" and rec["over"] == ["mu0"] and rec["n_pairs"] == 8
     assert rec["pairs_file"] == "pairs.csv"
     assert rec["pairs_sha256"] == hashlib.sha256((fitted["tmp"] / "pairs.csv").read_bytes()).hexdigest()
-    assert rec["model"].startswith("fine/design ratio GP on 8 runs")
+    assert rec["model"].startswith("fine/design ratio GP on 8 pairs (log ratio)") and "kg/s" not in rec["model"]
     cv = rec["cross_validation"]
     assert cv["n"] == 8 and 0.5 <= cv["coverage95"] <= 1.0 and 0 < cv["rmse_ratio"] < 0.05
     assert any(line.startswith("correction: parameter-dependent factor f(theta) over mu0 from 8 paired runs")
