@@ -483,8 +483,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--rounds", type=_int_at_least(1), default=3, metavar="R",
                    help="refinement rounds at most (default: %(default)s)")
     d.add_argument("--target-ratio", type=_positive_float, default=0.25, metavar="F",
-                   help="stop once the surrogate sd in the posterior region is below F x the measurement sigma "
-                        "(default: %(default)s)")
+                   help="stop once the surrogate sd in the posterior region is below F x the sd the likelihood "
+                        "keeps with a perfect surrogate (measurement, correction, discrepancy; default: %(default)s)")
     d.add_argument("--refine-out", type=OUT_FOLDER, metavar="DIR",
                    help="folder for the rounds' posteriors and the refinement table (default: <posterior>-refine/)")
     d.set_defaults(func=cmd_design)

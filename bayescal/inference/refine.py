@@ -7,8 +7,13 @@ conditioning the GP on the previous ones, so a batch does not pile up in one spo
 campaign store with the same runner as the design, refits surrogate and posterior, and measures:
 
 * ``sigma_gp_p95_kg_s``: the 95th percentile over the region's draws of the corrected GP sd f sigma_GP (f at
-  each draw: the constant factor, or the paired runs' ratio model),
-  compared with ``target_ratio`` x the measurement sigma (default 0.25): the stopping rule;
+  each draw: the constant factor, or the paired runs' ratio model);
+* ``gp_to_irreducible_p95``: the 95th percentile over the draws of f sigma_GP / sigma_irr, sigma_irr the sd the
+  likelihood keeps with a perfect surrogate: sqrt(sigma_meas^2 + (s_f f mu)^2 + (sigma_delta f mu)^2), the
+  measurement, the correction's and the discrepancy's terms of
+  :func:`bayescal.inference.posterior.total_variance`. Compared with ``target_ratio`` (default 0.25): the
+  stopping rule. More runs cannot shrink sigma_irr, so once the GP's part is small beside it they buy nothing;
+  against sigma_meas alone a large correction or discrepancy sd would keep the rounds going for no gain;
 * ``sigma_gp_max_kg_s``: its maximum; ``loo_rmse_kg_s``: the surrogate's leave-one-point-out error;
 * ``posterior_volume``: sqrt(det cov) of the posterior in the unit box over that of the prior (1 = the
   measurement taught nothing; 0.1 = the posterior fills a tenth of the prior's volume).
@@ -47,12 +52,14 @@ def _unit_volume(unit_draws: np.ndarray) -> float:
 def refinement_metrics(bundle: Any, n_runs: int) -> dict:
     """The round's numbers (see module doc) for a loaded posterior (:func:`bayescal.inference.posterior.load_posterior`)."""
     from bayescal.emulator.correction import correction_for
-    from bayescal.inference.posterior import correction_at
+    from bayescal.inference.posterior import correction_at, corrected_rate, total_variance
 
     exp = bundle.experiment
     D = _region(bundle)
-    f, _ = correction_at(correction_for(exp), D)  # the factor at each draw (constant, or the ratio model's)
-    _, sd = bundle.surrogate.predict(D, return_std=True)
+    f, s_f = correction_at(correction_for(exp), D)  # the factor at each draw (constant, or the ratio model's)
+    mu, sd = bundle.surrogate.predict(D, return_std=True)
+    model_rate, correction_sd = corrected_rate(mu, 0.0, f, s_f)
+    irreducible = np.sqrt(total_variance(exp.measurement, exp.discrepancy, model_rate, correction_sd))
     sd = f * sd
     sigma = exp.measurement.sigma_eff_kg_s
     idata = bundle.idata
@@ -61,7 +68,9 @@ def refinement_metrics(bundle: Any, n_runs: int) -> dict:
     cv = json.loads(idata.constant_data.attrs.get("cv", "{}")) if "constant_data" in idata.groups() else {}
     p95 = float(np.quantile(sd, 0.95))
     return {"runs": int(n_runs), "sigma_gp_p95_kg_s": p95, "sigma_gp_max_kg_s": float(sd.max()),
-            "ratio_to_measurement_sigma": p95 / sigma, "loo_rmse_kg_s": cv.get("rmse_kg_s"),
+            "ratio_to_measurement_sigma": p95 / sigma,
+            "gp_to_irreducible_p95": float(np.quantile(sd / irreducible, 0.95)),
+            "irreducible_sd_median_kg_s": float(np.median(irreducible)), "loo_rmse_kg_s": cv.get("rmse_kg_s"),
             "posterior_volume": volume, "posterior": str(bundle.path)}
 
 
@@ -77,7 +86,7 @@ def refine_campaign(store: Any, experiment: Any, posterior_path: str | Path, m: 
                     progress: bool = True, settings: Any = None,
                     log: Callable[[str], None] | None = None) -> list[dict]:
     """Run up to `rounds` refinement rounds of `m` points on `store`; returns the per-round table (round 0 is
-    the posterior given). Stops early once sigma_gp_p95 < target_ratio x sigma_meas."""
+    the posterior given). Stops early once gp_to_irreducible_p95 < target_ratio (module doc)."""
     from bayescal.inference.posterior import fit_campaign, load_posterior
     from bayescal.campaign.runner import resolve_simulator, run_campaign
     from bayescal.campaign.selection import variance_picks
@@ -93,13 +102,13 @@ def refine_campaign(store: Any, experiment: Any, posterior_path: str | Path, m: 
     out = Path(out_dir) if out_dir is not None else default_out_dir(posterior_path)
     out.mkdir(parents=True, exist_ok=True)
     sim = simulator if simulator is not None else resolve_simulator(store.meta().get("simulator", "dem"), experiment)
-    goal = target_ratio * experiment.measurement.sigma_eff_kg_s
+    goal = target_ratio
     table = [{"round": 0, **refinement_metrics(bundle, store.counts()["done"])}]
     log(_line(table[-1], goal))
     with store.lock():  # before a round adds its points: a refused second process changes nothing
         for k in range(1, rounds + 1):
-            if table[-1]["sigma_gp_p95_kg_s"] < goal:
-                log(f"surrogate sd in the posterior region is below {target_ratio:g} x sigma_meas: done")
+            if table[-1]["gp_to_irreducible_p95"] < goal:
+                log(f"surrogate sd in the posterior region is below {target_ratio:g} x the irreducible sd: done")
                 break
             region = _region(bundle)
             picks = region[variance_picks(bundle.surrogate, region, m)]
@@ -113,7 +122,7 @@ def refine_campaign(store: Any, experiment: Any, posterior_path: str | Path, m: 
             bundle = load_posterior(path)
             table.append({"round": k, **refinement_metrics(bundle, store.counts()["done"])})
             log(_line(table[-1], goal))
-    (out / "refinement.json").write_text(json.dumps({"target_sigma_kg_s": goal, "target_ratio": target_ratio,
+    (out / "refinement.json").write_text(json.dumps({"target_ratio": target_ratio,
                                                      "points_per_round": m, "rounds": table}, indent=2) + "\n")
     (out / "refinement.md").write_text(markdown_table(table, goal) + "\n")
     return table
@@ -123,15 +132,17 @@ def _line(row: dict, goal: float) -> str:
     loo = row["loo_rmse_kg_s"]
     return (f"round {row['round']}: {row['runs']} runs, LOO RMSE {'-' if loo is None else format(loo, '.4f')} kg/s, "
             f"sigma_GP in the posterior region p95 {row['sigma_gp_p95_kg_s']:.4f} (max {row['sigma_gp_max_kg_s']:.4f}) "
-            f"kg/s vs target {goal:.4f}, posterior volume {row['posterior_volume']:.3f} of the prior's")
+            f"kg/s, {row['gp_to_irreducible_p95']:.3f} of the irreducible sd (p95; target {goal:g}), posterior "
+            f"volume {row['posterior_volume']:.3f} of the prior's")
 
 
 def markdown_table(table: list[dict], goal: float) -> str:
-    lines = ["| round | runs | LOO RMSE (kg/s) | σ_GP p95 in region (kg/s) | σ_GP max (kg/s) | posterior volume |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| round | runs | LOO RMSE (kg/s) | σ_GP p95 in region (kg/s) | σ_GP max (kg/s) | σ_GP / σ_irr p95 | "
+             "posterior volume |", "|---|---|---|---|---|---|---|"]
     for r in table:
         loo = "-" if r["loo_rmse_kg_s"] is None else f"{r['loo_rmse_kg_s']:.4f}"
         lines.append(f"| {r['round']} | {r['runs']} | {loo} | {r['sigma_gp_p95_kg_s']:.4f} | "
-                     f"{r['sigma_gp_max_kg_s']:.4f} | {r['posterior_volume']:.3f} |")
-    lines += ["", f"Target: σ_GP p95 below {goal:.4f} kg/s inside the 95 % posterior region."]
+                     f"{r['sigma_gp_max_kg_s']:.4f} | {r['gp_to_irreducible_p95']:.3f} | {r['posterior_volume']:.3f} |")
+    lines += ["", f"Target: σ_GP / σ_irr below {goal:g} (95th percentile inside the 95 % posterior region), σ_irr the "
+                  "sd the likelihood keeps with a perfect surrogate: measurement, correction and discrepancy."]
     return "\n".join(lines)

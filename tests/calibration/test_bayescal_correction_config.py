@@ -299,6 +299,32 @@ def test_export_sets_and_refinement_use_the_factor_at_each_set(fitted, tmp_path)
     assert m["sigma_gp_p95_kg_s"] == pytest.approx(float(np.quantile(_factor(exp, D) * sd, 0.95)), rel=1e-12)
 
 
+def test_refinement_stops_against_the_sd_more_runs_cannot_shrink(fitted):
+    # the stopping rule's yardstick is sqrt(sigma_meas^2 + (s_f f mu)^2 + (sigma_delta f mu)^2) at each draw: a
+    # 10 % discrepancy makes the GP's share smaller (the rounds end sooner); without one it is the measurement
+    # and correction terms alone, checked against a direct computation
+    import dataclasses
+
+    from bayescal.emulator.correction import correction_for
+    from bayescal.inference.posterior import correction_at, load_posterior
+    from bayescal.inference.refine import _region, refinement_metrics
+
+    bundle = load_posterior(fitted["post"])
+    exp = bundle.experiment
+    D = _region(bundle)
+    f, s_f = correction_at(correction_for(exp), D)
+    mu, sd = bundle.surrogate.predict(D, return_std=True)
+    irr = np.sqrt(exp.measurement.sigma_eff_kg_s ** 2 + (s_f * f * mu) ** 2 + (exp.discrepancy.relative_sigma * f * mu) ** 2)
+    plain = refinement_metrics(bundle, 10)
+    assert plain["gp_to_irreducible_p95"] == pytest.approx(float(np.quantile(f * sd / irr, 0.95)), rel=1e-9)
+    assert plain["gp_to_irreducible_p95"] < plain["ratio_to_measurement_sigma"]  # s_f > 0 at every draw
+    wide = dataclasses.replace(exp, discrepancy=dataclasses.replace(exp.discrepancy, relative_sigma=0.10))
+    with_delta = refinement_metrics(dataclasses.replace(bundle, experiment=wide), 10)
+    irr_delta = np.sqrt(irr ** 2 + (0.10 * f * mu) ** 2)
+    assert with_delta["gp_to_irreducible_p95"] == pytest.approx(float(np.quantile(f * sd / irr_delta, 0.95)), rel=1e-9)
+    assert with_delta["gp_to_irreducible_p95"] < 0.8 * plain["gp_to_irreducible_p95"]
+
+
 def test_analysis_and_report_say_which_correction(fitted, tmp_path):
     from types import SimpleNamespace
 
