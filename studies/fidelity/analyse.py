@@ -373,6 +373,15 @@ def paired_runs(doc: dict, runs: list) -> dict:
                          "fine_run": r.name, "design_rate_kg_s": wd, "design_se_kg_s": ed, "fine_rate_kg_s": wf,
                          "fine_se_kg_s": ef, "ratio": ratio, "ratio_se": ratio * math.hypot(ed / wd, ef / wf)})
         out["fine"][fine] = sorted(rows, key=lambda x: x["point"])
+    # where both fine candidates are done: the paper's procedure over the column at the paper's fill height
+    # (the emptying's own effect, head aside); constant across the points would let the cheaper column
+    # carry the parameter dependence
+    column = {p["point"]: p for p in out["fine"].get("pairs_fine_column", [])}
+    out["emptying_over_column"] = [
+        {"point": p["point"], "fields": p["fields"], "ratio": p["fine_rate_kg_s"] / column[p["point"]]["fine_rate_kg_s"],
+         "ratio_se": p["fine_rate_kg_s"] / column[p["point"]]["fine_rate_kg_s"] * math.hypot(
+             p["fine_se_kg_s"] / p["fine_rate_kg_s"], column[p["point"]]["fine_se_kg_s"] / column[p["point"]]["fine_rate_kg_s"])}
+        for p in out["fine"].get(PAIRS_FINE_MODEL, []) if p["point"] in column]
     return out
 
 
@@ -619,6 +628,11 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
                 lines.append(f"| {p['point']} | {_fields_text(p['fields'])} | {p['design_rate_kg_s']:.4f} ± "
                              f"{p['design_se_kg_s']:.4f} | {fine} | {p['fine_rate_kg_s']:.4f} ± {p['fine_se_kg_s']:.4f} | "
                              f"{p['ratio']:.3f} ± {p['ratio_se']:.3f} |")
+    if pairs.get("emptying_over_column"):
+        lines += ["", "The paper's procedure over the 60 000-grain column at the same point (one seed each):", "",
+                  "| point | parameters | emptying / column |", "|---|---|---|"]
+        lines += [f"| {p['point']} | {_fields_text(p['fields'])} | {p['ratio']:.3f} ± {p['ratio_se']:.3f} |"
+                  for p in pairs["emptying_over_column"]]
     if lin:
         lines += ["", "Linearity of the paper's procedure (emptying from 1.7 kg): the rate over 20–50 % and "
                       "50–80 % discharged (the paper saw a straight mass-time line).", "",
