@@ -351,6 +351,12 @@ def _fit_se(items: list[tuple]) -> tuple[float, float, int]:
     return m, float(items[0][1]["rate_stderr_kg_s"]) if n == 1 else se, n
 
 
+def _quotient(num: float, num_se: float, den: float, den_se: float) -> tuple[float, float]:
+    """num / den and its standard error, the two relative errors in quadrature (independent runs)."""
+    q = num / den
+    return q, q * math.hypot(num_se / num, den_se / den)
+
+
 def paired_runs(doc: dict, runs: list) -> dict:
     """Per fine series of PAIRS_FINE, the pairs at the points of [point_sets.PAIRS_POINTS]: the point's
     fields, both runs' rates and errors, and the ratio fine/design with its standard error (the two runs'
@@ -368,31 +374,33 @@ def paired_runs(doc: dict, runs: list) -> dict:
             rd, sd = design[r.point]
             wd, wf = sd["rate_kg_s"], s["rate_kg_s"]
             ed, ef = sd["rate_stderr_kg_s"], s["rate_stderr_kg_s"]
-            ratio = wf / wd
+            ratio, ratio_se = _quotient(wf, ef, wd, ed)
             rows.append({"point": r.point, "fields": {f: r.overrides[f] for f in fields}, "design_run": rd.name,
                          "fine_run": r.name, "design_rate_kg_s": wd, "design_se_kg_s": ed, "fine_rate_kg_s": wf,
-                         "fine_se_kg_s": ef, "ratio": ratio, "ratio_se": ratio * math.hypot(ed / wd, ef / wf)})
+                         "fine_se_kg_s": ef, "ratio": ratio, "ratio_se": ratio_se})
         out["fine"][fine] = sorted(rows, key=lambda x: x["point"])
     # where both fine candidates are done: the paper's procedure over the column at the paper's fill height
     # (the emptying's own effect, head aside); constant across the points would let the cheaper column
     # carry the parameter dependence
     column = {p["point"]: p for p in out["fine"].get("pairs_fine_column", [])}
-    out["emptying_over_column"] = [
-        {"point": p["point"], "fields": p["fields"], "ratio": p["fine_rate_kg_s"] / column[p["point"]]["fine_rate_kg_s"],
-         "ratio_se": p["fine_rate_kg_s"] / column[p["point"]]["fine_rate_kg_s"] * math.hypot(
-             p["fine_se_kg_s"] / p["fine_rate_kg_s"], column[p["point"]]["fine_se_kg_s"] / column[p["point"]]["fine_rate_kg_s"])}
-        for p in out["fine"].get(PAIRS_FINE_MODEL, []) if p["point"] in column]
+    out["emptying_over_column"] = []
+    for p in out["fine"].get(PAIRS_FINE_MODEL, []):
+        if p["point"] in column:
+            c = column[p["point"]]
+            ratio, ratio_se = _quotient(p["fine_rate_kg_s"], p["fine_se_kg_s"], c["fine_rate_kg_s"], c["fine_se_kg_s"])
+            out["emptying_over_column"].append({"point": p["point"], "fields": p["fields"], "ratio": ratio,
+                                                "ratio_se": ratio_se})
     return out
 
 
-def _design_runs_like(doc: dict, runs: list, run) -> list[tuple]:
+def _design_runs_like(doc: dict, done: list[tuple], run) -> list[tuple]:
     """The design model's done runs at ``run``'s parameters: ``run``'s overrides without its series' own
     (the fine model's) overrides, with PAIRS_DESIGN's instead, compared field by field (seed aside)."""
     own = doc["series"][run.series].get("overrides", {})
     want = {k: v for k, v in run.overrides.items() if k not in own}
     want.update(doc["series"][PAIRS_DESIGN].get("overrides", {}))
     key = _model_key(want)
-    return [(r, s) for name in doc["series"] for r, s in _done(runs, name) if _model_key(r.overrides) == key]
+    return [(r, s) for r, s in done if _model_key(r.overrides) == key]
 
 
 def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
@@ -420,6 +428,7 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
     for r, s in _done(runs, PAIRS_FINE_MODEL):  # a pair's fine run is also an end-to-end run of its set
         if _model_key(r.overrides) in groups:
             groups[_model_key(r.overrides)].append((r, s))
+    done = [item for name in doc["series"] for item in _done(runs, name)]
     entries, models = [], []
     for key, items in groups.items():
         r0 = items[0][0]
@@ -429,7 +438,7 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
                    "particle_wall_friction": float(r0.overrides[WALL_FRICTION] if WALL_FRICTION in r0.overrides
                                                    else _base_value(doc, WALL_FRICTION)),
                    "rate_kg_s": m, "rate_se_kg_s": se, "n_seeds": n, "checked": False}
-        design = _design_runs_like(doc, runs, r0)
+        design = _design_runs_like(doc, done, r0)
         train = [p for p in pair_rows if [p["fields"][f] for f in fields] != theta]
         if design and len(train) >= len(fields) + 2:
             dm, dse, _ = _fit_se(design)
@@ -449,8 +458,8 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
     wall = []
     for (a, ka), (b, kb) in itertools.permutations(zip(entries, models), 2):
         if ka == kb and a["particle_wall_friction"] < b["particle_wall_friction"]:
-            d = b["rate_kg_s"] / a["rate_kg_s"] - 1.0
-            d_se = (1.0 + d) * math.hypot(a["rate_se_kg_s"] / a["rate_kg_s"], b["rate_se_kg_s"] / b["rate_kg_s"])
+            q, d_se = _quotient(b["rate_kg_s"], b["rate_se_kg_s"], a["rate_kg_s"], a["rate_se_kg_s"])
+            d = q - 1.0
             wall.append({"fields": a["fields"], "low_friction": a["particle_wall_friction"],
                          "high_friction": b["particle_wall_friction"], "relative_change": d,
                          "relative_change_se": d_se, "matters": bool(abs(d) > END_TO_END_Z * d_se)})
