@@ -93,9 +93,9 @@ def cmd_pairs(doc: dict, runs: list, args) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise SystemExit(f"studies.fidelity pairs: --out {out}: folder {out.parent} does not exist")
-    text = pairs_csv(pairs_rows(doc, runs, experiment), experiment.names)
+    rows = pairs_rows(doc, runs, experiment)
     tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(text)
+    tmp.write_text(pairs_csv(rows, experiment.names))
     tmp.replace(out)
-    print(f"{out}: {text.count(chr(10)) - 2} pairs")
+    print(f"{out}: {len(rows)} pairs")
     return 0
