@@ -59,8 +59,14 @@ class RatioCorrection:
         self.gp = RateSurrogate(lows[self._idx], highs[self._idx], self.over,
                                 n_restarts_optimizer=n_restarts_optimizer, random_state=random_state, output="log")
 
-    def fit(self, X: Any, design_rate_kg_s: Any, fine_rate_kg_s: Any, groups: Any = None) -> "RatioCorrection":
-        """Fit on paired runs: row i of ``X`` (physical units, all parameters) was run at both fidelities."""
+    def fit(self, X: Any, design_rate_kg_s: Any, fine_rate_kg_s: Any, groups: Any = None,
+            design_stderr_kg_s: Any = None, fine_stderr_kg_s: Any = None) -> "RatioCorrection":
+        """Fit on paired runs: row i of ``X`` (physical units, all parameters) was run at both fidelities.
+
+        With the two rates' standard errors (both or neither), the variance they give the log ratio,
+        (se_fine / W_fine)^2 + (se_design / W_design)^2 (first-order propagation), is a fixed floor under
+        each pair's noise (``RateSurrogate.fit(known_variance=...)``): with a handful of pairs the fitted
+        white noise can otherwise collapse and leave the band narrower than the runs' own errors."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         w_design = np.asarray(design_rate_kg_s, dtype=float).ravel()
         w_fine = np.asarray(fine_rate_kg_s, dtype=float).ravel()
@@ -69,7 +75,17 @@ class RatioCorrection:
                                  f"{w_fine.size} fine rates; every pair needs all three")
         if np.any(w_design <= 0) or np.any(w_fine <= 0):
             raise SurrogateError("paired runs: every rate must be > 0 (the ratio is modelled in log)")
-        self.gp.fit(X[:, self._idx], w_fine / w_design, groups=groups)
+        if (design_stderr_kg_s is None) != (fine_stderr_kg_s is None):
+            raise SurrogateError("paired runs: give the standard errors of both rates, or of neither")
+        known = None
+        if design_stderr_kg_s is not None:
+            se_d = np.asarray(design_stderr_kg_s, dtype=float).ravel()
+            se_f = np.asarray(fine_stderr_kg_s, dtype=float).ravel()
+            if se_d.size != w_design.size or se_f.size != w_fine.size:
+                raise SurrogateError(f"paired runs: {w_design.size} pairs but {se_d.size} design and {se_f.size} "
+                                     "fine standard errors; give one of each per pair")
+            known = (se_f / w_fine) ** 2 + (se_d / w_design) ** 2
+        self.gp.fit(X[:, self._idx], w_fine / w_design, groups=groups, known_variance=known)
         self._cv = None
         return self
 
@@ -112,8 +128,9 @@ def _fitted_ratio(names: tuple, lows: tuple, highs: tuple, over: tuple | None, p
                          n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED, factor=factor,
                          factor_sigma=factor_sigma)
     X, w_design, w_fine, groups = pairs.arrays()
+    se_design, se_fine = pairs.stderr_arrays()
     try:
-        rc.fit(X, w_design, w_fine, groups=groups)
+        rc.fit(X, w_design, w_fine, groups=groups, design_stderr_kg_s=se_design, fine_stderr_kg_s=se_fine)
     except SurrogateError as e:
         where = f"correction.paired_runs {pairs.file}" if pairs.file else "correction.pairs"
         raise SurrogateError(f"{where}: the ratio model cannot be fitted: {e}") from None

@@ -16,9 +16,16 @@
   parameters only, and x enters the prediction exactly: no design runs are spent on learning it, and the
   GP has one length scale fewer. Needs the log output (all rates > 0, x > 0).
 
+* ``fit(..., known_variance=v)``: the variance of each run's target (log rate, or rate in the linear output)
+  that is known from the run itself (e.g. the standard error of a fitted rate). It is added to that run's
+  diagonal as fixed measurement noise (a heteroscedastic nugget, Rasmussen & Williams 2006, eq. 2.20 with
+  a per-point noise), and the white term then only fits the scatter beyond it: with few runs the fitted
+  white noise can collapse towards 0 and make the band narrower than the runs' own errors allow.
+
 ``predict(X, return_std=True)`` gives the *latent* uncertainty of the mean rate (the GP's own uncertainty,
 without the white-noise term), which is what widens the posterior where the design is thin;
-``include_noise=True`` adds the run-to-run scatter (for comparing with single held-out runs).
+``include_noise=True`` adds the run-to-run scatter of the white term (for comparing with single held-out
+runs; a new run's own known variance is not part of it).
 
 :meth:`RateSurrogate.cross_validate` is the exact leave-one-out (or leave-one-point-out when replicates are
 grouped) predictive of Rasmussen & Williams (2006, section 5.4.2) at the fitted hyperparameters: RMSE, the
@@ -143,7 +150,7 @@ class RateSurrogate:
         """What the GP is fitted to: log rate minus its exact part, or the rate (linear output)."""
         return np.log(y) - self._exact_log(X) if self.output_ == "log" else y
 
-    def fit(self, X: Any, y: Any, groups: Any = None) -> "RateSurrogate":
+    def fit(self, X: Any, y: Any, groups: Any = None, known_variance: Any = None) -> "RateSurrogate":
         from sklearn.exceptions import ConvergenceWarning
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
@@ -168,12 +175,19 @@ class RateSurrogate:
         self.output_ = self.output if (self.output == "linear" or np.all(y > 0)) else "linear"
         if self.exact_powers and self.output_ != "log":
             raise SurrogateError("a rate <= 0 in the training data: exact_powers need every rate > 0")
+        known = np.zeros(y.size) if known_variance is None else np.asarray(known_variance, dtype=float).ravel()
+        if known.size != y.size or not np.all(np.isfinite(known)) or np.any(known < 0):
+            raise SurrogateError(f"known_variance: {y.size} finite values >= 0 needed (one per run), got "
+                                 f"{known.size}")
         t = self._target(X, y)
+        # sklearn adds alpha to the diagonal in its normalised space (y / std(y)): the known variance is
+        # given in that space too
+        t_std = float(np.std(t)) if np.std(t) > 0 else 1.0
         kernel = (ConstantKernel(1.0, (1e-3, 1e3))
                   * Matern(length_scale=np.full(d, 0.5), length_scale_bounds=(2e-2, 1e2), nu=self.nu)
                   + WhiteKernel(1e-3, (1e-9, 1.0)))
         gp = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts_optimizer,
-                                      random_state=self.random_state, alpha=1e-10)
+                                      random_state=self.random_state, alpha=1e-10 + known / t_std**2)
         with warnings.catch_warnings(record=True) as caught, _one_blas_thread():
             warnings.simplefilter("always", ConvergenceWarning)
             gp.fit(self.scale(X), t)
@@ -181,6 +195,7 @@ class RateSurrogate:
         self.X_ = X.copy()
         self.y_ = y.copy()
         self.groups_ = None if groups is None else np.asarray(groups).copy()
+        self.known_variance_ = known.copy()
         self.training_hash_ = training_hash(X, y, self.names)
         self._extract()
         self.fit_warnings_ = self._notes(len(caught))
@@ -219,7 +234,8 @@ class RateSurrogate:
         n = self.U_.shape[0]
         if L is None:
             # sklearn's training covariance: kernel (amplitude x Matern + white noise) plus alpha = 1e-10
-            K = self._matern(self.U_, self.U_) + (self.noise_ + 1e-10) * np.eye(n)
+            # and the known variances (normalised)
+            K = self._matern(self.U_, self.U_) + np.diag(self.noise_ + 1e-10 + self.known_variance_ / self.ystd_**2)
             L = np.linalg.cholesky(K)
             t = self._target(self.X_, self.y_)
             alpha = cho_solve((L, True), (t - self.ymean_) / self.ystd_, check_finite=False)
@@ -341,6 +357,7 @@ class RateSurrogate:
                 "n_restarts_optimizer": self.n_restarts_optimizer, "random_state": self.random_state,
                 "X": self.X_.tolist(), "y": self.y_.tolist(),
                 "groups": None if self.groups_ is None else self.groups_.tolist(),
+                "known_variance": self.known_variance_.tolist(),
                 "amplitude": self.amp_, "length_scales": self.length_scales_.tolist(), "noise_level": self.noise_,
                 "y_mean": self.ymean_, "y_std": self.ystd_, "fit_warnings": list(self.fit_warnings_)}
 
@@ -358,6 +375,8 @@ class RateSurrogate:
         sur.X_ = np.asarray(d["X"], dtype=float)
         sur.y_ = np.asarray(d["y"], dtype=float)
         sur.groups_ = None if d["groups"] is None else np.asarray(d["groups"])
+        # absent in files written before known variances: none were given then
+        sur.known_variance_ = np.asarray(d.get("known_variance") or np.zeros(sur.y_.size), dtype=float)
         sur.amp_, sur.noise_ = float(d["amplitude"]), float(d["noise_level"])
         sur.length_scales_ = np.asarray(d["length_scales"], dtype=float)
         sur.ymean_, sur.ystd_ = float(d["y_mean"]), float(d["y_std"])

@@ -251,8 +251,9 @@ class Correction:
         "model's"))] = 0.0
     paired_runs: Annotated[Text | None, Field(description=(
         "CSV of paired runs, relative to the experiment file: a column per parameter NAME (in its unit, inside "
-        "its box), `design_rate_kg_s`, `fine_rate_kg_s` (> 0) and optionally `group` (pairs held out together "
-        "in the ratio's cross-validation); at least 3 pairs and 2 more than the parameters in `over`; unset: "
+        "its box), `design_rate_kg_s`, `fine_rate_kg_s` (> 0), optionally `design_rate_stderr_kg_s` and "
+        "`fine_rate_stderr_kg_s` (both or neither, >= 0: a floor under each pair's noise) and `group` (pairs "
+        "held out together in the ratio's cross-validation); at least 3 pairs and 2 more than the parameters in `over`; unset: "
         "the constant `factor`"))] = None
     over: Annotated[list[Identifier] | None, Field(description=(
         "with paired runs: the parameters the ratio depends on (it is constant along the others); unset: "

@@ -3,8 +3,10 @@
 A pair is one parameter set run at both fidelities: the design model (the campaign's) and the fine one (the
 paper's procedure, finer grains, the real silo's model). The CSV has a header and one row per pair: a column
 per parameter NAME of the experiment (in its unit, inside its box), ``design_rate_kg_s`` and
-``fine_rate_kg_s`` (both > 0: their ratio is modelled in log), and optionally ``group`` (pairs of one group,
-e.g. the replicates of one parameter set, are held out together in the ratio model's cross-validation).
+``fine_rate_kg_s`` (both > 0: their ratio is modelled in log), optionally ``design_rate_stderr_kg_s`` and
+``fine_rate_stderr_kg_s`` (both or neither, >= 0: each run's own standard error, a floor under the ratio
+model's noise) and ``group`` (pairs of one group, e.g. the replicates of one parameter set, are held out
+together in the ratio model's cross-validation).
 Blank lines and lines starting with ``#`` are skipped. The same columns can be given inline as
 ``[correction] pairs = {mu0 = [...], ...}``: that is how :meth:`bayescal.experiment.config.Experiment.to_dict`
 (and so a campaign store) keeps them, with the file's name and the sha256 of its bytes.
@@ -29,6 +31,7 @@ from bayescal.errors import ExperimentConfigError
 from dem import schema
 
 RATES = ("design_rate_kg_s", "fine_rate_kg_s")
+STDERRS = ("design_rate_stderr_kg_s", "fine_rate_stderr_kg_s")
 GROUP = "group"
 MIN_PAIRS = 3
 
@@ -41,6 +44,8 @@ class PairedRuns:
     design_rate_kg_s: tuple[float, ...]
     fine_rate_kg_s: tuple[float, ...]
     groups: tuple[str, ...] | None = None
+    design_stderr_kg_s: tuple[float, ...] | None = None  # each run's own standard error (None: not given)
+    fine_stderr_kg_s: tuple[float, ...] | None = None
     file: str | None = None  # the CSV as written in paired_runs (None: given inline)
     sha256: str | None = None  # of the CSV's bytes
 
@@ -54,11 +59,20 @@ class PairedRuns:
         return (np.array(self.theta, dtype=float), np.array(self.design_rate_kg_s, dtype=float),
                 np.array(self.fine_rate_kg_s, dtype=float), groups)
 
+    def stderr_arrays(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(design, fine) standard errors of the rates, or (None, None) when the pairs have none."""
+        if self.design_stderr_kg_s is None:
+            return None, None
+        return np.array(self.design_stderr_kg_s, dtype=float), np.array(self.fine_stderr_kg_s, dtype=float)
+
     def columns(self, names: list[str]) -> dict[str, list]:
         """The pairs as ``[correction] pairs`` columns (what to_dict writes)."""
         out: dict[str, list] = {n: [row[j] for row in self.theta] for j, n in enumerate(names)}
         out[RATES[0]] = list(self.design_rate_kg_s)
         out[RATES[1]] = list(self.fine_rate_kg_s)
+        if self.design_stderr_kg_s is not None:
+            out[STDERRS[0]] = list(self.design_stderr_kg_s)
+            out[STDERRS[1]] = list(self.fine_stderr_kg_s)
         if self.groups is not None:
             out[GROUP] = list(self.groups)
         return out
@@ -89,7 +103,7 @@ def check_pairs(loc: str, header: list[str], rows: list[tuple[str, dict[str, Any
     """The pairs of ``rows`` ((label, {column: value}) in order) checked against the experiment's
     ``parameters`` (ParameterSpecs); ``loc`` starts every message, ``parse``: values are CSV text."""
     names = [p.name for p in parameters]
-    known = [*names, *RATES, GROUP]
+    known = [*names, *RATES, *STDERRS, GROUP]
     seen: set[str] = set()
     for c in header:
         if c in seen:
@@ -101,7 +115,11 @@ def check_pairs(loc: str, header: list[str], rows: list[tuple[str, dict[str, Any
         if c not in seen:
             raise _e(loc, f"no column {c}: give one column per parameter ({', '.join(names)}), "
                           f"{RATES[0]} and {RATES[1]} (and optionally {GROUP})")
-    theta, w_design, w_fine, groups = [], [], [], []
+    given = [c for c in STDERRS if c in seen]
+    if len(given) == 1:
+        other = STDERRS[1 - STDERRS.index(given[0])]
+        raise _e(loc, f"column {given[0]} without {other}: give the standard errors of both rates, or of neither")
+    theta, w_design, w_fine, groups, errors = [], [], [], [], []
     for label, values in rows:
         x = []
         for p in parameters:
@@ -116,6 +134,12 @@ def check_pairs(loc: str, header: list[str], rows: list[tuple[str, dict[str, Any
             if not v > 0:
                 raise _e(loc, f"{label}: {c} = {v:g} is out of range: must be > 0 (the ratio is modelled in log)")
             rates.append(v)
+        if given:
+            se = [_number(loc, label, c, values[c], parse) for c in STDERRS]
+            for c, v in zip(STDERRS, se):
+                if v < 0:
+                    raise _e(loc, f"{label}: {c} = {v:g} is out of range: a standard error must be >= 0")
+            errors.append(se)
         if GROUP in seen:
             g = values[GROUP]
             if isinstance(g, float) and g.is_integer():
@@ -139,7 +163,9 @@ def check_pairs(loc: str, header: list[str], rows: list[tuple[str, dict[str, Any
         raise _e(loc, f"all {len(rows)} pairs have the same ratio fine/design = {ratio[0]:g}: nothing depends on "
                       f"the parameters; use factor = {ratio[0]:g} without paired_runs instead")
     return PairedRuns(theta=tuple(theta), design_rate_kg_s=tuple(w_design), fine_rate_kg_s=tuple(w_fine),
-                      groups=tuple(groups) if GROUP in seen else None, file=file, sha256=sha256)
+                      groups=tuple(groups) if GROUP in seen else None,
+                      design_stderr_kg_s=tuple(e[0] for e in errors) if given else None,
+                      fine_stderr_kg_s=tuple(e[1] for e in errors) if given else None, file=file, sha256=sha256)
 
 
 def read_paired_runs(path: str, base_dir: Path | None, parameters: Any, over: list[str] | None,

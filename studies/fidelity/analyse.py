@@ -444,7 +444,8 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
             dm, dse, _ = _fit_se(design)
             rc = RatioCorrection(lows, highs, fields, n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
             rc.fit([[p["fields"][f] for f in fields] for p in train], [p["design_rate_kg_s"] for p in train],
-                   [p["fine_rate_kg_s"] for p in train])
+                   [p["fine_rate_kg_s"] for p in train], design_stderr_kg_s=[p["design_se_kg_s"] for p in train],
+                   fine_stderr_kg_s=[p["fine_se_kg_s"] for p in train])
             ratio, ratio_rel_sd = (float(v[0]) for v in rc.predict([theta]))
             pred = dm * ratio
             pred_se = pred * math.hypot(dse / dm, ratio_rel_sd)

@@ -16,6 +16,7 @@ import csv
 import io
 from pathlib import Path
 
+from bayescal.experiment.paired_runs import GROUP, RATES, STDERRS
 from studies.fidelity.analyse import PAIRS_DESIGN, PAIRS_FINE_MODEL, paired_runs
 from studies.fidelity.study import run_config
 
@@ -53,8 +54,8 @@ def pairs_rows(doc: dict, runs: list, experiment) -> list[dict]:
                     f"studies.fidelity pairs: design run {p['design_run']} is not {experiment.source}'s DEM model at "
                     f"its parameters: {key} = {design[key]!r} in the run, {value!r} in the experiment; point the "
                     f"experiment's [dem] config at the model of series {PAIRS_DESIGN} (or rerun that series)")
-        rows.append({**params, "design_rate_kg_s": p["design_rate_kg_s"], "fine_rate_kg_s": p["fine_rate_kg_s"],
-                     "group": p["point"]})
+        rows.append({**params, RATES[0]: p["design_rate_kg_s"], RATES[1]: p["fine_rate_kg_s"],
+                     STDERRS[0]: p["design_se_kg_s"], STDERRS[1]: p["fine_se_kg_s"], GROUP: p["point"]})
     return rows
 
 
@@ -62,7 +63,7 @@ def pairs_csv(rows: list[dict], names: list[str]) -> str:
     buf = io.StringIO()
     buf.write(f"# paired runs of studies/fidelity (python -m studies.fidelity pairs): design {PAIRS_DESIGN}, "
               f"fine {PAIRS_FINE_MODEL}, one group per point\n")
-    w = csv.DictWriter(buf, fieldnames=[*names, "design_rate_kg_s", "fine_rate_kg_s", "group"], lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=[*names, *RATES, *STDERRS, GROUP], lineterminator="\n")
     w.writeheader()
     for row in rows:
         w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})

@@ -92,3 +92,41 @@ def test_correction_errors_name_the_problem():
         RatioCorrection(LOW, HIGH, NAMES, over=OVER).fit(X, wd[:-1], wf)
     with pytest.raises(SurrogateError, match="must be > 0"):
         RatioCorrection(LOW, HIGH, NAMES, over=OVER).fit(X, -wd, wf)
+
+
+def test_refits_on_few_pairs_keep_their_band_honest_with_the_runs_errors():
+    # leave one pair out and refit on the other 7 (as the end-to-end check of studies/fidelity does), 6
+    # replicate data sets of 8 pairs with 0.3 % scatter per rate and that error given as each run's stderr:
+    # z = (observed ratio - prediction) / sqrt(band^2 + the pair's own error^2) must have an sd of 1 within
+    # the sampling error of 48 values (0.7-1.35: too narrow a band fails the upper bound, too wide the lower).
+    # Without the errors the white noise of a 7-pair fit can collapse (sd 1.23, 9 of 96 beyond |z| > 2 in the
+    # 12-replicate run recorded in the closing note of issue 10; with them 0.96, 2 of 96).
+    low, high = [0.05, 0.0], [0.8, 0.1]
+    points = np.array([(0.05 + 0.75 * (k + 0.5) / 8, 0.1 * ((3 * k) % 8 + 0.5) / 8) for k in range(8)])
+    design_true = 0.30 + 0.12 * (0.8 - points[:, 0]) + 0.3 * points[:, 1]
+    ratio_true = 1.22 - 0.29 * points[:, 0]
+    z = []
+    for rep in range(6):
+        rng = np.random.default_rng(100 + rep)
+        wd = design_true * (1 + 0.003 * rng.standard_normal(8))
+        wf = design_true * ratio_true * (1 + 0.003 * rng.standard_normal(8))
+        for k in range(8):
+            train = np.arange(8) != k
+            rc = RatioCorrection(low, high, ["mu0", "mur"], n_restarts_optimizer=2)
+            rc.fit(points[train], wd[train], wf[train], design_stderr_kg_s=0.003 * wd[train],
+                   fine_stderr_kg_s=0.003 * wf[train])
+            f, rel = rc.predict(points[k:k + 1])
+            observed = wf[k] / wd[k]
+            z.append((observed - f[0]) / np.hypot(rel[0] * f[0], observed * np.hypot(0.003, 0.003)))
+    assert 0.7 <= np.std(z) <= 1.35, np.std(z)
+    # the floor is each pair's own log-ratio variance, (0.3 %)^2 from each of its two runs
+    assert np.all(rc.gp.known_variance_ == pytest.approx(2 * 0.003**2, rel=1e-9))
+
+
+def test_pair_errors_are_both_or_neither():
+    X, wd, wf = paired_runs(8, 1)
+    with pytest.raises(SurrogateError, match="both rates, or of neither"):
+        RatioCorrection(LOW, HIGH, NAMES, over=OVER).fit(X, wd, wf, design_stderr_kg_s=0.01 * wd)
+    with pytest.raises(SurrogateError, match="one of each per pair"):
+        RatioCorrection(LOW, HIGH, NAMES, over=OVER).fit(X, wd, wf, design_stderr_kg_s=0.01 * wd[:-1],
+                                                         fine_stderr_kg_s=0.01 * wf)

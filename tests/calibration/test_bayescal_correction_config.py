@@ -75,6 +75,11 @@ BAD = [
      ["pairs.csv: line 6: fine_rate_kg_s = -0.4 is out of range: must be > 0"]),
     ("outside the box", _replace_cell(GOOD, 4, 0, "0.95"), None,
      ["pairs.csv: line 5: mu0 = 0.95 is outside the box [0.05, 0.8] of parameters.mu0", "widen the box"]),
+    ("one stderr column", HEADER + ",fine_rate_stderr_kg_s\n" + "\n".join(r + ",0.002" for r in pairs_rows()) + "\n",
+     None, ["pairs.csv: column fine_rate_stderr_kg_s without design_rate_stderr_kg_s", "both rates, or of neither"]),
+    ("negative stderr", HEADER + ",design_rate_stderr_kg_s,fine_rate_stderr_kg_s\n" + "\n".join(
+        r + (",-0.001" if i == 2 else ",0.002") + ",0.002" for i, r in enumerate(pairs_rows())) + "\n", None,
+     ["pairs.csv: line 4: design_rate_stderr_kg_s = -0.001 is out of range: a standard error must be >= 0"]),
     ("over not a parameter", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu1"]',
      ["correction.over: unknown parameter mu1: did you mean mu0?"]),
     ("fewer than 3 pairs", HEADER + "\n" + "\n".join(pairs_rows()[:2]) + "\n", None,
@@ -109,6 +114,25 @@ def test_a_good_file_is_read_with_its_name_hash_and_groups(tmp_path):
     assert pr.groups == ("g0", "g0", "g1", "g1", "g2", "g2", "g3", "g3")
     X, wd, wf, g = pr.arrays()
     assert X.shape == (8, 2) and np.all(wf / wd == pytest.approx(true_ratio(X[:, 0]), rel=0.02))
+
+
+def test_the_runs_errors_are_read_and_floor_the_ratio_models_noise(tmp_path):
+    # each pair's two stderrs give its log ratio a known variance (se_f/W_f)^2 + (se_d/W_d)^2, which the
+    # ratio model keeps as a fixed part of that pair's noise; they survive to_dict (a campaign store)
+    from bayescal.emulator.correction import correction_for
+
+    rows = [r + ",0.004,0.003" for r in pairs_rows()]
+    text = HEADER + ",design_rate_stderr_kg_s,fine_rate_stderr_kg_s\n" + "\n".join(rows) + "\n"
+    exp = load_experiment(write_case(tmp_path, text))
+    pr = exp.correction.paired
+    se_d, se_f = pr.stderr_arrays()
+    assert np.all(se_d == 0.004) and np.all(se_f == 0.003)
+    X, wd, wf, _ = pr.arrays()
+    rc = correction_for(exp)
+    assert np.allclose(rc.gp.known_variance_, (0.003 / wf) ** 2 + (0.004 / wd) ** 2, rtol=1e-12)
+    again = experiment_from_dict(json.loads(json.dumps(exp.to_dict())))
+    assert again.correction.paired == pr
+    assert load_experiment(write_case(tmp_path, GOOD)).correction.paired.stderr_arrays() == (None, None)
 
 
 def test_round_trip_keeps_the_rows_without_the_file_and_not_the_identity(tmp_path):
