@@ -109,6 +109,30 @@ def test_density_exponent_verdict_can_say_either(tmp_path, monkeypatch):
     assert res["exact_for_all_sets"] is False
 
 
+def test_progress_of_an_emptying_run_is_its_mass_out_not_its_time_limit(tmp_path):
+    # an emptying discharge ends when the silo is empty, long before discharge.max_time_s: its progress is
+    # the share of the mass out (here 0.425 of 1.7 kg: 25 %); a column's stays the share of its fixed time
+    import pickle
+
+    from dem import engine
+    from studies.fidelity import study
+
+    doc, runs = study.load_study()
+    by_name = {r.name: r for r in runs}
+    counters = np.zeros(engine.N_COUNTERS)
+    counters[engine.C_STEPS], counters[engine.C_PARTICLE_STEPS] = 1000, 6.0e7
+    records = np.zeros((4, engine.N_RECORD_COLUMNS))
+    records[:3, engine.R_ABOVE] = [1.7, 1.5, 1.275]
+    blob = {"sim": {"counters": counters, "dt_s": 1e-3, "n_records": 3}, "phase": "discharge",
+            "phase_state": {"records": records, "above": 1.7}, "run_state": {"wall_before_s": 60.0, "resumed": 0}}
+    path = tmp_path / "checkpoint.pkl"
+    path.write_bytes(pickle.dumps(blob))
+    text = study.checkpoint_progress(doc, by_name["pairs_fine_emptying-p09-d3-s1"], path)
+    assert "1.0000 s simulated, 25 % of the mass out" in text and "1e+06 particle-steps/s" in text
+    column = study.checkpoint_progress(doc, by_name["pairs_fine_column-p09-d3-s1"], path)
+    assert "% of the mass out" not in column and " s simulated (" in column
+
+
 def test_run_lock_refuses_a_live_holder_and_takes_over_a_dead_ones(tmp_path):
     import os
     import subprocess

@@ -174,7 +174,8 @@ def cmd_status(doc: dict, runs: list[Run], _args) -> int:
 
 
 def checkpoint_progress(doc: dict, run: Run, path: Path) -> str:
-    """How far a checkpointed run has got: phase, simulated time, particle-steps per second so far."""
+    """How far a checkpointed run has got: phase, simulated time, particle-steps per second so far, and for
+    an emptying silo's discharge the share of its mass out (its end is the silo empty, not max_time_s)."""
     import pickle
 
     from dem import engine
@@ -184,12 +185,18 @@ def checkpoint_progress(doc: dict, run: Run, path: Path) -> str:
     sim = blob["sim"]
     cfg = run_config(doc, run)
     t_sim = float(sim["counters"][engine.C_STEPS]) * float(sim["dt_s"])
-    total = cfg.settle.time_s + cfg.discharge.max_time_s
     wall = blob["run_state"]["wall_before_s"]
     ps = float(sim["counters"][engine.C_PARTICLE_STEPS])
-    return (f"{blob['phase']}, {t_sim:.4f} of {total:.3f} s simulated ({100 * t_sim / total:.0f} %), "
-            f"{wall / 60:.0f} min of wall time, {ps / wall:.3g} particle-steps/s, resumed "
-            f"{blob['run_state']['resumed']} time(s)")
+    if blob["phase"] == "discharge" and cfg.discharge.mode == "empty":
+        state = blob["phase_state"]
+        above = float(state["records"][int(sim["n_records"]) - 1, engine.R_ABOVE])
+        where = (f"{t_sim:.4f} s simulated, {100 * (1 - above / state['above']):.0f} % of the mass out "
+                 f"(it stops when the silo is empty)")
+    else:
+        total = cfg.settle.time_s + cfg.discharge.max_time_s
+        where = f"{t_sim:.4f} of {total:.3f} s simulated ({100 * t_sim / total:.0f} %)"
+    return (f"{blob['phase']}, {where}, {wall / 60:.0f} min of wall time, {ps / wall:.3g} particle-steps/s, "
+            f"resumed {blob['run_state']['resumed']} time(s)")
 
 
 def cmd_run(doc: dict, runs: list[Run], args) -> int:
