@@ -207,12 +207,14 @@ seeds = [1]
         load_study(toml)
 
 
-def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float):
+def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, column_slope: float | None = None):
     """Made-up run folders for the paired-runs analysis: 8 pair points over (mu0, mu_r), design rate
     g = 0.30 + 0.12 (0.8 - mu0) + 0.3 mu_r, true fine/design ratio r = 1.22 - 0.29 mu0 (1.21 at the
     low-friction end, 0.99 at the high one, as the committed column runs), 0.3 % noise on every rate; an
     end-to-end set at (0.3, 0.01) whose two emptying runs are design x r x (1 + e2e_offset), and the same set
-    with the proppant-steel friction 0.3 whose runs are another (1 + pw_offset) higher."""
+    with the proppant-steel friction 0.3 whose runs are another (1 + pw_offset) higher. With column_slope,
+    60 000-grain column runs at every pair point too, with emptying / column = 0.92 + column_slope (mu0 -
+    0.05) / 0.75."""
     from studies.fidelity import study
 
     monkeypatch.setattr(study, "HERE", tmp_path)
@@ -223,6 +225,7 @@ def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float):
     doc = {"point_sets": {"pairs": {"box": {mu: [0.05, 0.8], mur: [0.0, 0.1]}}},
            "series": {"pairs_design": {"overrides": {"particles.count": 12000}},
                       "pairs_fine_emptying": {"overrides": fine_ov},
+                      "pairs_fine_column": {"overrides": {"particles.count": 60000}},
                       "end_to_end_a": {"end_to_end": True, "overrides": fine_ov},
                       "end_to_end_a_pw03": {"end_to_end": True, "overrides": fine_ov},
                       "end_to_end_ridge": {"end_to_end": True, "overrides": fine_ov}}}
@@ -250,6 +253,9 @@ def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float):
         values = {mu: round(m, 4), mur: round(r, 4), pw: 0.25}
         add("pairs_design", f"p{k:02d}", 1, values, g(m, r))
         add("pairs_fine_emptying", f"p{k:02d}", 1, values, g(m, r) * ratio(m))
+        if column_slope is not None:
+            add("pairs_fine_column", f"p{k:02d}", 1, values,
+                g(m, r) * ratio(m) / (0.92 + column_slope * (m - 0.05) / 0.75))
     # a second seed of the last pair point's emptying, as end_to_end_ridge_ends does for the ridge ends
     add("end_to_end_ridge", "p00", 2, values, g(m, r) * ratio(m))
     edem = {mu: 0.3, mur: 0.01, pw: 0.25}
@@ -298,6 +304,18 @@ def test_wall_friction_reading_verdict_says_either_way(tmp_path, monkeypatch, pw
     (w,) = res["wall_friction"]
     assert (w["low_friction"], w["high_friction"]) == (0.25, 0.3)
     assert w["matters"] is matters and w["relative_change"] == pytest.approx(pw_offset, abs=0.015)
+
+
+@pytest.mark.parametrize("slope, stands_in", [(0.0, True), (0.05, False), (-0.05, False)])
+def test_column_stand_in_verdict_says_either_way(tmp_path, monkeypatch, slope, stands_in):
+    # emptying / column the same at all 8 points (0.3 % noise per rate: 0.42 % per ratio) is "the same";
+    # a 5 % drift across mu0's box either way is not (about 12 standard errors end to end)
+    from studies.fidelity import analyse
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0, column_slope=slope)
+    c = analyse.paired_runs(doc, runs)["column_stands_in"]
+    assert len(c["points"]) == 8 and c["dof"] == 7 and c["verdict"] is stands_in
+    assert c["weighted_mean"] == pytest.approx(0.92 + slope / 2, abs=0.01)
 
 
 def test_pairs_export_checks_the_design_model_and_writes_the_experiments_columns(tmp_path, monkeypatch):
