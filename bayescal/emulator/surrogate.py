@@ -213,7 +213,9 @@ class RateSurrogate:
             notes.append(f"length scale of {', '.join(short)} at its lower bound: the design is too coarse for "
                          f"how fast the rate varies with {'it' if len(short) == 1 else 'them'}")
         if self.noise_ <= 1.01e-9:
-            notes.append("noise level at its lower bound: the runs look noise-free")
+            notes.append("noise level at its lower bound: " + ("no scatter beyond the runs' own known errors"
+                                                               if np.any(self.known_variance_ > 0) else
+                                                               "the runs look noise-free"))
         if n_warnings and not notes:
             notes.append("the marginal-likelihood optimiser reported a convergence warning")
         return notes

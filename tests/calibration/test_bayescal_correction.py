@@ -8,11 +8,14 @@ of its own. The correction model, trained on 14 paired runs, must cover r at hel
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from bayescal.campaign.design import initial_design
 from bayescal.emulator.correction import RatioCorrection
+from bayescal.emulator.surrogate import RateSurrogate
 from bayescal.errors import SurrogateError
 from bayescal.testing import beverloo_ridge_rate
 
@@ -121,6 +124,11 @@ def test_refits_on_few_pairs_keep_their_band_honest_with_the_runs_errors():
     assert 0.7 <= np.std(z) <= 1.35, np.std(z)
     # the floor is each pair's own log-ratio variance, (0.3 %)^2 from each of its two runs
     assert np.all(rc.gp.known_variance_ == pytest.approx(2 * 0.003**2, rel=1e-9))
+    # and a saved model keeps it: the reloaded GP (its factorisation rebuilt) predicts the same
+    again = RateSurrogate.from_dict(json.loads(json.dumps(rc.gp.to_dict())))
+    probe = np.array([[0.1, 0.02], [0.6, 0.08]])
+    for a, b in zip(again.predict(probe, return_std=True), rc.gp.predict(probe, return_std=True)):
+        assert np.allclose(a, b, rtol=1e-9)
 
 
 def test_pair_errors_are_both_or_neither():
