@@ -642,6 +642,12 @@ def markdown(res: dict) -> str:
 FIELD_LABELS = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
 
 
+def _se_text(se_kg_s: float) -> str:
+    """A standard error in kg/s as the tables print it: 4 decimals, or 1 significant digit when that would
+    read 0.0000 (a single emptying run's fit error can be ~1e-5 kg/s)."""
+    return f"{se_kg_s:.4f}" if se_kg_s >= 5e-5 else f"{se_kg_s:.1g}"
+
+
 def _fields_text(fields: dict) -> str:
     return ", ".join(f"{FIELD_LABELS.get(k, k)} {v:g}" for k, v in fields.items())
 
@@ -655,7 +661,8 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
         for fine, rows in pairs["fine"].items():
             for p in rows:
                 lines.append(f"| {p['point']} | {_fields_text(p['fields'])} | {p['design_rate_kg_s']:.4f} ± "
-                             f"{p['design_se_kg_s']:.4f} | {fine} | {p['fine_rate_kg_s']:.4f} ± {p['fine_se_kg_s']:.4f} | "
+                             f"{_se_text(p['design_se_kg_s'])} | {fine} | {p['fine_rate_kg_s']:.4f} ± "
+                             f"{_se_text(p['fine_se_kg_s'])} | "
                              f"{p['ratio']:.3f} ± {p['ratio_se']:.3f} |")
     if pairs.get("emptying_over_column"):
         lines += ["", "The paper's procedure over the 60 000-grain column at the same point (one seed each):", "",
@@ -687,7 +694,7 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
                   "|---|---|---|---|---|---|---|---|---|"]
         for g in e2e["groups"]:
             head = (f"| {_fields_text(g['fields'])} | {g['particle_wall_friction']:g} | {g['n_seeds']} | "
-                    f"{g['rate_kg_s']:.4f} ± {g['rate_se_kg_s']:.4f} |")
+                    f"{g['rate_kg_s']:.4f} ± {_se_text(g['rate_se_kg_s'])} |")
             if g["checked"]:
                 lines.append(head + f" {g['design_rate_kg_s']:.4f} | {g['ratio_model']:.3f} ± "
                              f"{100 * g['ratio_model_relative_sd']:.1f} % ({g['n_training_pairs']} pairs) | "
