@@ -131,6 +131,10 @@ def test_progress_of_an_emptying_run_is_its_mass_out_not_its_time_limit(tmp_path
     assert "1.0000 s simulated, 25 % of the mass out" in text and "1e+06 particle-steps/s" in text
     column = study.checkpoint_progress(doc, by_name["pairs_fine_column-p09-d3-s1"], path)
     assert "% of the mass out" not in column and " s simulated (" in column
+    # while it settles, an emptying run's yardstick is its settle time (0.55 s), not settle + max_time_s
+    path.write_bytes(pickle.dumps({**blob, "phase": "settle"}))
+    text = study.checkpoint_progress(doc, by_name["pairs_fine_emptying-p09-d3-s1"], path)
+    assert "1.0000 of 0.550 s of settling" in text
 
 
 def test_run_lock_refuses_a_live_holder_and_takes_over_a_dead_ones(tmp_path):

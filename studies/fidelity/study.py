@@ -187,13 +187,16 @@ def checkpoint_progress(doc: dict, run: Run, path: Path) -> str:
     t_sim = float(sim["counters"][engine.C_STEPS]) * float(sim["dt_s"])
     wall = blob["run_state"]["wall_before_s"]
     ps = float(sim["counters"][engine.C_PARTICLE_STEPS])
-    if blob["phase"] == "discharge" and cfg.discharge.mode == "empty":
+    settle_s = cfg.settle.time_s if cfg.settle.mode == "fixed_time" else cfg.settle.max_time_s
+    if cfg.discharge.mode == "empty" and blob["phase"] == "discharge":
         state = blob["phase_state"]
         above = float(state["records"][int(sim["n_records"]) - 1, engine.R_ABOVE])
         where = (f"{t_sim:.4f} s simulated, {100 * (1 - above / state['above']):.0f} % of the mass out "
                  f"(it stops when the silo is empty)")
+    elif cfg.discharge.mode == "empty":
+        where = f"{t_sim:.4f} of {settle_s:.3f} s of settling (then emptied until the silo is empty)"
     else:
-        total = cfg.settle.time_s + cfg.discharge.max_time_s
+        total = settle_s + cfg.discharge.max_time_s
         where = f"{t_sim:.4f} of {total:.3f} s simulated ({100 * t_sim / total:.0f} %)"
     return (f"{blob['phase']}, {where}, {wall / 60:.0f} min of wall time, {ps / wall:.3g} particle-steps/s, "
             f"resumed {blob['run_state']['resumed']} time(s)")
