@@ -182,7 +182,7 @@ class RateSurrogate:
         t = self._target(X, y)
         # sklearn adds alpha to the diagonal in its normalised space (y / std(y)): the known variance is
         # given in that space too
-        t_std = float(np.std(t)) if np.std(t) > 0 else 1.0
+        t_std = float(np.std(t)) or 1.0  # sklearn's own scale (1 for a constant target, as sklearn does)
         kernel = (ConstantKernel(1.0, (1e-3, 1e3))
                   * Matern(length_scale=np.full(d, 0.5), length_scale_bounds=(2e-2, 1e2), nu=self.nu)
                   + WhiteKernel(1e-3, (1e-9, 1.0)))
