@@ -137,6 +137,21 @@ def test_progress_of_an_emptying_run_is_its_mass_out_not_its_time_limit(tmp_path
     assert "1.0000 of 0.550 s of settling" in text
 
 
+def test_compute_time_counts_each_checkpointed_piece_at_its_thread_count():
+    # p09's emptying ran 2887.6 s on 1 thread, was resumed on 2 threads and ended at 8255.1 s of wall time:
+    # 8255.1 wall seconds but 2887.6 + 2 x 5367.5 core seconds
+    from studies.fidelity import analyse, study
+
+    doc, runs = study.load_study()
+    run = next(r for r in runs if r.name == "pairs_fine_emptying-p09-d3-s1")
+    s = json.loads((run.folder / "summary.json").read_text())
+    first = s["checkpoint"]["lineage"][0]["wall_s"]
+    out = analyse.compute_time(doc, [run])
+    assert list(out["series"]) == ["pairs_fine_emptying"] and out["series"]["pairs_fine_emptying"]["n_runs"] == 1
+    assert out["series"]["pairs_fine_emptying"]["wall_h"] == pytest.approx(s["wall_s"] / 3600)
+    assert out["total_core_h"] == pytest.approx((first + 2 * (s["wall_s"] - first)) / 3600)
+
+
 def test_run_lock_refuses_a_live_holder_and_takes_over_a_dead_ones(tmp_path):
     import os
     import subprocess

@@ -247,6 +247,7 @@ def analyse(doc: dict, runs: list) -> int:
     results["end_to_end"] = end_to_end(doc, runs, results["pairs"])
     results["paper_procedure_linearity"] = emptying_linearity(runs, [PAIRS_FINE_MODEL] + [
         n for n, sp in doc["series"].items() if sp.get("end_to_end")])
+    results["compute"] = compute_time(doc, runs)
 
     out = HERE / "results.json"
     out.write_text(json.dumps(results, indent=2) + "\n")
@@ -516,6 +517,23 @@ def run_segments(summary: dict) -> list[dict]:
     return pieces
 
 
+def compute_time(doc: dict, runs: list) -> dict:
+    """Compute spent on the study's done runs, per series: wall hours and core hours (each checkpointed
+    piece's wall time times its thread count, from :func:`run_segments`). The provenance the recompute quotes
+    (issue 10 item 5: "record the compute hours")."""
+    out: dict = {"series": {}}
+    for series in doc["series"]:
+        done = _done(runs, series)
+        if not done:
+            continue
+        pieces = [x for _, s in done for x in run_segments(s)]
+        out["series"][series] = {"n_runs": len(done),
+                                 "wall_h": sum(x["wall_s"] for x in pieces) / 3600.0,
+                                 "core_h": sum(x["wall_s"] * x["threads"] for x in pieces) / 3600.0}
+    out["total_core_h"] = sum(v["core_h"] for v in out["series"].values())
+    return out
+
+
 def _mass_time(run) -> tuple[np.ndarray, np.ndarray]:
     data = np.loadtxt(run.folder / "mass_time.csv", delimiter=",", skiprows=1, ndmin=2)
     return data[:, 0], data[:, 1]
@@ -630,6 +648,14 @@ def markdown(res: dict) -> str:
         lines.append(f"\nVerdict (a = 1 inside the {lvl:g} % interval, t with n - 2 dof): {state}.")
     lines += _pairs_markdown(res.get("pairs") or {}, res.get("end_to_end") or {},
                              res.get("paper_procedure_linearity") or [])
+    comp = res.get("compute") or {}
+    if comp.get("series"):
+        lines += ["", "## Compute spent", "", "Done runs only; core hours = wall time x threads of each "
+                  "checkpointed piece.", "", "| series | runs | wall (h) | core (h) |", "|---|---|---|---|"]
+        lines += [f"| {name} | {c['n_runs']} | {c['wall_h']:.2f} | {c['core_h']:.2f} |"
+                  for name, c in comp["series"].items()]
+        lines.append(f"| all | {sum(c['n_runs'] for c in comp['series'].values())} | "
+                     f"{sum(c['wall_h'] for c in comp['series'].values()):.2f} | {comp['total_core_h']:.2f} |")
     if res["models"]:
         lines += ["", "## Both contact models on the paper's tables (3 mm design silo, model rates)", "",
                   "| model | parameter set | rate (kg/s) | s.e. | seeds |", "|---|---|---|---|---|"]
