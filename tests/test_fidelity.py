@@ -226,14 +226,15 @@ seeds = [1]
         load_study(toml)
 
 
-def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, column_slope: float | None = None):
+def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, column_slope: float | None = None,
+                 design_pw_offset: float | None = None):
     """Made-up run folders for the paired-runs analysis: 8 pair points over (mu0, mu_r), design rate
     g = 0.30 + 0.12 (0.8 - mu0) + 0.3 mu_r, true fine/design ratio r = 1.22 - 0.29 mu0 (1.21 at the
     low-friction end, 0.99 at the high one, as the committed column runs), 0.3 % noise on every rate; an
     end-to-end set at (0.3, 0.01) whose two emptying runs are design x r x (1 + e2e_offset), and the same set
     with the proppant-steel friction 0.3 whose runs are another (1 + pw_offset) higher. With column_slope,
     60 000-grain column runs at every pair point too, with emptying / column = 0.92 + column_slope (mu0 -
-    0.05) / 0.75."""
+    0.05) / 0.75. With design_pw_offset, design-model runs at the 0.3 reading too, (1 + design_pw_offset) g."""
     from studies.fidelity import study
 
     monkeypatch.setattr(study, "HERE", tmp_path)
@@ -247,7 +248,8 @@ def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, col
                       "pairs_fine_column": {"overrides": {"particles.count": 60000}},
                       "end_to_end_a": {"end_to_end": True, "overrides": fine_ov},
                       "end_to_end_a_pw03": {"end_to_end": True, "overrides": fine_ov},
-                      "end_to_end_ridge": {"end_to_end": True, "overrides": fine_ov}}}
+                      "end_to_end_ridge": {"end_to_end": True, "overrides": fine_ov},
+                      "design_pw03": {"overrides": {"particles.count": 12000}}}}
 
     def g(m, r):
         return 0.30 + 0.12 * (0.8 - m) + 0.3 * r
@@ -283,6 +285,8 @@ def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, col
         add("end_to_end_a", "", seed, edem, g(0.3, 0.01) * ratio(0.3) * (1 + e2e_offset))
         add("end_to_end_a_pw03", "", seed, {**edem, pw: 0.3},
             g(0.3, 0.01) * ratio(0.3) * (1 + e2e_offset) * (1 + pw_offset))
+        if design_pw_offset is not None:  # the design model at the 0.3 reading (study.toml's design_pw03)
+            add("design_pw03", "", seed, {**edem, pw: 0.3}, g(0.3, 0.01) * (1 + design_pw_offset))
     return doc, runs
 
 
@@ -323,6 +327,24 @@ def test_wall_friction_reading_verdict_says_either_way(tmp_path, monkeypatch, pw
     (w,) = res["wall_friction"]
     assert (w["low_friction"], w["high_friction"]) == (0.25, 0.3)
     assert w["matters"] is matters and w["relative_change"] == pytest.approx(pw_offset, abs=0.015)
+
+
+@pytest.mark.parametrize("offset, matters", [(0.0, False), (0.05, True), (-0.05, True), (None, None)])
+def test_wall_friction_reading_on_the_design_model_says_either_way(tmp_path, monkeypatch, offset, matters):
+    # the design model's 2 seeds at 0.25 and at 0.3 (0.3 % noise): the same rate does not matter, 5 % either
+    # way does; without design runs at 0.3 there is nothing to say (no entry)
+    from studies.fidelity import analyse
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0, design_pw_offset=offset)
+    res = analyse.end_to_end(doc, runs, analyse.paired_runs(doc, runs))["wall_friction_design"]
+    if offset is None:
+        assert res == []
+        return
+    (w,) = res
+    assert (w["low_friction"], w["high_friction"]) == (0.25, 0.3) and len(w["low_runs"]) == len(w["high_runs"]) == 2
+    assert all(n.startswith("design_pw03") for n in w["high_runs"]) and w["fields"] == {
+        "particle_particle.static_friction": 0.3, "particle_particle.rolling_friction": 0.01}
+    assert w["matters"] is matters and w["relative_change"] == pytest.approx(offset, abs=0.015)
 
 
 @pytest.mark.parametrize("slope, stands_in", [(0.0, True), (0.05, False), (-0.05, False)])

@@ -486,8 +486,43 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
                          "relative_change_se": d_se, "matters": bool(abs(d) > END_TO_END_Z * d_se)})
     checked = [e for e in entries if e["checked"]]
     return {"z_threshold": END_TO_END_Z, "fine_series": PAIRS_FINE_MODEL, "groups": entries,
-            "wall_friction": wall,
+            "wall_friction": wall, "wall_friction_design": wall_friction_at_design(doc, runs, marked, done),
             "all_consistent": None if not checked else all(e["consistent"] for e in checked)}
+
+
+def wall_friction_at_design(doc: dict, runs: list, marked: list[str], done: list[tuple]) -> list[dict]:
+    """Does Table I's reading of the proppant-steel friction matter? Asked first of the design model, where a
+    run costs minutes, not hours: for two end-to-end sets that differ in the particle-wall friction only, the
+    design model's done runs at each (study.toml's head_edem_modified_n12000 and design_pw03 for the EDEM
+    modified set), relative change of the rate and its s.e., mattering when |change| > END_TO_END_Z s.e.
+    Their own emptying runs answer it for the paper's procedure (``wall_friction`` of :func:`end_to_end`);
+    this needs none of them done, so it can say whether they are worth their hours."""
+    def friction(r) -> float:
+        return float(r.overrides[WALL_FRICTION] if WALL_FRICTION in r.overrides else _base_value(doc, WALL_FRICTION))
+
+    def without_friction(r) -> tuple:
+        return _model_key({k: v for k, v in r.overrides.items() if k != WALL_FRICTION})
+
+    sets: dict[tuple, object] = {}
+    for r in runs:
+        if r.series in marked:
+            sets.setdefault(_model_key(r.overrides), r)
+    fields = list(doc["point_sets"][PAIRS_POINTS]["box"])
+    out = []
+    for a, b in itertools.permutations(sets.values(), 2):
+        if without_friction(a) != without_friction(b) or friction(a) >= friction(b):
+            continue
+        low, high = _design_runs_like(doc, done, a), _design_runs_like(doc, done, b)
+        if not (low and high):
+            continue
+        (lm, lse, _), (hm, hse, _) = _fit_se(low), _fit_se(high)
+        q, q_se = _quotient(hm, hse, lm, lse)
+        out.append({"fields": {f: float(a.overrides[f]) for f in fields}, "low_friction": friction(a),
+                    "high_friction": friction(b), "low_runs": [x.name for x, _ in low],
+                    "high_runs": [x.name for x, _ in high], "low_rate_kg_s": lm, "high_rate_kg_s": hm,
+                    "relative_change": q - 1.0, "relative_change_se": q_se,
+                    "matters": bool(abs(q - 1.0) > END_TO_END_Z * q_se)})
+    return out
 
 
 def _base_value(doc: dict, dotted: str):
@@ -737,6 +772,13 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
         state = {True: "every checked set is consistent", False: "at least one checked set is NOT consistent",
                  None: "no set checked yet"}[e2e["all_consistent"]]
         lines.append(f"\nVerdict: {state}.")
+    for w in e2e.get("wall_friction_design") or []:
+        lines.append(f"\nDesign model, proppant-steel friction {w['low_friction']:g} → {w['high_friction']:g} at "
+                     f"{_fields_text(w['fields'])} ({len(w['low_runs'])} and {len(w['high_runs'])} seeds): rate "
+                     f"{100 * w['relative_change']:+.1f} % ± {100 * w['relative_change_se']:.1f} %: "
+                     + ("the reading of Table I matters there (beyond " if w["matters"] else
+                        "the reading of Table I does not matter there at this scatter (within ")
+                     + f"{e2e['z_threshold']:g} s.e.).")
     return lines
 
 
