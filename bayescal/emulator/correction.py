@@ -12,7 +12,8 @@ factor and its relative sd, the two numbers the constant correction has).
 ``over`` restricts the GP to the parameters the ratio is expected to depend on; the factor is then constant
 along the others. A handful of paired runs cannot learn four length scales: on the synthetic two-fidelity
 simulator of the tests (ratio depending on the two frictions), 14 pairs cover the true ratio at 89-100 % of
-held-out points with ``over = [mu0, mur]`` but at 49-96 % with all four parameters.
+held-out points with ``over = [mu0, mur]`` but at 49-96 % with all four parameters. Its length scales are
+capped (:data:`RATIO_LENGTH_SCALE_MAX`) so that a direction the pairs barely span keeps a band.
 
 From the experiment file: ``[correction] paired_runs = "pairs.csv"`` (and ``over``), read and checked by
 :mod:`bayescal.experiment.paired_runs` when the experiment is loaded. :func:`correction_for` is the one place
@@ -32,6 +33,9 @@ from bayescal.emulator.surrogate import RateSurrogate
 from bayescal.errors import SurrogateError
 
 RATIO_RESTARTS = 4  # optimiser restarts of the ratio GP built from an experiment's paired runs
+# Its largest length scale (unit box): a handful of pairs cannot show the ratio flat along a direction they
+# barely span, so its band must keep growing there (RateSurrogate, length_scale_max)
+RATIO_LENGTH_SCALE_MAX = 2.0
 RATIO_SEED = 0  # its random_state: the same pairs give the same model in every command
 
 
@@ -57,7 +61,8 @@ class RatioCorrection:
         lows, highs = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
         # the ratio is positive and its error relative: a log-output GP on it (RateSurrogate's own model)
         self.gp = RateSurrogate(lows[self._idx], highs[self._idx], self.over,
-                                n_restarts_optimizer=n_restarts_optimizer, random_state=random_state, output="log")
+                                n_restarts_optimizer=n_restarts_optimizer, random_state=random_state, output="log",
+                                length_scale_max=RATIO_LENGTH_SCALE_MAX)
 
     def fit(self, X: Any, design_rate_kg_s: Any, fine_rate_kg_s: Any, groups: Any = None,
             design_stderr_kg_s: Any = None, fine_stderr_kg_s: Any = None) -> "RatioCorrection":

@@ -16,6 +16,12 @@
   parameters only, and x enters the prediction exactly: no design runs are spent on learning it, and the
   GP has one length scale fewer. Needs the log output (all rates > 0, x > 0).
 
+* ``length_scale_max`` (unit box; default 100, i.e. free): the largest length scale the marginal likelihood
+  may choose. A handful of runs along one direction cannot show that the target is flat along another, yet
+  maximum likelihood then happily picks a huge length scale there and the band stays as narrow as at the
+  data; capping it at about the box width keeps the band growing away from the runs in every direction
+  (the ratio model of :mod:`bayescal.emulator.correction` uses 2).
+
 * ``fit(..., known_variance=v)``: the variance of each run's target (log rate, or rate in the linear output)
   that is known from the run itself (e.g. the standard error of a fitted rate). It is added to that run's
   diagonal as fixed measurement noise (a heteroscedastic nugget, Rasmussen & Williams 2006, eq. 2.20 with
@@ -92,12 +98,15 @@ class CVReport:
                 f"{d['std_residual_mean']:+.2f} sd {d['std_residual_sd']:.2f} (ideal 0, 1)")
 
 
+LENGTH_SCALE_BOUNDS = (2e-2, 1e2)  # Matern length scales in the unit box: the optimiser's range (upper: free)
+
+
 class RateSurrogate:
     """GP surrogate of the discharge rate over a box ``[lows, highs]``."""
 
     def __init__(self, lows: Any, highs: Any, names: list[str] | None = None, n_restarts_optimizer: int = 4,
                  random_state: int = 0, output: str = "log", nu: float = 2.5,
-                 exact_powers: dict[str, float] | None = None):
+                 exact_powers: dict[str, float] | None = None, length_scale_max: float = LENGTH_SCALE_BOUNDS[1]):
         self.lows = np.asarray(lows, dtype=float)
         self.highs = np.asarray(highs, dtype=float)
         if self.lows.shape != self.highs.shape or np.any(self.highs <= self.lows):
@@ -109,6 +118,10 @@ class RateSurrogate:
             raise SurrogateError(f"surrogate output must be 'log' or 'linear', not {output!r}")
         self.output = output
         self.nu = nu
+        if not LENGTH_SCALE_BOUNDS[0] < length_scale_max <= LENGTH_SCALE_BOUNDS[1]:
+            raise SurrogateError(f"length_scale_max must be in ({LENGTH_SCALE_BOUNDS[0]:g}, "
+                                 f"{LENGTH_SCALE_BOUNDS[1]:g}] (unit box), not {length_scale_max!r}")
+        self.length_scale_max = float(length_scale_max)
         self.exact_powers = {str(k): float(v) for k, v in (exact_powers or {}).items()}
         unknown = sorted(set(self.exact_powers) - set(self.names))
         if unknown:
@@ -184,7 +197,8 @@ class RateSurrogate:
         # given in that space too
         t_std = float(np.std(t)) or 1.0  # sklearn's own scale (1 for a constant target, as sklearn does)
         kernel = (ConstantKernel(1.0, (1e-3, 1e3))
-                  * Matern(length_scale=np.full(d, 0.5), length_scale_bounds=(2e-2, 1e2), nu=self.nu)
+                  * Matern(length_scale=np.full(d, min(0.5, self.length_scale_max)),
+                           length_scale_bounds=(LENGTH_SCALE_BOUNDS[0], self.length_scale_max), nu=self.nu)
                   + WhiteKernel(1e-3, (1e-9, 1.0)))
         gp = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts_optimizer,
                                       random_state=self.random_state, alpha=1e-10 + known / t_std**2)
@@ -204,11 +218,15 @@ class RateSurrogate:
     def _notes(self, n_warnings: int) -> list[str]:
         """Plain-language notes on hyperparameters that ended at a bound (sklearn's ConvergenceWarnings)."""
         notes = []
-        flat = [n for n, l in zip(self.gp_names, self.length_scales_) if l >= 0.99 * 1e2]
-        if flat:
+        flat = [n for n, l in zip(self.gp_names, self.length_scales_) if l >= 0.99 * self.length_scale_max]
+        if flat and self.length_scale_max < LENGTH_SCALE_BOUNDS[1]:
+            notes.append(f"length scale of {', '.join(flat)} at its cap {self.length_scale_max:g}: the runs would "
+                         f"allow a smoother (flatter) fit along {'it' if len(flat) == 1 else 'them'}; the band there "
+                         f"is as wide as the cap keeps it")
+        elif flat:
             notes.append(f"length scale of {', '.join(flat)} at its upper bound: the rate varies smoothly (about "
                          f"linearly, or not at all) along {'it' if len(flat) == 1 else 'them'}")
-        short = [n for n, l in zip(self.gp_names, self.length_scales_) if l <= 1.01 * 2e-2]
+        short = [n for n, l in zip(self.gp_names, self.length_scales_) if l <= 1.01 * LENGTH_SCALE_BOUNDS[0]]
         if short:
             notes.append(f"length scale of {', '.join(short)} at its lower bound: the design is too coarse for "
                          f"how fast the rate varies with {'it' if len(short) == 1 else 'them'}")
@@ -355,7 +373,7 @@ class RateSurrogate:
         return {"kind": "bayescal.RateSurrogate", "format": self.FORMAT, "bayescal_version": __version__,
                 "training_hash": self.training_hash_, "names": self.names, "lows": self.lows.tolist(),
                 "highs": self.highs.tolist(), "output": self.output, "output_used": self.output_, "nu": self.nu,
-                "exact_powers": self.exact_powers,
+                "exact_powers": self.exact_powers, "length_scale_max": self.length_scale_max,
                 "n_restarts_optimizer": self.n_restarts_optimizer, "random_state": self.random_state,
                 "X": self.X_.tolist(), "y": self.y_.tolist(),
                 "groups": None if self.groups_ is None else self.groups_.tolist(),
@@ -372,7 +390,8 @@ class RateSurrogate:
     def from_dict(cls, d: dict[str, Any]) -> "RateSurrogate":
         sur = cls(d["lows"], d["highs"], d["names"], n_restarts_optimizer=d["n_restarts_optimizer"],
                   random_state=d["random_state"], output=d["output"], nu=d["nu"],
-                  exact_powers=d.get("exact_powers"))  # absent in files written before exact powers
+                  exact_powers=d.get("exact_powers"),  # absent in files written before exact powers
+                  length_scale_max=d.get("length_scale_max", LENGTH_SCALE_BOUNDS[1]))  # and before the cap
         sur.output_ = d["output_used"]
         sur.X_ = np.asarray(d["X"], dtype=float)
         sur.y_ = np.asarray(d["y"], dtype=float)

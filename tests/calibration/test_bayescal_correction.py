@@ -131,6 +131,42 @@ def test_refits_on_few_pairs_keep_their_band_honest_with_the_runs_errors():
         assert np.allclose(a, b, rtol=1e-9)
 
 
+@pytest.mark.parametrize("mur_slope", [0.5, -0.5])
+def test_few_pairs_keep_a_band_where_they_cannot_see(monkeypatch, mur_slope):
+    # the recompute's layout: 4 pairs over (mu0, mur), three of them at mur 0.05-0.06, one at 0.01 (studies/
+    # fidelity p08, p09, p05, p01), errors 0.9 % (design) and 0.3 % (fine); true ratio 1.12 - 0.14 mu0 + b mur,
+    # the mur part (+-5 % across its box) barely visible to the pairs. Over a 7 x 6 grid of the box and 8
+    # replicate data sets, the 95 % band must hold the truth at 90-100 % of the points and stay under 2 %
+    # (median relative sd; the pairs' own error is 0.95 %): not too narrow, not too wide. Uncapped, maximum
+    # likelihood calls the ratio flat in mur and the band misses at about a fifth of the points.
+    from bayescal.emulator import correction
+
+    X = np.array([[0.05, 0.05], [0.8, 0.05], [0.4414, 0.0583], [0.6286, 0.0106]])
+    grid = np.array([[m, r] for m in np.linspace(0.05, 0.8, 7) for r in np.linspace(0.0, 0.1, 6)])
+
+    def truth(x):
+        return 1.12 - 0.14 * x[:, 0] + mur_slope * x[:, 1]
+
+    def coverage_and_sd():
+        inside, sds = [], []
+        for seed in range(8):
+            rng = np.random.default_rng(seed)
+            wd = 0.3 + 0.12 * (0.8 - X[:, 0]) + 0.3 * X[:, 1]
+            wf = wd * truth(X) * (1 + 0.003 * rng.standard_normal(4))
+            wd = wd * (1 + 0.009 * rng.standard_normal(4))
+            rc = RatioCorrection([0.05, 0.0], [0.8, 0.1], ["mu0", "mur"]).fit(
+                X, wd, wf, design_stderr_kg_s=0.009 * wd, fine_stderr_kg_s=0.003 * wf)
+            f, rel = rc.predict(grid)
+            inside.append(np.mean(np.abs(np.log(truth(grid) / f)) <= 1.96 * rel))
+            sds.append(np.median(rel))
+        return np.mean(inside), np.median(sds)
+
+    inside, sd = coverage_and_sd()
+    assert 0.9 <= inside <= 1.0 and sd < 0.02, (inside, sd)
+    monkeypatch.setattr(correction, "RATIO_LENGTH_SCALE_MAX", 100.0)
+    assert coverage_and_sd()[0] < 0.9
+
+
 def test_pair_errors_are_both_or_neither():
     X, wd, wf = paired_runs(8, 1)
     with pytest.raises(SurrogateError, match="both rates, or of neither"):
