@@ -227,14 +227,15 @@ seeds = [1]
 
 
 def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, column_slope: float | None = None,
-                 design_pw_offset: float | None = None):
+                 design_pw_offset: float | None = None, ratio_slope: float = 0.29):
     """Made-up run folders for the paired-runs analysis: 8 pair points over (mu0, mu_r), design rate
     g = 0.30 + 0.12 (0.8 - mu0) + 0.3 mu_r, true fine/design ratio r = 1.22 - 0.29 mu0 (1.21 at the
     low-friction end, 0.99 at the high one, as the committed column runs), 0.3 % noise on every rate; an
     end-to-end set at (0.3, 0.01) whose two emptying runs are design x r x (1 + e2e_offset), and the same set
     with the proppant-steel friction 0.3 whose runs are another (1 + pw_offset) higher. With column_slope,
     60 000-grain column runs at every pair point too, with emptying / column = 0.92 + column_slope (mu0 -
-    0.05) / 0.75. With design_pw_offset, design-model runs at the 0.3 reading too, (1 + design_pw_offset) g."""
+    0.05) / 0.75. With design_pw_offset, design-model runs at the 0.3 reading too, (1 + design_pw_offset) g.
+    ratio_slope replaces the ratio's 0.29 (0: one constant ratio)."""
     from studies.fidelity import study
 
     monkeypatch.setattr(study, "HERE", tmp_path)
@@ -255,7 +256,7 @@ def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, col
         return 0.30 + 0.12 * (0.8 - m) + 0.3 * r
 
     def ratio(m):
-        return 1.22 - 0.29 * m
+        return 1.22 - ratio_slope * m
 
     runs = []
 
@@ -345,6 +346,18 @@ def test_wall_friction_reading_on_the_design_model_says_either_way(tmp_path, mon
     assert all(n.startswith("design_pw03") for n in w["high_runs"]) and w["fields"] == {
         "particle_particle.static_friction": 0.3, "particle_particle.rolling_friction": 0.01}
     assert w["matters"] is matters and w["relative_change"] == pytest.approx(offset, abs=0.015)
+
+
+@pytest.mark.parametrize("ratio_slope, constant", [(0.0, True), (0.29, False), (0.05, False)])
+def test_constant_factor_verdict_says_either_way(tmp_path, monkeypatch, ratio_slope, constant):
+    # fine / design the same at all 8 points (0.42 % noise per ratio) is one constant factor; the default
+    # 22 % drift across mu0's box is not, nor a 3 % one (about 8 standard errors end to end)
+    from studies.fidelity import analyse
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0, ratio_slope=ratio_slope)
+    c = analyse.paired_runs(doc, runs)["constant_factor_would_do"]
+    assert len(c["points"]) == 8 and c["dof"] == 7 and c["verdict"] is constant
+    assert c["p_threshold"] == analyse.SAME_RATIO_P
 
 
 @pytest.mark.parametrize("slope, stands_in", [(0.0, True), (0.05, False), (-0.05, False)])

@@ -23,9 +23,10 @@ From the done runs in runs/ it computes, and writes to results.json / results.md
    (PAIRS_DESIGN) and each candidate fine model's (PAIRS_FINE), their ratio with its standard error, and how
    linear each emptying run's mass-time is. Where both candidates are done at two or more points: is the
    paper's procedure over the 60 000-grain column the same at all of them (chi-square of the ratios about
-   their weighted mean, n - 1 dof; the same unless its p-value is below COLUMN_STAND_IN_P; with two points
+   their weighted mean, n - 1 dof; the same unless its p-value is below SAME_RATIO_P; with two points
    that is |difference| < 1.96 combined s.e.)? Only then could the cheaper column carry the parameter
-   dependence of the correction, with the emptying's own share a constant.
+   dependence of the correction, with the emptying's own share a constant. The same test on the
+   procedure's own fine/design ratios says whether one constant factor would do for the correction.
 9. The paper's procedure end to end (issue 10 item 2): the emptying runs of the series marked
    ``end_to_end = true`` (with the pairs' emptying runs of the same sets), pooled per parameter set, against the design
    model's rate there times the fine/design ratio model fitted on the *other* pairs; consistent when within
@@ -66,9 +67,9 @@ PAIRS_FINE_MODEL = "pairs_fine_emptying"  # the fine half the experiment's corre
 WALL_FRICTION = "particle_wall.static_friction"  # Table I reads 0.25 or 0.3 (proppant / steel column)
 # An end-to-end run agrees with design model x ratio model when within this many combined standard errors
 END_TO_END_Z = 2.0
-# emptying / column is the same at every pair point unless its chi-square about the weighted mean has a
-# p-value below this (then the column could stand in for the emptying, times a constant)
-COLUMN_STAND_IN_P = 0.05
+# a ratio (emptying / column, or fine / design) is the same at every pair point unless its chi-square about
+# the weighted mean has a p-value below this
+SAME_RATIO_P = 0.05
 
 
 def _done(runs, series: str) -> list[tuple]:
@@ -398,19 +399,25 @@ def paired_runs(doc: dict, runs: list) -> dict:
             ratio, ratio_se = _quotient(p["fine_rate_kg_s"], p["fine_se_kg_s"], c["fine_rate_kg_s"], c["fine_se_kg_s"])
             out["emptying_over_column"].append({"point": p["point"], "fields": p["fields"], "ratio": ratio,
                                                 "ratio_se": ratio_se})
-    eoc = out["emptying_over_column"]
-    if len(eoc) >= 2:
-        from scipy import stats
-
-        r = np.array([p["ratio"] for p in eoc])
-        w = 1.0 / np.array([p["ratio_se"] for p in eoc]) ** 2
-        mean = float(np.sum(w * r) / np.sum(w))
-        chi2 = float(np.sum(w * (r - mean) ** 2))
-        p_value = float(stats.chi2.sf(chi2, r.size - 1))
-        out["column_stands_in"] = {"points": [p["point"] for p in eoc], "weighted_mean": mean,
-                                   "spread": float(np.ptp(r)), "chi2": chi2, "dof": r.size - 1, "p_value": p_value,
-                                   "p_threshold": COLUMN_STAND_IN_P, "verdict": bool(p_value >= COLUMN_STAND_IN_P)}
+    if len(out["emptying_over_column"]) >= 2:
+        out["column_stands_in"] = same_ratio(out["emptying_over_column"])
+    if len(out["fine"].get(PAIRS_FINE_MODEL, [])) >= 2:
+        out["constant_factor_would_do"] = same_ratio(out["fine"][PAIRS_FINE_MODEL])
     return out
+
+
+def same_ratio(rows: list[dict]) -> dict:
+    """Are the rows' ``ratio`` (± ``ratio_se``) one value? Chi-square about their inverse-variance weighted
+    mean on n - 1 dof; the same (``verdict`` true) unless p < SAME_RATIO_P."""
+    from scipy import stats
+
+    r = np.array([p["ratio"] for p in rows])
+    w = 1.0 / np.array([p["ratio_se"] for p in rows]) ** 2
+    mean = float(np.sum(w * r) / np.sum(w))
+    chi2 = float(np.sum(w * (r - mean) ** 2))
+    p_value = float(stats.chi2.sf(chi2, r.size - 1))
+    return {"points": [p["point"] for p in rows], "weighted_mean": mean, "spread": float(np.ptp(r)), "chi2": chi2,
+            "dof": r.size - 1, "p_value": p_value, "p_threshold": SAME_RATIO_P, "verdict": bool(p_value >= SAME_RATIO_P)}
 
 
 def _design_runs_like(doc: dict, done: list[tuple], run) -> list[tuple]:
@@ -730,13 +737,20 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
                   "| point | parameters | emptying / column |", "|---|---|---|"]
         lines += [f"| {p['point']} | {_fields_text(p['fields'])} | {p['ratio']:.3f} ± {p['ratio_se']:.3f} |"
                   for p in pairs["emptying_over_column"]]
+    def same(c: dict, what: str) -> str:
+        return (f"{what} over {', '.join(c['points'])}: spread {c['spread']:.3f}, chi-square {c['chi2']:.1f} on "
+                f"{c['dof']} dof, p = {c['p_value']:.2g} (the same at every point unless p < {c['p_threshold']:g}): ")
+
+    if pairs.get("constant_factor_would_do"):
+        c = pairs["constant_factor_would_do"]
+        lines += ["", same(c, f"Fine / design ({PAIRS_FINE_MODEL})")
+                  + ("**one constant factor would do** for the correction." if c["verdict"] else
+                     "**one constant factor would not do**: the correction must depend on the parameters.")]
     if pairs.get("column_stands_in"):
         c = pairs["column_stands_in"]
-        lines += ["", f"Emptying / column over {', '.join(c['points'])}: spread {c['spread']:.3f}, chi-square "
-                      f"{c['chi2']:.1f} on {c['dof']} dof, p = {c['p_value']:.2g} (the same at every point unless "
-                      f"p < {c['p_threshold']:g}): "
-                      + ("**the column can stand in** for the emptying, times a constant." if c["verdict"] else
-                         "**the column cannot stand in** for the emptying: every pair needs the paper's procedure.")]
+        lines += ["", same(c, "Emptying / column")
+                  + ("**the column can stand in** for the emptying, times a constant." if c["verdict"] else
+                     "**the column cannot stand in** for the emptying: every pair needs the paper's procedure.")]
     if lin:
         lines += ["", "Linearity of the paper's procedure (emptying from 1.7 kg): the rate over 20–50 % and "
                       "50–80 % discharged (the paper saw a straight mass-time line).", "",
