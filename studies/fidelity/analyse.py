@@ -462,8 +462,7 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
         theta = [float(r0.overrides[f]) for f in fields]
         m, se, n = _fit_se(items)
         e: dict = {"runs": [r.name for r, _ in items], "fields": dict(zip(fields, theta)),
-                   "particle_wall_friction": float(r0.overrides[WALL_FRICTION] if WALL_FRICTION in r0.overrides
-                                                   else _base_value(doc, WALL_FRICTION)),
+                   "particle_wall_friction": _wall_friction(doc, r0),
                    "rate_kg_s": m, "rate_se_kg_s": se, "n_seeds": n, "checked": False}
         design = _design_runs_like(doc, done, r0)
         train = [p for p in pair_rows if [p["fields"][f] for f in fields] != theta]
@@ -482,15 +481,13 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
                      n_training_pairs=len(train), predicted_kg_s=pred, predicted_se_kg_s=pred_se, z=z,
                      consistent=bool(abs(z) <= END_TO_END_Z))
         entries.append(e)
-        models.append(_model_key({k: v for k, v in r0.overrides.items() if k != WALL_FRICTION}))
+        models.append(_without_wall_friction(r0))
     wall = []
     for (a, ka), (b, kb) in itertools.permutations(zip(entries, models), 2):
         if ka == kb and a["particle_wall_friction"] < b["particle_wall_friction"]:
-            q, d_se = _quotient(b["rate_kg_s"], b["rate_se_kg_s"], a["rate_kg_s"], a["rate_se_kg_s"])
-            d = q - 1.0
             wall.append({"fields": a["fields"], "low_friction": a["particle_wall_friction"],
-                         "high_friction": b["particle_wall_friction"], "relative_change": d,
-                         "relative_change_se": d_se, "matters": bool(abs(d) > END_TO_END_Z * d_se)})
+                         "high_friction": b["particle_wall_friction"],
+                         **_friction_change(a["rate_kg_s"], a["rate_se_kg_s"], b["rate_kg_s"], b["rate_se_kg_s"])})
     checked = [e for e in entries if e["checked"]]
     return {"z_threshold": END_TO_END_Z, "fine_series": PAIRS_FINE_MODEL, "groups": entries,
             "wall_friction": wall, "wall_friction_design": wall_friction_at_design(doc, runs, marked, done),
@@ -504,12 +501,6 @@ def wall_friction_at_design(doc: dict, runs: list, marked: list[str], done: list
     modified set), relative change of the rate and its s.e., mattering when |change| > END_TO_END_Z s.e.
     Their own emptying runs answer it for the paper's procedure (``wall_friction`` of :func:`end_to_end`);
     this needs none of them done, so it can say whether they are worth their hours."""
-    def friction(r) -> float:
-        return float(r.overrides[WALL_FRICTION] if WALL_FRICTION in r.overrides else _base_value(doc, WALL_FRICTION))
-
-    def without_friction(r) -> tuple:
-        return _model_key({k: v for k, v in r.overrides.items() if k != WALL_FRICTION})
-
     sets: dict[tuple, object] = {}
     for r in runs:
         if r.series in marked:
@@ -517,19 +508,35 @@ def wall_friction_at_design(doc: dict, runs: list, marked: list[str], done: list
     fields = list(doc["point_sets"][PAIRS_POINTS]["box"])
     out = []
     for a, b in itertools.permutations(sets.values(), 2):
-        if without_friction(a) != without_friction(b) or friction(a) >= friction(b):
+        if (_without_wall_friction(a) != _without_wall_friction(b)
+                or _wall_friction(doc, a) >= _wall_friction(doc, b)):
             continue
         low, high = _design_runs_like(doc, done, a), _design_runs_like(doc, done, b)
         if not (low and high):
             continue
         (lm, lse, _), (hm, hse, _) = _fit_se(low), _fit_se(high)
-        q, q_se = _quotient(hm, hse, lm, lse)
-        out.append({"fields": {f: float(a.overrides[f]) for f in fields}, "low_friction": friction(a),
-                    "high_friction": friction(b), "low_runs": [x.name for x, _ in low],
+        out.append({"fields": {f: float(a.overrides[f]) for f in fields}, "low_friction": _wall_friction(doc, a),
+                    "high_friction": _wall_friction(doc, b), "low_runs": [x.name for x, _ in low],
                     "high_runs": [x.name for x, _ in high], "low_rate_kg_s": lm, "high_rate_kg_s": hm,
-                    "relative_change": q - 1.0, "relative_change_se": q_se,
-                    "matters": bool(abs(q - 1.0) > END_TO_END_Z * q_se)})
+                    **_friction_change(lm, lse, hm, hse)})
     return out
+
+
+def _wall_friction(doc: dict, run) -> float:
+    """The run's particle-wall friction: its override, else the study's base value."""
+    return float(run.overrides[WALL_FRICTION] if WALL_FRICTION in run.overrides else _base_value(doc, WALL_FRICTION))
+
+
+def _without_wall_friction(run) -> tuple:
+    """The run's model and parameters but its particle-wall friction (the two readings of one set match)."""
+    return _model_key({k: v for k, v in run.overrides.items() if k != WALL_FRICTION})
+
+
+def _friction_change(low_kg_s: float, low_se: float, high_kg_s: float, high_se: float) -> dict:
+    """The rate at the higher friction reading relative to the lower, its s.e., and whether it matters
+    (beyond END_TO_END_Z s.e.)."""
+    q, q_se = _quotient(high_kg_s, high_se, low_kg_s, low_se)
+    return {"relative_change": q - 1.0, "relative_change_se": q_se, "matters": bool(abs(q - 1.0) > END_TO_END_Z * q_se)}
 
 
 def _base_value(doc: dict, dotted: str):
@@ -737,6 +744,7 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
                   "| point | parameters | emptying / column |", "|---|---|---|"]
         lines += [f"| {p['point']} | {_fields_text(p['fields'])} | {p['ratio']:.3f} ± {p['ratio_se']:.3f} |"
                   for p in pairs["emptying_over_column"]]
+
     def same(c: dict, what: str) -> str:
         return (f"{what} over {', '.join(c['points'])}: spread {c['spread']:.3f}, chi-square {c['chi2']:.1f} on "
                 f"{c['dof']} dof, p = {c['p_value']:.2g} (the same at every point unless p < {c['p_threshold']:g}): ")
