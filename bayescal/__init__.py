@@ -5,7 +5,7 @@ The pipeline in Python, stage by stage (``examples/cheap_calibration.py`` runs i
     from bayescal import (load_experiment, CampaignStore, resolve_simulator, run_campaign, fit_campaign,
                           load_posterior, analyse_posterior, run_validation, plot_all, build_report)
 
-    exp = load_experiment("experiments/proppant_silo.toml")
+    exp = load_experiment("experiments/proppant_column.toml")
     with CampaignStore.create("campaign.sqlite", exp, simulator="dem") as store:   # design
         with store.lock():
             store.ensure_design(exp, exp.design.n, exp.design.replicates, exp.design.replicated_points)

@@ -3,8 +3,9 @@
     python examples/cheap_calibration.py OUT_DIR
 
 Design (Latin hypercube, stored runs) -> simulator runs -> Gaussian-process surrogate and emcee posterior ->
-what the measurement determines -> figures and the HTML report. Swap ``SIMULATOR`` for "dem" (and the
-experiment for ``experiments/proppant_silo.toml``) to run the real thing.
+what the measurement determines -> figures and the HTML report. It uses the earlier, simpler experiment
+``experiments/proppant_silo.toml`` (one constant correction factor); swap ``SIMULATOR`` for "dem" and the
+experiment for ``experiments/proppant_column.toml`` (the shipped calibration) to run the real thing.
 """
 
 from __future__ import annotations

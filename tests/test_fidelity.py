@@ -56,6 +56,24 @@ def test_recompute_experiment_carries_the_constant_part_beside_the_pairs():
     assert exp.exact_powers == {"rho": 1.0}
 
 
+def test_recompute_experiment_carries_the_studys_pairs():
+    # experiments/proppant_column_pairs.csv is what `python -m studies.fidelity pairs` writes from the committed
+    # runs (a pair done later and not exported, or a rate edited by hand, fails here), and the experiment
+    # trains its ratio on it over the two frictions
+    from bayescal.experiment.config import load_experiment
+    from studies.fidelity import export, study
+
+    column = REPO / "experiments" / "proppant_column.toml"
+    doc, runs = study.load_study()
+    committed = [r for r in runs if (r.folder / "summary.json").exists()]  # checkpoints of runs under way aside
+    exp = export.load_for_pairs(column)
+    expected = export.pairs_csv(export.pairs_rows(doc, committed, exp), exp.names)
+    assert (REPO / "experiments" / "proppant_column_pairs.csv").read_text() == expected
+    loaded = load_experiment(column)
+    assert loaded.correction.over == ["mu0", "mur"] and loaded.correction.paired.file == "proppant_column_pairs.csv"
+    assert loaded.correction.paired.n == expected.count("\n") - 2  # a comment line, the header, one row a pair
+
+
 def test_correction_enters_the_likelihood_mean_and_variance():
     # measured ~ f x model: the model rate is scaled by f and the likelihood variance gains (s_f f mu)^2
     # next to sigma_meas^2 and (f sigma_GP)^2 (exact algebra, checked to 1e-12)

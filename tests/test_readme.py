@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 SETUP_ONLY = ("python3 -m venv", ". ", "pip install", "pytest")
 
@@ -53,13 +55,43 @@ def test_quickstart_runs(tmp_path):
 
 def test_result_paragraph_is_the_generated_one():
     """The README's result block is what `python -m bayescal.reporting.summary README.md` writes from the
-    committed analysis.json and validation.json: a number there cannot drift from its file."""
-    import json
-
+    committed analysis.json, validation.json and measured-density fit.json: a number there cannot drift from
+    its file."""
     from bayescal.reporting import summary
 
     text = (REPO / "README.md").read_text()
     block = text.split(summary.START, 1)[1].split(summary.END, 1)[0].strip()
-    expected = summary.paragraph(json.loads((REPO / summary.ANALYSIS).read_text()),
-                                 json.loads((REPO / summary.VALIDATION).read_text()))
-    assert block == expected
+    assert block == summary.committed_paragraph(REPO)
+
+
+def test_result_lines_say_what_the_files_say_either_way():
+    # the end-to-end and proppant-steel lines carry the verdicts of studies/fidelity/results.json as they are:
+    # none checked yet, consistent or not, matters or not
+    from bayescal.reporting import summary
+
+    group = {"checked": True, "fields": {"particle_particle.static_friction": 0.3,
+                                         "particle_particle.rolling_friction": 0.01},
+             "particle_wall_friction": 0.25, "n_seeds": 2, "rate_kg_s": 0.35, "rate_se_kg_s": 0.002,
+             "predicted_kg_s": 0.36, "predicted_se_kg_s": 0.004, "n_training_pairs": 4, "z": -2.2,
+             "consistent": False}
+    wall = {"fields": group["fields"], "low_friction": 0.25, "high_friction": 0.3, "relative_change": 0.03,
+            "relative_change_se": 0.01, "matters": True}
+    none = summary._end_to_end_lines({"z_threshold": 2.0, "groups": [{"checked": False}]}, summary.FIDELITY)
+    assert len(none) == 1 and "no finished runs yet" in none[0]
+    miss, matters = summary._end_to_end_lines({"z_threshold": 2.0, "groups": [group], "wall_friction_design": [wall]},
+                                              summary.FIDELITY)
+    assert "**not consistent** (z -2.20" in miss and "μ0 0.3, μr 0.01" in miss
+    assert "**matters**" in matters and "+3.0 ± 1.0 %" in matters
+    hit, = summary._end_to_end_lines({"z_threshold": 2.0, "groups": [{**group, "z": 0.5, "consistent": True}]},
+                                     summary.FIDELITY)
+    assert "**consistent** (z +0.50" in hit
+
+
+@pytest.mark.parametrize("verdict", [True, False])
+def test_constant_factor_line_says_either_way(verdict):
+    from bayescal.reporting import summary
+
+    c = {"points": ["p08", "p09"], "spread": 0.106, "chi2": 57.1, "dof": 1, "p_value": 4e-14 if not verdict else 0.4,
+         "p_threshold": 0.05, "verdict": verdict}
+    line = summary._constant_factor_line(c, summary.FIDELITY)
+    assert f"**{'would' if verdict else 'would not'} do**" in line and "2 pairs" in line

@@ -1,6 +1,6 @@
 """The experiment config: what is calibrated, against what, with which DEM model.
 
-An experiment TOML (``experiments/proppant_silo.toml`` is the seed paper's) has the tables of
+An experiment TOML (``experiments/proppant_column.toml`` is the seed paper's) has the tables of
 :class:`ExperimentFile`; every field's type, range, default and meaning is in the schema below, and
 docs/experiment-config.md's reference tables are generated from it (``python -m bayescal.experiment.reference``).
 :func:`load_experiment` validates a file with :func:`dem.schema.validate`, then the rules that tie fields

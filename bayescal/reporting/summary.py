@@ -3,7 +3,9 @@
     python -m bayescal.reporting.summary README.md
 
 rewrites the text between ``<!-- result:start -->`` and ``<!-- result:end -->`` of the given Markdown file
-from ``analysis.json`` (``bayescal analyse``) and ``validation.json`` (``bayescal validate``); a test checks
+from ``analysis.json`` (``bayescal analyse``), ``validation.json`` (``bayescal validate``) and the
+measured-density fit's ``fit.json`` (``bayescal fit --json``, its prior-data check) and the fidelity
+study's ``results.json`` (``python -m studies.fidelity analyse``: the paper's procedure end to end); a test checks
 that the README holds exactly what this module writes, so the numbers there cannot drift from the files.
 Every verdict word comes from :mod:`bayescal.diagnostics.verdict` and :mod:`bayescal.diagnostics.validate`
 through those files, with the threshold it was judged against.
@@ -17,8 +19,12 @@ from pathlib import Path
 
 from bayescal.diagnostics.verdict import DETERMINED_SD_RATIO, INERT_EFFECT_SIGMA, MOSTLY_SHARE
 
-ANALYSIS = Path("results/proppant_silo/analysis/analysis.json")
-VALIDATION = Path("results/proppant_silo/validation/validation.json")
+ANALYSIS = Path("results/proppant_column/analysis/analysis.json")
+VALIDATION = Path("results/proppant_column/validation/validation.json")
+MEASURED_DENSITY = Path("results/proppant_column/measured_density/fit.json")
+MEASURED_DENSITY_EXPERIMENT = Path("experiments/proppant_column_measured_density.toml")
+FIDELITY = Path("studies/fidelity/results.json")
+FIELD_SYMBOL = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
 START, END = "<!-- result:start -->", "<!-- result:end -->"
 SYMBOL = {"mu0": "μ0", "mur": "μr", "rho": "ρ", "cr": "Cr"}
 NAME = {"mu0": "static friction", "mur": "rolling friction", "rho": "density", "cr": "restitution"}
@@ -30,14 +36,14 @@ def _num(v: float, unit: str = "") -> str:
 
 
 def paragraph(analysis: dict, validation: dict, analysis_path: Path = ANALYSIS,
-              validation_path: Path = VALIDATION) -> str:
+              validation_path: Path = VALIDATION, measured_density: dict | None = None,
+              measured_density_path: Path = MEASURED_DENSITY, fidelity: dict | None = None,
+              fidelity_path: Path = FIDELITY) -> str:
     m = analysis["measurement"]
     units = dict(zip(analysis["parameters"], analysis["units"]))
     verdict = analysis["verdict"]["parameters"]
     if "correction" in m:  # paired runs: a parameter-dependent factor (bayescal.emulator.correction)
-        from bayescal.emulator.correction import correction_text
-
-        by = f"corrected by the {correction_text(m['correction'])}"
+        by = _ratio_correction_text(m["correction"])
     else:
         by = f"corrected by f = {m['correction_factor']:g} ± {100 * m['correction_sigma']:.1f} %"
     out = [f"Against the measured {m['rate_kg_s']:g} ± {m['sigma_kg_s']:g} kg/s, with the design model's rate "
@@ -71,16 +77,90 @@ def paragraph(analysis: dict, validation: dict, analysis_path: Path = ANALYSIS,
         out.append(f"- The paper's EDEM modified set (tuned by hand to the measurement) gives "
                    f"{ref['dem_rate_kg_s']:.3f} kg/s through this model and correction: "
                    f"{'inside' if ref['inside_band'] else 'outside'} the measured band.")
+    if fidelity is not None:
+        constant = (fidelity.get("pairs") or {}).get("constant_factor_would_do")
+        if constant:
+            out.append(_constant_factor_line(constant, fidelity_path))
+        out += _end_to_end_lines(fidelity.get("end_to_end") or {}, fidelity_path)
+    if measured_density is not None:
+        out.append(_measured_density_line(measured_density["prior_data_check"], measured_density_path))
     return "\n".join(out)
 
 
-def rewrite(markdown_path: Path, analysis_path: Path = ANALYSIS, validation_path: Path = VALIDATION) -> bool:
+def _ratio_correction_text(c: dict) -> str:
+    """The paired runs' correction (bayescal.emulator.correction.correction_record) in one README clause."""
+    cv = c["cross_validation"]
+    over = ", ".join(SYMBOL.get(n, n) for n in c["over"])
+    return (f"corrected by f(θ) = r({over}) × {c['factor']:g} ± {100 * c['sigma']:.1f} %: r the ratio of the "
+            f"paper's procedure to the design model, a Gaussian process over {over} fitted to {c['n_pairs']} "
+            f"paired runs (`{c['pairs_file']}` beside the experiment; {cv['method']}, "
+            f"{round(cv['coverage95'] * cv['n'])} of {cv['n']} held-out pairs inside its 95 % band), "
+            f"{c['factor']:g} the grain size and stiffness")
+
+
+def _fields(fields: dict) -> str:
+    return ", ".join(f"{FIELD_SYMBOL.get(k, k)} {v:g}" for k, v in fields.items())
+
+
+def _constant_factor_line(c: dict, path: Path) -> str:
+    """Would one constant factor do for the correction (studies.fidelity.analyse.same_ratio on the pairs)?"""
+    return (f"- One constant factor for the correction **{'would' if c['verdict'] else 'would not'} do**: the "
+            f"paper's procedure over the design model at the {len(c['points'])} pairs spreads by "
+            f"{c['spread']:.3f}, chi-square {c['chi2']:.3g} on {c['dof']} dof, p {c['p_value']:.2g} (one value "
+            f"unless p < {c['p_threshold']:g}; `{path}`, `pairs.constant_factor_would_do`).")
+
+
+def _end_to_end_lines(e2e: dict, path: Path) -> list[str]:
+    """The check of the whole chain against the paper's procedure itself (studies.fidelity.analyse.end_to_end)
+    and the design model's answer on Table I's two proppant-steel frictions."""
+    where = f"`{path}`, `end_to_end`"
+    checked = [g for g in e2e.get("groups", []) if g["checked"]]
+    z = e2e.get("z_threshold")
+    out = []
+    if not checked:
+        out.append(f"- The check of the whole chain against the paper's procedure itself (1.7 kg of 3 mm grains "
+                   f"emptied at a set the correction was not trained on) has no finished runs yet ({where}).")
+    for g in checked:
+        out.append(f"- The paper's procedure itself (1.7 kg of 3 mm grains emptied) at {_fields(g['fields'])}, "
+                   f"proppant-steel friction {g['particle_wall_friction']:g}, {g['n_seeds']} seed(s): "
+                   f"{g['rate_kg_s']:.4f} ± {g['rate_se_kg_s']:.4f} kg/s against {g['predicted_kg_s']:.4f} ± "
+                   f"{g['predicted_se_kg_s']:.4f} from the design model times the ratio of the other "
+                   f"{g['n_training_pairs']} pairs: **{'consistent' if g['consistent'] else 'not consistent'}** "
+                   f"(z {g['z']:+.2f}; consistent within ±{z:g}; {where}).")
+    for w in e2e.get("wall_friction_design", []):
+        out.append(f"- Table I's two proppant-steel frictions, {w['low_friction']:g} (used) and {w['high_friction']:g}, "
+                   f"differ in the design model's rate at {_fields(w['fields'])} by "
+                   f"{100 * w['relative_change']:+.1f} ± {100 * w['relative_change_se']:.1f} %: the reading "
+                   f"**{'matters' if w['matters'] else 'does not matter'}** at this scatter (beyond ±{z:g} s.e. it "
+                   f"would; {where}).")
+    return out
+
+
+def _measured_density_line(chk: dict, path: Path) -> str:
+    """The prior-data check of the fit with the density known (bayescal.inference.posterior.prior_data_check)."""
+    th = chk["thresholds"]
+    at = ", ".join(f"{SYMBOL.get(n, n)} {_num(v)}" for n, v in zip(chk["names"], chk["closest_theta"]))
+    return (f"- With the density measured (the paper's initial EDEM density as a pycnometer-like prior, "
+            f"`{MEASURED_DENSITY_EXPERIMENT}`, on the same runs; `{path}`), the prior–data check "
+            f"**{'fires' if chk['conflict'] else 'does not fire'}**: the measured rate's prior-predictive tail "
+            f"probability is {chk['tail_p']:.2g} (conflict below {th['conflict_p']:g}), and the closest corrected "
+            f"rate in the box, {chk['closest_rate_kg_s']:.3f} kg/s at {at}, is {chk['closest_z']:.1f} sd from it "
+            f"({'reproduced' if chk['reproduces'] else 'not reproduced'}; reproduced within {th['reach_z']:g} sd).")
+
+
+def committed_paragraph(root: Path = Path(".")) -> str:
+    """The paragraph from the committed files under ``root`` (the repository)."""
+    return paragraph(json.loads((root / ANALYSIS).read_text()), json.loads((root / VALIDATION).read_text()),
+                     ANALYSIS, VALIDATION, json.loads((root / MEASURED_DENSITY).read_text()), MEASURED_DENSITY,
+                     json.loads((root / FIDELITY).read_text()), FIDELITY)
+
+
+def rewrite(markdown_path: Path) -> bool:
     """Put the paragraph between the markers of ``markdown_path``; True when the file changed."""
     text = markdown_path.read_text()
     if START not in text or END not in text:
         raise SystemExit(f"{markdown_path}: no {START} ... {END} block to fill")
-    body = paragraph(json.loads(analysis_path.read_text()), json.loads(validation_path.read_text()),
-                     analysis_path, validation_path)
+    body = committed_paragraph()
     head, rest = text.split(START, 1)
     new = f"{head}{START}\n{body}\n{END}{rest.split(END, 1)[1]}"
     if new != text:

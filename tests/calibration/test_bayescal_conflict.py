@@ -271,19 +271,35 @@ def test_measured_density_example_differs_from_proppant_silo_only_where_it_says(
     # its own campaign (mur to 0.3, rho exact and held at 3400): every other part is proppant_silo's
     base = load_experiment(EXPERIMENTS / "proppant_silo.toml")
     exp = load_experiment(EXPERIMENTS / "proppant_silo_measured_density.toml")
-    assert exp.dem_model == base.dem_model and exp.config_hash() != base.config_hash()
-    assert exp.store_path() != base.store_path()
+    assert exp.config_hash() != base.config_hash() and exp.store_path() != base.store_path()
+    assert _measured_density_changes(exp, base) == {"mur", "rho"}
+    mur = exp.parameters[exp.names.index("mur")]
+    assert (mur.low, mur.high) == (0.0, 0.3)
+    assert exp.parameters[exp.names.index("rho")].held_value == 3400.0
+
+
+@pytest.mark.skipif(not (EXPERIMENTS / "design-column.toml").exists(), reason="design-column.toml not shipped")
+def test_measured_density_on_the_recompute_fits_its_campaign_and_differs_only_in_rhos_prior():
+    # no campaign of its own: rho's prior is not part of a campaign's identity, so the hash and store agree
+    base = load_experiment(EXPERIMENTS / "proppant_column.toml")
+    exp = load_experiment(EXPERIMENTS / "proppant_column_measured_density.toml")
+    assert exp.config_hash() == base.config_hash() and exp.store_path() == base.store_path()
+    assert _measured_density_changes(exp, base) == {"rho"}
+    assert exp.parameters[exp.names.index("rho")].held_value == 2000.0
+
+
+def _measured_density_changes(exp, base) -> set[str]:
+    """The parameters a measured-density file changes from its base experiment, after checking that every
+    other part is the base's and that rho's prior is the paper's initial 3400 kg/m3 +- 1.5 %, carried exactly."""
+    assert exp.dem_model == base.dem_model
     assert exp.measurement == base.measurement and exp.correction == base.correction
     assert exp.references == base.references and exp.observables == () and not exp.discrepancy.active
     assert exp.fit == base.fit
-    changed = {a.name for a, b in zip(exp.parameters, base.parameters) if a != b}
-    assert changed == {"mur", "rho"}
-    mur = exp.parameters[exp.names.index("mur")]
-    assert (mur.low, mur.high) == (0.0, 0.3)
     rho = exp.parameters[exp.names.index("rho")]
     assert rho.prior == "normal" and (rho.mean, rho.sd) == (3400.0, pytest.approx(0.015 * 3400.0, rel=0.01))
     assert rho.mean == next(r for r in base.references if r.key == "edem_initial").values["rho"]
-    assert exp.exact_powers == {"rho": 1.0} and rho.held_value == 3400.0
+    assert exp.exact_powers == {"rho": 1.0}
+    return {a.name for a, b in zip(exp.parameters, base.parameters) if a != b}
 
 
 @pytest.fixture(scope="module")

@@ -174,3 +174,16 @@ def test_a_campaign_of_another_simulator_exports_its_sets_only(tmp_path, capsys)
     doc = json.loads((out / "sets.json").read_text())
     assert doc["simulator"] == "bayescal.testing:beverloo_ridge" and "dem_values" not in doc["sets"][0]
     assert all(1500.0 <= float(r["rho"]) <= 5500.0 for r in rows)
+
+
+def test_the_docs_quote_what_export_sets_writes_for_the_shipped_calibration(tmp_path):
+    # docs/export-sets.md shows the median's LIGGGHTS block of the shipped calibration; it must be what the
+    # command writes today, not a copy that drifts when the posterior is recomputed
+    column = REPO / "results" / "proppant_column" / "validation"
+    out = tmp_path / "sets"
+    assert main(["-q", "export-sets", str(column / "posterior.nc"), "--out", str(out), "--validation",
+                 str(column / "validation.json")]) == 0
+    median = (out / "liggghts.in").read_text().split("\n\n")[1].strip("\n")
+    assert median.startswith("# ---- set median:")
+    docs = (REPO / "docs" / "export-sets.md").read_text()
+    assert f"```\n{median}\n```" in docs
