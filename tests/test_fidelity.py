@@ -419,3 +419,67 @@ def test_pairs_export_checks_the_design_model_and_writes_the_experiments_columns
         assert float(r["fine_rate_kg_s"]) == done[r["group"]] and float(r["rho"]) == 2000.0
     with pytest.raises(SystemExit, match="folder .* does not exist"):
         export.cmd_pairs(doc, runs, type("A", (), {"experiment": column, "out": tmp_path / "no" / "p.csv"}))
+
+
+def _head_runs(tmp_path, monkeypatch, rates_by_set):
+    """Made-up head-study run folders: {set: {grains: (rate, rate)}} as the design bed's 5000-grain
+    scaling_<set> runs and the head_<set>_n<grains> columns, two seeds each."""
+    from studies.fidelity import study
+
+    monkeypatch.setattr(study, "HERE", tmp_path)
+    doc, runs = {"series": {}}, []
+    for set_name, by_count in rates_by_set.items():
+        for count, rates in by_count.items():
+            series = f"scaling_{set_name}" if count == 5000 else f"head_{set_name}_n{count}"
+            doc["series"][series] = {}
+            for seed, rate in enumerate(rates, start=1):
+                run = study.Run(f"{series}-d3-s{seed}", series, set_name, 0.003, seed, {})
+                run.folder.mkdir(parents=True)
+                (run.folder / "summary.json").write_text(json.dumps(
+                    {"status": "ok", "rate_kg_s": rate, "n_particles": count, "settled_bed_top_m": count * 2.7e-6}))
+                runs.append(run)
+    return doc, runs
+
+
+@pytest.mark.parametrize("low_friction_deep, design, carried", [
+    ((0.344, 0.345), 25000, []),                       # both sets level off: the deeper of their beds
+    ((0.352, 0.356), 12000, ["edem_modified"]),       # one still rising 2 % at the fill: the other's bed
+])
+def test_head_study_picks_the_design_bed_and_says_what_the_correction_must_carry(
+        tmp_path, monkeypatch, low_friction_deep, design, carried):
+    from studies.fidelity import analyse
+
+    doc, runs = _head_runs(tmp_path, monkeypatch, {
+        "edem_modified": {5000: (0.309, 0.309), 12000: (0.338, 0.338), 25000: (0.3445, 0.3445),
+                          60000: low_friction_deep},
+        "high_friction": {5000: (0.288, 0.288), 12000: (0.3065, 0.3069), 25000: (0.3066, 0.3066),
+                          60000: (0.3077, 0.3077)}})
+    head = analyse.head_curve(doc, runs)
+    assert head["sets"]["high_friction"]["shallowest_within_tolerance"] == 12000
+    assert head["design_count"] == design
+    assert [w["set"] for w in head["without_plateau"]] == carried
+    if carried:  # the design bed's shortfall from the deepest column, the share the correction carries
+        assert head["without_plateau"][0]["design_relative_to_deepest"] == pytest.approx(0.338 / 0.354 - 1)
+    text = "\n".join(analyse.head_markdown(head))
+    assert f"Design bed: {design} grains" in text and ("no bed in that range is head-independent" in text) == bool(carried)
+
+
+def test_head_study_without_any_plateau_chooses_no_bed(tmp_path, monkeypatch):
+    from studies.fidelity import analyse
+
+    doc, runs = _head_runs(tmp_path, monkeypatch, {
+        "edem_modified": {5000: (0.309, 0.309), 60000: (0.355, 0.355)},
+        "high_friction": {5000: (0.288, 0.288), 60000: (0.3077, 0.3077)}})
+    head = analyse.head_curve(doc, runs)
+    assert head["design_count"] is None
+    assert "Design bed: not chosen" in "\n".join(analyse.head_markdown(head))
+
+
+def test_the_design_model_is_the_bed_the_committed_head_study_chose():
+    # experiments/design-column.toml (the shipped experiment's DEM model) holds the count the committed
+    # head study picked (studies/fidelity/results.json, head.design_count)
+    import tomllib
+
+    res = json.loads((REPO / "studies" / "fidelity" / "results.json").read_text())
+    cfg = tomllib.loads((REPO / "experiments" / "design-column.toml").read_text())
+    assert cfg["particles"]["count"] == res["head"]["design_count"] == 12000

@@ -282,8 +282,11 @@ def head_curve(doc: dict, runs: list) -> dict:
 
     Returns per set the rows (grains, settled bed top, rates, mean and s.e.), whether the plateau is
     established (two deepest means within HEAD_PLATEAU_TOLERANCE) and the shallowest count whose mean is
-    within the tolerance of the deepest; ``design_count`` is the largest of those over the sets, or None
-    while any set has no established plateau."""
+    within the tolerance of the deepest. ``design_count`` is the largest of those over the sets that have a
+    plateau (None when none has). A set whose deepest column is the paper's fill and still has no plateau is
+    head-dependent over the paper's own discharge: no design bed is head-independent there, so the
+    correction learnt from the paper's procedure has to carry it; ``without_plateau`` lists those sets with
+    the design bed's rate relative to the deepest column (the share the correction carries)."""
     out: dict = {"tolerance": HEAD_PLATEAU_TOLERANCE, "sets": {}}
     choice = []
     for set_name in HEAD_SETS:
@@ -309,8 +312,13 @@ def head_curve(doc: dict, runs: list) -> dict:
             entry["shallowest_within_tolerance"] = next(
                 r["n_particles"] for r in rows if abs(r["relative_to_deepest"]) <= HEAD_PLATEAU_TOLERANCE)
         out["sets"][set_name] = entry
-        choice.append(entry["shallowest_within_tolerance"] if entry["plateau_established"] else None)
-    out["design_count"] = None if None in choice else max(choice)
+        if entry["plateau_established"]:
+            choice.append(entry["shallowest_within_tolerance"])
+    out["design_count"] = max(choice) if choice else None
+    out["without_plateau"] = [
+        {"set": name, "design_relative_to_deepest": next(
+            (r["relative_to_deepest"] for r in e["rows"] if r["n_particles"] == out["design_count"]), None)}
+        for name, e in out["sets"].items() if len(e["rows"]) >= 2 and not e["plateau_established"]]
     return out
 
 
@@ -608,6 +616,41 @@ def emptying_linearity(runs, series=("emptying",)) -> list[dict]:
     return out
 
 
+def head_markdown(head: dict) -> list[str]:
+    """The head study's section of results.md: the table, each set's plateau and the design bed."""
+    tol = head["tolerance"]
+    lines = ["", "## Head study: steady-column rate against bed height (3 mm)", "",
+             "| set | grains | bed top (mm) | seeds | rate (kg/s) | s.e. | vs deepest |", "|---|---|---|---|---|---|---|"]
+    for name, e in head["sets"].items():
+        for r in e["rows"]:
+            top = "-" if r["bed_top_m"] is None else f"{r['bed_top_m'] * 1e3:.0f}"
+            se = "-" if r["rate_se_kg_s"] is None else f"{r['rate_se_kg_s']:.4f}"
+            rel = f"{100 * r['relative_to_deepest']:+.1f} %" if "relative_to_deepest" in r else "-"
+            lines.append(f"| {name} | {r['n_particles']} | {top} | {r['n_seeds']} | {r['rate_mean_kg_s']:.4f} | "
+                         f"{se} | {rel} |")
+    for name, e in head["sets"].items():
+        state = ("plateau established (the two deepest columns agree within "
+                 f"{100 * tol:g} %); shallowest bed within it: {e['shallowest_within_tolerance']} grains"
+                 if e["plateau_established"] else
+                 f"no plateau: the two deepest columns differ by more than {100 * tol:g} % (or fewer than two heights)")
+        lines.append(f"\n{name}: {state}.")
+    if head["design_count"] is None:
+        lines.append("\nDesign bed: not chosen: no set has an established plateau.")
+    else:
+        with_plateau = [n for n, e in head["sets"].items() if e["plateau_established"]]
+        lines.append(f"\nDesign bed: {head['design_count']} grains, the shallowest within {100 * tol:g} % of "
+                     f"the deepest column for every set with a plateau ({', '.join(with_plateau)}).")
+        for w in head["without_plateau"]:
+            rel = w["design_relative_to_deepest"]
+            at = "" if rel is None else f"; the design bed {100 * rel:+.1f} % from it"
+            deep = head["sets"][w["set"]]["rows"][-1]
+            top = "" if deep["bed_top_m"] is None else f", bed top {deep['bed_top_m'] * 1e3:.0f} mm"
+            lines.append(f"{w['set']} has no plateau up to its deepest column ({deep['n_particles']} grains{top}"
+                         f"{at}): no bed in that range is head-independent, so that head dependence is the "
+                         f"correction's to carry (the paired runs, whose fine half is the paper's procedure).")
+    return lines
+
+
 def markdown(res: dict) -> str:
     lines = ["# Fidelity study results", "", "Computed by `python -m studies.fidelity analyse` from the run "
              "folders in `runs/` (provenance of every run in its `summary.json`).", "", "## Runs", "",
@@ -661,24 +704,7 @@ def markdown(res: dict) -> str:
                       f"{x['particle_steps_per_s']:.3g} |" for x in d["segments"]]
     head = res.get("head", {})
     if any(e["rows"] for e in head.get("sets", {}).values()):
-        tol = head["tolerance"]
-        lines += ["", "## Head study: steady-column rate against bed height (3 mm)", "",
-                  "| set | grains | bed top (mm) | seeds | rate (kg/s) | s.e. | vs deepest |", "|---|---|---|---|---|---|---|"]
-        for name, e in head["sets"].items():
-            for r in e["rows"]:
-                top = "-" if r["bed_top_m"] is None else f"{r['bed_top_m'] * 1e3:.0f}"
-                se = "-" if r["rate_se_kg_s"] is None else f"{r['rate_se_kg_s']:.4f}"
-                rel = f"{100 * r['relative_to_deepest']:+.1f} %" if "relative_to_deepest" in r else "-"
-                lines.append(f"| {name} | {r['n_particles']} | {top} | {r['n_seeds']} | {r['rate_mean_kg_s']:.4f} | "
-                             f"{se} | {rel} |")
-        for name, e in head["sets"].items():
-            state = ("plateau established (the two deepest columns agree within "
-                     f"{100 * tol:g} %); shallowest bed within it: {e['shallowest_within_tolerance']} grains"
-                     if e["plateau_established"] else
-                     f"no plateau yet: the two deepest columns differ by more than {100 * tol:g} % (or fewer than two heights)")
-            lines.append(f"\n{name}: {state}.")
-        lines.append("\nDesign bed: " + (f"{head['design_count']} grains." if head["design_count"] else
-                                          "not chosen until every set has an established plateau."))
+        lines += head_markdown(head)
     dens = res.get("density", {})
     if any(e.get("exponent") is not None for e in dens.get("sets", {}).values()):
         lvl = 100 * dens["level"]
