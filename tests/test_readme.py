@@ -95,3 +95,15 @@ def test_constant_factor_line_says_either_way(verdict):
          "p_threshold": 0.05, "verdict": verdict}
     line = summary._constant_factor_line(c, summary.FIDELITY)
     assert f"**{'would' if verdict else 'would not'} do**" in line and "2 pairs" in line
+
+
+@pytest.mark.parametrize("ok", [True, False])
+def test_sbc_line_says_either_way(ok):
+    from bayescal.reporting import summary
+
+    cov = {"0.9": {"covered": 181 if ok else 150, "accept": [168, 190]}}
+    table = {"n_replications": 200, "binomial_accept": 0.99, "ok": ok,
+             "parameters": {"mu0": {"coverage": cov}, "rho": {"coverage": cov}}}
+    line = summary._sbc_line(table, summary.SBC)
+    assert f"**{'calibrated' if ok else 'not calibrated'}**" in line
+    assert f"μ0 {cov['0.9']['covered']}, ρ {cov['0.9']['covered']} of 200 (accepted 168–190" in line

@@ -5,7 +5,8 @@
 rewrites the text between ``<!-- result:start -->`` and ``<!-- result:end -->`` of the given Markdown file
 from ``analysis.json`` (``bayescal analyse``), ``validation.json`` (``bayescal validate``) and the
 measured-density fit's ``fit.json`` (``bayescal fit --json``, its prior-data check) and the fidelity
-study's ``results.json`` (``python -m studies.fidelity analyse``: the paper's procedure end to end); a test checks
+study's ``results.json`` (``python -m studies.fidelity analyse``: the paper's procedure end to end) and the
+shipped layout's simulation-based calibration (``studies/sbc/sbc_column.json``); a test checks
 that the README holds exactly what this module writes, so the numbers there cannot drift from the files.
 Every verdict word comes from :mod:`bayescal.diagnostics.verdict` and :mod:`bayescal.diagnostics.validate`
 through those files, with the threshold it was judged against.
@@ -24,6 +25,7 @@ VALIDATION = Path("results/proppant_column/validation/validation.json")
 MEASURED_DENSITY = Path("results/proppant_column/measured_density/fit.json")
 MEASURED_DENSITY_EXPERIMENT = Path("experiments/proppant_column_measured_density.toml")
 FIDELITY = Path("studies/fidelity/results.json")
+SBC = Path("studies/sbc/sbc_column.json")
 FIELD_SYMBOL = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
 START, END = "<!-- result:start -->", "<!-- result:end -->"
 SYMBOL = {"mu0": "μ0", "mur": "μr", "rho": "ρ", "cr": "Cr"}
@@ -148,11 +150,25 @@ def _measured_density_line(chk: dict, path: Path) -> str:
             f"({'reproduced' if chk['reproduces'] else 'not reproduced'}; reproduced within {th['reach_z']:g} sd).")
 
 
+def _sbc_line(table: dict, path: Path) -> str:
+    """The simulation-based calibration of the shipped layout (studies.sbc, two-sided binomial and rank checks)."""
+    n = table["n_replications"]
+    rows = table["parameters"]
+    lo, hi = next(iter(rows.values()))["coverage"]["0.9"]["accept"]
+    held = ", ".join(f"{SYMBOL.get(k, k)} {r['coverage']['0.9']['covered']}" for k, r in rows.items())
+    return (f"- The pipeline in this layout (ρ exact, the pairs' ratio model), by simulation-based calibration on a "
+            f"cheap simulator whose fine twin makes the pairs and the measurement ({n} replications, `{path}`): "
+            f"**{'calibrated' if table['ok'] else 'not calibrated'}**; the 90 % intervals held the truth in {held} of "
+            f"{n} (accepted {lo}–{hi}, the central {100 * table['binomial_accept']:g} % binomial band; 50 and 95 % "
+            f"and the rank histograms judged the same way, too narrow and too wide both failing).")
+
+
 def committed_paragraph(root: Path = Path(".")) -> str:
     """The paragraph from the committed files under ``root`` (the repository)."""
-    return paragraph(json.loads((root / ANALYSIS).read_text()), json.loads((root / VALIDATION).read_text()),
+    body = paragraph(json.loads((root / ANALYSIS).read_text()), json.loads((root / VALIDATION).read_text()),
                      ANALYSIS, VALIDATION, json.loads((root / MEASURED_DENSITY).read_text()), MEASURED_DENSITY,
                      json.loads((root / FIDELITY).read_text()), FIDELITY)
+    return body + "\n" + _sbc_line(json.loads((root / SBC).read_text()), SBC)
 
 
 def rewrite(markdown_path: Path) -> bool:

@@ -18,12 +18,24 @@ wide puts it in the middle (a hump, coverage above nominal). ``verdict`` checks 
 covered replications at each level against the central 99 % interval of Binomial(n, level), and the rank
 histogram against uniform with a chi-square test at 1 %.
 
-    python -m studies.sbc run [--reps 200] [--workers 2]   # resumable: done replications are kept
-    python -m studies.sbc summarise                        # table + rank histograms from the committed file
+    python -m studies.sbc run [--layout silo|column] [--reps 200] [--workers 2]   # resumable: done ones kept
+    python -m studies.sbc summarise [--layout silo|column]  # table + rank histograms from the committed file
 
 The simulator is bayescal.testing.beverloo_ridge (Beverloo's law times a made-up friction factor, 1 %
 scatter): not a physical model, a stand-in with the DEM's structure (rate proportional to rho, friction
 trading off against it) that costs nothing to run.
+
+Two layouts (``--layout``), each with its own files:
+
+- ``silo`` (replications.jsonl, sbc.md): experiments/proppant_silo.toml, the GP over all four parameters and
+  one constant correction factor;
+- ``column`` (replications_column.jsonl, sbc_column.md): the shipped experiments/proppant_column.toml, its
+  layout in full: rho carried exactly (the design holds it at 2000 kg/m3 and spreads 24 points over the
+  other three), and a correction r(mu0, mur) x factor whose r is the ratio model fitted to paired runs. The
+  cheap simulator gets a fine twin, its rate times a made-up ratio (:func:`fine_over_design`, +10 % at the
+  lowest friction, fading with mu0, as the study's pairs do), run at the committed pairs' points with
+  0.2 % scatter. The measurement is simulated from the fine twin: y = factor g(theta*) r(theta*) (1 + s_f e1)
+  + sigma_meas e2, so the ratio model's error, not only its band, is inside what is checked.
 """
 
 from __future__ import annotations
@@ -36,6 +48,11 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "replications.jsonl"
+LAYOUTS = ("silo", "column")
+# The column layout's fine twin: its scatter, and the made-up ratio's size and decay over mu0
+FINE_NOISE = 0.002
+RATIO_AMPLITUDE = 0.10
+RATIO_MU0_SCALE = 0.15
 LEVELS = (0.5, 0.9, 0.95)
 # Two-sided acceptance: a coverage count outside this central binomial interval, or a rank histogram
 # whose chi-square p-value is below SBC_P_MIN, fails the check.
@@ -45,8 +62,10 @@ SBC_P_MIN = 0.01
 
 @dataclass(frozen=True)
 class SBCSettings:
-    """One replication's pipeline at the shipped campaign's size and ``bayescal fit``'s defaults."""
+    """One replication's pipeline at the campaign's size and ``bayescal fit``'s defaults (``layout`` "silo";
+    :meth:`column` for the shipped column layout)."""
 
+    layout: str = "silo"
     design_points: int = 32
     replicated_points: int = 4
     replicates: int = 3
@@ -61,19 +80,61 @@ class SBCSettings:
     sigma_meas_kg_s: float = 0.02
 
     @classmethod
-    def fast(cls) -> "SBCSettings":
+    def column(cls, **kw) -> "SBCSettings":
+        """The shipped layout: experiments/proppant_column.toml's design size and constant factor."""
+        return cls(**{"layout": "column", "design_points": 24, "factor": 1.242, "factor_sigma": 0.010, **kw})
+
+    @classmethod
+    def fast(cls, layout: str = "silo") -> "SBCSettings":
         """Smaller chains for the test suite (the design keeps the campaign's size)."""
-        return cls(walkers=16, block_steps=500, max_steps=2000, autocorr_multiple=20.0, gp_restarts=1, rank_draws=49)
+        small = dict(walkers=16, block_steps=500, max_steps=2000, autocorr_multiple=20.0, gp_restarts=1, rank_draws=49)
+        return cls.column(**small) if layout == "column" else cls(**small)
+
+
+def results_path(layout: str) -> Path:
+    """The replications file of a layout."""
+    return RESULTS if layout == "silo" else HERE / f"replications_{layout}.jsonl"
+
+
+def fine_over_design(mu0, mur):
+    """The column layout's made-up fine/design ratio: +RATIO_AMPLITUDE at mu0 = 0.05, mur = 0.05, decaying
+    over RATIO_MU0_SCALE in mu0, and +-RATIO_AMPLITUDE / 10 of that across mur's box."""
+    mu0, mur = np.asarray(mu0, dtype=float), np.asarray(mur, dtype=float)
+    return 1.0 + RATIO_AMPLITUDE * np.exp(-(mu0 - 0.05) / RATIO_MU0_SCALE) * (1.0 + 2.0 * (mur - 0.05))
 
 
 def experiment(settings: SBCSettings):
-    """The shipped experiment's four parameters and boxes, with the SBC's measurement and correction."""
+    """The layout's experiment (four parameters and boxes) with the SBC's constant correction; for the
+    column layout its pairs are still the committed file's (``replicate`` puts the fine twin's in)."""
     from dataclasses import replace
 
     from bayescal.experiment.config import Correction, load_experiment
 
-    exp = load_experiment(HERE.parents[1] / "experiments" / "proppant_silo.toml", resolve_dem=False)
-    return replace(exp, correction=Correction(factor=settings.factor, sigma=settings.factor_sigma))
+    if settings.layout not in LAYOUTS:
+        raise ValueError(f"layout {settings.layout!r}: use one of {', '.join(LAYOUTS)}")
+    name = "proppant_silo.toml" if settings.layout == "silo" else "proppant_column.toml"
+    exp = load_experiment(HERE.parents[1] / "experiments" / name, resolve_dem=False)
+    if settings.layout == "silo":
+        return replace(exp, correction=Correction(factor=settings.factor, sigma=settings.factor_sigma))
+    return replace(exp, correction=replace(exp.correction, factor=settings.factor, sigma=settings.factor_sigma))
+
+
+def twin_pairs(exp, rng: np.random.Generator):
+    """Paired runs of the cheap simulator and its fine twin at the experiment's own pair points (the
+    committed pairs'), each with its scatter and that scatter as its standard error."""
+    from dataclasses import replace
+
+    from bayescal.testing import NOISE, rate_of
+
+    paired = exp.correction.paired
+    i0, ir = exp.names.index("mu0"), exp.names.index("mur")
+    g = np.array([rate_of(dict(zip(exp.names, x))) for x in paired.theta])
+    fine = g * fine_over_design([x[i0] for x in paired.theta], [x[ir] for x in paired.theta])
+    design = g * (1 + NOISE * rng.standard_normal(len(g)))
+    fine = fine * (1 + FINE_NOISE * rng.standard_normal(len(g)))
+    return replace(paired, design_rate_kg_s=tuple(map(float, design)), fine_rate_kg_s=tuple(map(float, fine)),
+                   design_stderr_kg_s=tuple(map(float, NOISE * design)),
+                   fine_stderr_kg_s=tuple(map(float, FINE_NOISE * fine)), file=None, sha256=None)
 
 
 def replicate(rep: int, settings: SBCSettings = SBCSettings(), keep_draws: bool = False) -> dict:
@@ -85,15 +146,21 @@ def replicate(rep: int, settings: SBCSettings = SBCSettings(), keep_draws: bool 
     from bayescal.emulator.surrogate import RateSurrogate
     from bayescal.testing import NOISE, rate_of
 
+    from dataclasses import replace
+
     exp = experiment(settings)
     rng = np.random.default_rng([20261216, rep])
     truth = exp.sample_prior(1, rng)[0]
     g = rate_of(dict(zip(exp.names, truth)))
+    if settings.layout == "column":  # the measurement comes from the fine twin; the pairs are the twin's
+        g *= float(fine_over_design(truth[exp.names.index("mu0")], truth[exp.names.index("mur")]))
+        exp = replace(exp, correction=replace(exp.correction, paired=twin_pairs(exp, rng)))
     y = settings.factor * g * (1 + settings.factor_sigma * rng.standard_normal()) \
         + settings.sigma_meas_kg_s * rng.standard_normal()
 
-    unit = initial_design(settings.design_points, exp.ndim, seed=int(rng.integers(2**31)))
-    X = exp.lows + unit * (exp.highs - exp.lows)
+    # the design spreads over the parameters without an exact power, as `bayescal design` does
+    free = initial_design(settings.design_points, len(exp.design_dims), seed=int(rng.integers(2**31)))
+    X = exp.to_physical(exp.design_unit_points(free))
     X = np.vstack([X] + [X[: settings.replicated_points]] * (settings.replicates - 1))
     rates = np.array([rate_of(dict(zip(exp.names, x))) for x in X]) * (1 + NOISE * rng.standard_normal(len(X)))
     sur = RateSurrogate(exp.lows, exp.highs, exp.names, n_restarts_optimizer=settings.gp_restarts,
@@ -184,12 +251,18 @@ def load(path: Path = RESULTS) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def run(reps: int, workers: int, path: Path = RESULTS, settings: SBCSettings = SBCSettings()) -> int:
-    """Run the replications not yet in ``path`` (appended one JSON line each as they finish)."""
+def settings_for(layout: str) -> SBCSettings:
+    """The settings `run` uses for a layout (its defaults)."""
+    return SBCSettings.column() if layout == "column" else SBCSettings()
+
+
+def run(reps: int, workers: int, layout: str = "silo") -> int:
+    """Run the layout's replications not yet in its file (appended one JSON line each as they finish)."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     from tqdm import tqdm
 
+    path, settings = results_path(layout), settings_for(layout)
     done = {r["rep"] for r in load(path)}
     todo = [k for k in range(reps) if k not in done]
     with ProcessPoolExecutor(workers) as pool, open(path, "a") as fh:
@@ -200,17 +273,24 @@ def run(reps: int, workers: int, path: Path = RESULTS, settings: SBCSettings = S
     return 0
 
 
-def summarise(path: Path = RESULTS) -> dict:
-    """sbc.json, sbc.md and the rank-histogram figure from the replications file."""
+def summarise(layout: str = "silo") -> dict:
+    """sbc[_layout].json, .md and the rank-histogram figure from the layout's replications file."""
+    path = results_path(layout)
+    stem = "sbc" if layout == "silo" else f"sbc_{layout}"
     reps = load(path)
     if not reps:
-        raise SystemExit(f"{path}: no replications; run `python -m studies.sbc run` first")
+        raise SystemExit(f"{path}: no replications; run `python -m studies.sbc run --layout {layout}` first")
     table = verdict(reps)
     table["converged_fraction"] = float(np.mean([r["converged"] for r in reps]))
-    table["settings"] = asdict(SBCSettings())  # `run` always uses the defaults
-    (HERE / "sbc.json").write_text(json.dumps(table, indent=2) + "\n")
+    table["settings"] = asdict(settings_for(layout))  # `run` always uses the layout's defaults
+    (HERE / f"{stem}.json").write_text(json.dumps(table, indent=2) + "\n")
+    what = ("the earlier layout (experiments/proppant_silo.toml: the GP over all four parameters, one constant "
+            "factor)" if layout == "silo" else "the shipped layout (experiments/proppant_column.toml: rho exact, "
+            "the paired runs' ratio model over (mu0, mur) times a constant; the cheap simulator's fine twin "
+            "gives the pairs and the measurement)")
     lines = [f"# Simulation-based calibration of the pipeline ({table['n_replications']} replications)", "",
-             "Generated by `python -m studies.sbc summarise` from `replications.jsonl`. A count outside the central "
+             f"Layout: {what}.", "",
+             f"Generated by `python -m studies.sbc summarise --layout {layout}` from `{path.name}`. A count outside the central "
              f"{100 * BINOMIAL_ACCEPT:g} % binomial interval fails (below: too narrow, above: too wide); a rank "
              f"histogram with chi-square p < {SBC_P_MIN} fails.", "",
              "| parameter | " + " | ".join(f"{100 * p:g} % covered (accept)" for p in LEVELS) + " | rank χ² p |",
@@ -221,12 +301,12 @@ def summarise(path: Path = RESULTS) -> dict:
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {row['rank_chi2_p']:.3f} |")
     lines += ["", f"Verdict: {'calibrated' if table['ok'] else 'NOT calibrated'} "
                   f"(chains converged in {100 * table['converged_fraction']:.0f} % of the replications)."]
-    (HERE / "sbc.md").write_text("\n".join(lines) + "\n")
-    figure(table)
+    (HERE / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    figure(table, stem)
     return table
 
 
-def figure(table: dict) -> list[Path]:
+def figure(table: dict, stem: str = "sbc") -> list[Path]:
     from bayescal.reporting.plots import _mpl, _save
 
     plt = _mpl()
@@ -246,7 +326,7 @@ def figure(table: dict) -> list[Path]:
     np.atleast_1d(axes)[0].set_ylabel("replications")
     fig.suptitle(f"SBC rank histograms, {n} replications (band: 99 % for a uniform bin)", fontsize=8)
     fig.tight_layout()
-    return _save(fig, HERE, "sbc_ranks")
+    return _save(fig, HERE, f"{stem}_ranks")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -257,12 +337,15 @@ def main(argv: list[str] | None = None) -> int:
     r = sub.add_parser("run", help="run the replications not yet done (resumable)")
     r.add_argument("--reps", type=int, default=200)
     r.add_argument("--workers", type=int, default=1)
-    sub.add_parser("summarise", help="table, verdict and rank histograms from replications.jsonl")
+    s = sub.add_parser("summarise", help="table, verdict and rank histograms from the layout's replications")
+    for q in (r, s):
+        q.add_argument("--layout", choices=LAYOUTS, default="silo",
+                       help="silo: the earlier experiment (default); column: the shipped one")
     a = ap.parse_args(argv)
     if a.command == "run":
         if a.reps < 1 or a.workers < 1:
             ap.error("--reps and --workers must be >= 1")
-        return run(a.reps, a.workers)
-    t = summarise()
-    print((HERE / "sbc.md").read_text())
+        return run(a.reps, a.workers, a.layout)
+    t = summarise(a.layout)
+    print((HERE / ("sbc.md" if a.layout == "silo" else f"sbc_{a.layout}.md")).read_text())
     return 0 if t["ok"] else 1
