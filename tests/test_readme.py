@@ -8,6 +8,7 @@ instead of `runs/`. A README whose quick start breaks fails here.
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
 import subprocess
@@ -107,3 +108,20 @@ def test_sbc_line_says_either_way(ok):
     line = summary._sbc_line(table, summary.SBC)
     assert f"**{'calibrated' if ok else 'not calibrated'}**" in line
     assert f"μ0 {cov['0.9']['covered']}, ρ {cov['0.9']['covered']} of 200 (accepted 168–190" in line
+
+
+def test_the_readmes_sentence_after_the_results_is_what_the_verdicts_say():
+    # "different friction values fit equally well ... the density is only known once friction is" is prose
+    # outside the generated block: it must stay what the committed analysis says (mu0 traded off against rho
+    # along a ridge, and most of rho's variance from where mu0 lies)
+    from bayescal.diagnostics.verdict import MOSTLY_SHARE
+    from bayescal.reporting import summary
+
+    text = (REPO / "README.md").read_text().split(summary.END, 1)[1]
+    analysis = json.loads((REPO / summary.ANALYSIS).read_text())
+    mu0 = analysis["verdict"]["parameters"]["mu0"]
+    fixed = analysis["at_fixed_partner"]["rho"]
+    says = "different friction values fit the silo equally well" in text and "only\nknown once friction is" in text
+    holds = (mu0["class"] == "confounded" and mu0["most_correlated_with"] == "rho"
+             and fixed["given"] == "mu0" and fixed["share_of_variance_from_given"] >= MOSTLY_SHARE)
+    assert says and holds
