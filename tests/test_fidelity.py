@@ -483,3 +483,19 @@ def test_the_design_model_is_the_bed_the_committed_head_study_chose():
     res = json.loads((REPO / "studies" / "fidelity" / "results.json").read_text())
     cfg = tomllib.loads((REPO / "experiments" / "design-column.toml").read_text())
     assert cfg["particles"]["count"] == res["head"]["design_count"] == 12000
+
+
+def test_a_groups_standard_error_is_not_below_its_runs_own_fit_errors():
+    # two seeds that agree by chance give a tiny scatter on one degree of freedom; the group's s.e. is then
+    # what the runs' own fit errors give the mean, sqrt(sum se_i^2) / n; seeds that disagree keep their scatter
+    from studies.fidelity import analyse
+
+    def group(*rates, se=0.003):
+        return [(None, {"rate_kg_s": r, "rate_stderr_kg_s": se}) for r in rates]
+
+    m, se, n = analyse._fit_se(group(0.3411, 0.3413))
+    assert (m, n) == (pytest.approx(0.3412), 2) and se == pytest.approx(math.sqrt(2) * 0.003 / 2)
+    _, se, _ = analyse._fit_se(group(0.330, 0.350))
+    assert se == pytest.approx(0.010)  # sd 0.01414 / sqrt(2)
+    _, se, n = analyse._fit_se(group(0.3412))
+    assert n == 1 and se == 0.003

@@ -362,10 +362,13 @@ def _model_key(overrides: dict) -> tuple:
 
 
 def _fit_se(items: list[tuple]) -> tuple[float, float, int]:
-    """Mean rate of a group of runs and its standard error: the seeds' scatter, or with one seed the run's
-    own fit error (which understates the run-to-run scatter: flagged by n = 1 in the outputs)."""
+    """Mean rate of a group of runs and its standard error: the seeds' scatter, but never below what the
+    runs' own fit errors give the mean (sqrt(sum se_i^2) / n): two seeds that agree by chance (one degree of
+    freedom) must not claim more than each run measured. With one seed that fit error alone (which
+    understates the run-to-run scatter: flagged by n = 1 in the outputs)."""
     m, se, n = _mean_se([s["rate_kg_s"] for _, s in items])
-    return m, float(items[0][1]["rate_stderr_kg_s"]) if n == 1 else se, n
+    own = math.sqrt(sum(float(s["rate_stderr_kg_s"]) ** 2 for _, s in items)) / n
+    return m, own if n == 1 else max(se, own), n
 
 
 def _quotient(num: float, num_se: float, den: float, den_se: float) -> tuple[float, float]:
