@@ -499,3 +499,22 @@ def test_a_groups_standard_error_is_not_below_its_runs_own_fit_errors():
     assert se == pytest.approx(0.010)  # sd 0.01414 / sqrt(2)
     _, se, n = analyse._fit_se(group(0.3412))
     assert n == 1 and se == 0.003
+
+
+@pytest.mark.parametrize("outlier", [0.0, 0.15])
+def test_held_out_pairs_say_either_way(tmp_path, monkeypatch, outlier):
+    # issue 10 item 4: each pair against the ratio model of the others. Pairs that follow the simulator's
+    # smooth ratio (0.3 % noise) all fall inside the 95 % band; one pair made 15 % off that ratio falls out
+    from studies.fidelity import analyse
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0)
+    pairs = analyse.paired_runs(doc, runs)
+    rows = pairs["fine"]["pairs_fine_emptying"]
+    rows[3] = {**rows[3], "fine_rate_kg_s": rows[3]["fine_rate_kg_s"] * (1 + outlier),
+               "ratio": rows[3]["ratio"] * (1 + outlier)}
+    held = analyse.held_out_pairs(doc, pairs)
+    assert held["n"] == 8 and [r["point"] for r in held["rows"]] == [r["point"] for r in rows]
+    inside = [r["inside"] for r in held["rows"]]
+    assert inside == [True] * 8 if not outlier else (inside[3] is False and held["rows"][3]["z"] > 2)
+    text = "\n".join(analyse._pairs_markdown({**pairs, "held_out": held}, {}, []))
+    assert f"**{sum(inside)} of 8 inside the 95 % band**" in text

@@ -245,6 +245,8 @@ def analyse(doc: dict, runs: list) -> int:
     results["head"] = head_curve(doc, runs)
     results["density"] = density_scaling(doc, runs)
     results["pairs"] = paired_runs(doc, runs)
+    if results["pairs"]:
+        results["pairs"]["held_out"] = held_out_pairs(doc, results["pairs"])
     results["end_to_end"] = end_to_end(doc, runs, results["pairs"])
     results["paper_procedure_linearity"] = emptying_linearity(runs, [PAIRS_FINE_MODEL] + [
         n for n, sp in doc["series"].items() if sp.get("end_to_end")])
@@ -441,6 +443,35 @@ def _design_runs_like(doc: dict, done: list[tuple], run) -> list[tuple]:
     return [(r, s) for r, s in done if _model_key(r.overrides) == key]
 
 
+def _ratio_model(doc: dict, fields: list[str], rows: list[dict]):
+    """The experiment's fine/design ratio model (RatioCorrection over the pair fields, the correction's
+    restarts and seed, each pair's standard errors as its noise floor) fitted on the pair ``rows``."""
+    from bayescal.emulator.correction import RATIO_RESTARTS, RATIO_SEED, RatioCorrection
+
+    box = doc["point_sets"][PAIRS_POINTS]["box"]
+    rc = RatioCorrection([box[f][0] for f in fields], [box[f][1] for f in fields], fields,
+                         n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
+    return rc.fit([[p["fields"][f] for f in fields] for p in rows], [p["design_rate_kg_s"] for p in rows],
+                  [p["fine_rate_kg_s"] for p in rows], design_stderr_kg_s=[p["design_se_kg_s"] for p in rows],
+                  fine_stderr_kg_s=[p["fine_se_kg_s"] for p in rows])
+
+
+def held_out_pairs(doc: dict, pairs: dict) -> dict:
+    """Each PAIRS_FINE_MODEL pair against the ratio model of the others (issue 10 item 4: held-out pairs
+    inside the 95 % band): RatioCorrection.cross_validate, exact leave-one-out at the hyperparameters fitted
+    on all pairs (what `bayescal fit` reports for the experiment's correction), per pair the measured ratio,
+    the prediction with its 95 % band and z."""
+    rows = (pairs or {}).get("fine", {}).get(PAIRS_FINE_MODEL, [])
+    if not pairs or len(rows) < 3:
+        return {}
+    fields = pairs["fields"]
+    cv = _ratio_model(doc, fields, rows).cross_validate()
+    out = [{"point": p["point"], "fields": p["fields"], "ratio": p["ratio"], "predicted": float(m),
+            "lo95": float(lo), "hi95": float(hi), "z": float(z), "inside": bool(lo <= p["ratio"] <= hi)}
+           for p, m, lo, hi, z in zip(rows, cv.mean, cv.lo95, cv.hi95, cv.std_residuals)]
+    return {"method": cv.method, "rows": out, "n_inside": sum(r["inside"] for r in out), "n": len(out)}
+
+
 def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
     """The paper's procedure against the design model times the fine/design ratio model (module doc, 9).
 
@@ -450,13 +481,9 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
     *other* points and predicts the fine rate there; z = (fine - predicted) / combined s.e. and the group is
     consistent when |z| <= END_TO_END_Z. Groups that differ only in the proppant-steel friction are compared
     with each other the same way (does the reading of Table I matter?)."""
-    from bayescal.emulator.correction import RATIO_RESTARTS, RATIO_SEED, RatioCorrection
-
     if not pairs:
         return {}
     fields = pairs["fields"]
-    box = doc["point_sets"][PAIRS_POINTS]["box"]
-    lows, highs = [box[f][0] for f in fields], [box[f][1] for f in fields]
     pair_rows = pairs["fine"].get(PAIRS_FINE_MODEL, [])
     marked = [n for n, sp in doc["series"].items() if sp.get("end_to_end")]
     groups: dict[tuple, list] = {}
@@ -479,11 +506,7 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
         train = [p for p in pair_rows if [p["fields"][f] for f in fields] != theta]
         if design and len(train) >= len(fields) + 2:
             dm, dse, _ = _fit_se(design)
-            rc = RatioCorrection(lows, highs, fields, n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
-            rc.fit([[p["fields"][f] for f in fields] for p in train], [p["design_rate_kg_s"] for p in train],
-                   [p["fine_rate_kg_s"] for p in train], design_stderr_kg_s=[p["design_se_kg_s"] for p in train],
-                   fine_stderr_kg_s=[p["fine_se_kg_s"] for p in train])
-            ratio, ratio_rel_sd = (float(v[0]) for v in rc.predict([theta]))
+            ratio, ratio_rel_sd = (float(v[0]) for v in _ratio_model(doc, fields, train).predict([theta]))
             pred = dm * ratio
             pred_se = pred * math.hypot(dse / dm, ratio_rel_sd)
             z = (m - pred) / math.hypot(se, pred_se)
@@ -783,6 +806,16 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
         lines += ["", same(c, f"Fine / design ({PAIRS_FINE_MODEL})")
                   + ("**one constant factor would do** for the correction." if c["verdict"] else
                      "**one constant factor would not do**: the correction must depend on the parameters.")]
+    held = pairs.get("held_out") or {}
+    if held.get("rows"):
+        lines += ["", f"Held out ({held['method']} of the ratio model over the {PAIRS_FINE_MODEL} pairs, at the "
+                      "hyperparameters fitted on all of them, as `bayescal fit` reports it): "
+                      f"**{held['n_inside']} of {held['n']} inside the 95 % band**.", "",
+                  "| point | parameters | fine / design | predicted from the others | 95 % band | z | inside |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['point']} | {_fields_text(r['fields'])} | {r['ratio']:.3f} | {r['predicted']:.3f} | "
+                  f"{r['lo95']:.3f} – {r['hi95']:.3f} | {r['z']:+.2f} | {'yes' if r['inside'] else 'no'} |"
+                  for r in held["rows"]]
     if pairs.get("column_stands_in"):
         c = pairs["column_stands_in"]
         lines += ["", same(c, "Emptying / column")
