@@ -38,9 +38,7 @@ def _num(v: float, unit: str = "") -> str:
 
 
 def paragraph(analysis: dict, validation: dict, analysis_path: Path = ANALYSIS,
-              validation_path: Path = VALIDATION, measured_density: dict | None = None,
-              measured_density_path: Path = MEASURED_DENSITY, fidelity: dict | None = None,
-              fidelity_path: Path = FIDELITY) -> str:
+              validation_path: Path = VALIDATION) -> str:
     m = analysis["measurement"]
     units = dict(zip(analysis["parameters"], analysis["units"]))
     verdict = analysis["verdict"]["parameters"]
@@ -79,13 +77,6 @@ def paragraph(analysis: dict, validation: dict, analysis_path: Path = ANALYSIS,
         out.append(f"- The paper's EDEM modified set (tuned by hand to the measurement) gives "
                    f"{ref['dem_rate_kg_s']:.3f} kg/s through this model and correction: "
                    f"{'inside' if ref['inside_band'] else 'outside'} the measured band.")
-    if fidelity is not None:
-        constant = (fidelity.get("pairs") or {}).get("constant_factor_would_do")
-        if constant:
-            out.append(_constant_factor_line(constant, fidelity_path))
-        out += _end_to_end_lines(fidelity.get("end_to_end") or {}, fidelity_path)
-    if measured_density is not None:
-        out.append(_measured_density_line(measured_density["prior_data_check"], measured_density_path))
     return "\n".join(out)
 
 
@@ -164,11 +155,20 @@ def _sbc_line(table: dict, path: Path) -> str:
 
 
 def committed_paragraph(root: Path = Path(".")) -> str:
-    """The paragraph from the committed files under ``root`` (the repository)."""
-    body = paragraph(json.loads((root / ANALYSIS).read_text()), json.loads((root / VALIDATION).read_text()),
-                     ANALYSIS, VALIDATION, json.loads((root / MEASURED_DENSITY).read_text()), MEASURED_DENSITY,
-                     json.loads((root / FIDELITY).read_text()), FIDELITY)
-    return body + "\n" + _sbc_line(json.loads((root / SBC).read_text()), SBC)
+    """The paragraph from the committed files under ``root`` (the repository): the calibration's lines, then
+    the fidelity study's, the measured-density check and the shipped layout's SBC."""
+    def read(path: Path) -> dict:
+        return json.loads((root / path).read_text())
+
+    fidelity = read(FIDELITY)
+    lines = [paragraph(read(ANALYSIS), read(VALIDATION))]
+    constant = (fidelity.get("pairs") or {}).get("constant_factor_would_do")
+    if constant:
+        lines.append(_constant_factor_line(constant, FIDELITY))
+    lines += _end_to_end_lines(fidelity.get("end_to_end") or {}, FIDELITY)
+    lines.append(_measured_density_line(read(MEASURED_DENSITY)["prior_data_check"], MEASURED_DENSITY))
+    lines.append(_sbc_line(read(SBC), SBC))
+    return "\n".join(lines)
 
 
 def rewrite(markdown_path: Path) -> bool:

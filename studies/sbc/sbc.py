@@ -41,7 +41,7 @@ Two layouts (``--layout``), each with its own files:
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -91,9 +91,14 @@ class SBCSettings:
         return cls.column(**small) if layout == "column" else cls(**small)
 
 
+def _suffix(layout: str) -> str:
+    """What a layout's files add to the silo layout's names (replications.jsonl, sbc.md, ...)."""
+    return "" if layout == "silo" else f"_{layout}"
+
+
 def results_path(layout: str) -> Path:
     """The replications file of a layout."""
-    return RESULTS if layout == "silo" else HERE / f"replications_{layout}.jsonl"
+    return HERE / f"replications{_suffix(layout)}.jsonl"
 
 
 def fine_over_design(mu0, mur):
@@ -106,8 +111,6 @@ def fine_over_design(mu0, mur):
 def experiment(settings: SBCSettings):
     """The layout's experiment (four parameters and boxes) with the SBC's constant correction; for the
     column layout its pairs are still the committed file's (``replicate`` puts the fine twin's in)."""
-    from dataclasses import replace
-
     from bayescal.experiment.config import Correction, load_experiment
 
     if settings.layout not in LAYOUTS:
@@ -122,8 +125,6 @@ def experiment(settings: SBCSettings):
 def twin_pairs(exp, rng: np.random.Generator):
     """Paired runs of the cheap simulator and its fine twin at the experiment's own pair points (the
     committed pairs'), each with its scatter and that scatter as its standard error."""
-    from dataclasses import replace
-
     from bayescal.testing import NOISE, rate_of
 
     paired = exp.correction.paired
@@ -145,8 +146,6 @@ def replicate(rep: int, settings: SBCSettings = SBCSettings(), keep_draws: bool 
     from bayescal.inference.posterior import PosteriorModel, credible_interval, sample_posterior
     from bayescal.emulator.surrogate import RateSurrogate
     from bayescal.testing import NOISE, rate_of
-
-    from dataclasses import replace
 
     exp = experiment(settings)
     rng = np.random.default_rng([20261216, rep])
@@ -276,7 +275,7 @@ def run(reps: int, workers: int, layout: str = "silo") -> int:
 def summarise(layout: str = "silo") -> dict:
     """sbc[_layout].json, .md and the rank-histogram figure from the layout's replications file."""
     path = results_path(layout)
-    stem = "sbc" if layout == "silo" else f"sbc_{layout}"
+    stem = f"sbc{_suffix(layout)}"
     reps = load(path)
     if not reps:
         raise SystemExit(f"{path}: no replications; run `python -m studies.sbc run --layout {layout}` first")
@@ -347,5 +346,5 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("--reps and --workers must be >= 1")
         return run(a.reps, a.workers, a.layout)
     t = summarise(a.layout)
-    print((HERE / ("sbc.md" if a.layout == "silo" else f"sbc_{a.layout}.md")).read_text())
+    print((HERE / f"sbc{_suffix(a.layout)}.md").read_text())
     return 0 if t["ok"] else 1
