@@ -1,13 +1,27 @@
-"""What the studies' runners (studies.fidelity, studies.agreement) share: the per-run lock and the pool
-that runs the runs to do, a few at a time."""
+"""What the studies' runners (studies.fidelity, studies.agreement) share: which runs are still to do, the
+per-run lock and the pool that runs them, a few at a time."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable
+
+
+def runs_to_run(runs: list, read_summary: Callable, retry_failed: bool, wanted: Callable = lambda run: True) -> list:
+    """The runs ``wanted`` selects that have no summary yet; with ``retry_failed`` also those whose summary
+    says they failed, their folder removed first so that they start clean (a done run is never redone)."""
+    todo = []
+    for run in filter(wanted, runs):
+        summary = read_summary(run)
+        if summary is None or (retry_failed and summary["status"] != "ok"):
+            if summary is not None:
+                shutil.rmtree(run.folder)
+            todo.append(run)
+    return todo
 
 
 def claim_run(folder: Path) -> Path | None:

@@ -202,6 +202,33 @@ def test_a_run_that_raises_is_reported_at_once_and_the_others_go_on(capsys):
     assert any("b: error: ValueError: checkpoint of another run" in line for line in lines)
 
 
+def test_runs_to_run_never_redoes_a_done_run_and_retries_a_failed_one_only_when_asked(tmp_path):
+    # what both study runners start: no summary -> to do; ok -> never; failed -> only with --retry-failed,
+    # and then from a clean folder (its old files must not mix into the new run)
+    from types import SimpleNamespace
+
+    from studies.run_lock import runs_to_run
+
+    runs = {n: SimpleNamespace(name=n, folder=tmp_path / n, series="x" if n != "other" else "y")
+            for n in ("new", "ok", "failed", "other")}
+    for name, status in (("ok", "ok"), ("failed", "failed")):
+        runs[name].folder.mkdir()
+        (runs[name].folder / "summary.json").write_text(json.dumps({"status": status}))
+
+    def read(run):
+        f = run.folder / "summary.json"
+        return json.loads(f.read_text()) if f.exists() else None
+
+    def names(todo):
+        return [r.name for r in todo]
+
+    assert names(runs_to_run(list(runs.values()), read, False)) == ["new", "other"]
+    assert names(runs_to_run(list(runs.values()), read, False, lambda r: r.series == "x")) == ["new"]
+    assert runs["failed"].folder.exists()
+    assert names(runs_to_run(list(runs.values()), read, True, lambda r: r.series == "x")) == ["new", "failed"]
+    assert not runs["failed"].folder.exists() and (runs["ok"].folder / "summary.json").exists()
+
+
 def test_a_point_set_series_runs_each_point_inside_its_box(tmp_path):
     # [point_sets.NAME]: a seeded Latin hypercube (one point per row and column stratum) plus extra points,
     # each run the set's values with the point's fields on top; the same toml gives the same points

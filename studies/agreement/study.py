@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.liggghts import run_reference
-from studies.run_lock import claim_run, run_in_pool
+from studies.run_lock import claim_run, run_in_pool, runs_to_run
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -228,15 +228,7 @@ def cmd_status(doc: dict, runs: list[Run], _args) -> int:
 
 def cmd_run(doc: dict, runs: list[Run], args) -> int:
     wanted = args.series or doc["study"]["default_series"]
-    todo = []
-    for r in runs_to_do(runs):
-        if r.series not in wanted:
-            continue
-        s = read_summary(r)
-        if s is None or (args.retry_failed and s["status"] != "ok"):
-            if s is not None:
-                shutil.rmtree(r.folder)
-            todo.append(r)
+    todo = runs_to_run(runs_to_do(runs), read_summary, args.retry_failed, lambda r: r.series in wanted)
     todo.sort(key=lambda r: run_order(doc, r))
     print(f"{len(todo)} run(s) to do with {args.workers} worker(s), each 1 process / 1 thread", flush=True)
     if not todo:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studies.run_lock import claim_run, run_in_pool
+from studies.run_lock import claim_run, run_in_pool, runs_to_run
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -207,19 +207,12 @@ def cmd_run(doc: dict, runs: list[Run], args) -> int:
 
 
 def _run_all(doc: dict, runs: list[Run], args) -> int:
-    todo = []
     names = {r.name for r in runs}
     unknown = [n for n in (args.runs or []) if n not in names]
     if unknown:
         raise SystemExit(f"studies.fidelity: no run {unknown[0]!r} in study.toml (`status` lists them)")
-    for r in runs:
-        if (args.series and r.series not in args.series) or (args.runs and r.name not in args.runs):
-            continue
-        s = read_summary(r)
-        if s is None or (args.retry_failed and s["status"] != "ok"):
-            if s is not None:
-                shutil.rmtree(r.folder)
-            todo.append(r)
+    todo = runs_to_run(runs, read_summary, args.retry_failed,
+                       lambda r: (not args.series or r.series in args.series) and (not args.runs or r.name in args.runs))
     todo.sort(key=lambda r: run_order(doc, r))
     print(f"{len(todo)} run(s) to do with {args.workers} worker(s) x {args.threads} thread(s)", flush=True)
     if not todo:
