@@ -13,7 +13,8 @@ From the done runs in runs/ it computes, and writes to results.json / results.md
    sigma from theirs in quadrature plus half the difference between the size factors of the two
    parameter sets (whether one factor serves the whole posterior).
 4. The direct 1 mm run against the extrapolation, once it is done.
-5. Both contact models on the paper's tables (3 mm design silo), against the measurement.
+5. Both contact models on the paper's tables in the first design model (the shallow bed of 3 mm grains the
+   earlier calibration, results/proppant_silo, was built on), against the measurement.
 6. The head study (issue 10): steady-column rate against the settled bed height at 3 mm for two parameter
    sets, the plateau (the deepest column) and the shallowest bed within HEAD_PLATEAU_TOLERANCE of it.
 7. Density scaling (issue 10): W against rho at fixed friction, restitution, stiffness and bed (12000
@@ -232,14 +233,15 @@ def analyse(doc: dict, runs: list) -> int:
     for series, spec in doc["series"].items():
         if not (series.startswith("hm_") or series.startswith("yade_")) and series != "scaling_edem_modified":
             continue
-        vals = [s["rate_kg_s"] for r, s in _done(runs, series) if r.diameter_m == DESIGN_D_M]
-        if not vals:
+        done = [s for r, s in _done(runs, series) if r.diameter_m == DESIGN_D_M]
+        if not done:
             continue
-        m, se, n = _mean_se(vals)
+        m, se, n = _mean_se([s["rate_kg_s"] for s in done])
         model = "YADE linear (Cundall-Strack, lambda 0.2)" if series.startswith("yade_") else "Hertz-Mindlin"
         models.append({"series": series, "model": model, "set": spec["set"],
                        "set_label": doc["sets"][spec["set"]]["label"], "rate_mean_kg_s": m,
-                       "rate_se_kg_s": None if math.isnan(se) else se, "n_seeds": n})
+                       "rate_se_kg_s": None if math.isnan(se) else se, "n_seeds": n,
+                       "n_particles": sorted({s["n_particles"] for s in done})})
     results["models"] = models
 
     results["head"] = head_curve(doc, runs)
@@ -758,7 +760,11 @@ def markdown(res: dict) -> str:
         lines.append(f"| all | {sum(c['n_runs'] for c in comp['series'].values())} | "
                      f"{sum(c['wall_h'] for c in comp['series'].values()):.2f} | {comp['total_core_h']:.2f} |")
     if res["models"]:
-        lines += ["", "## Both contact models on the paper's tables (3 mm design silo, model rates)", "",
+        lines += ["", f"## Both contact models on the paper's tables ({_bed_text(res['models'])}, model rates)", "",
+                  "The first design model, the shallow bed the earlier calibration (`results/proppant_silo`) was "
+                  "built on; `models.png` also shows these rates times that calibration's constant f (factors "
+                  "above). The shipped calibration's corrected rate of the EDEM modified set is a result line of "
+                  "the README.", "",
                   "| model | parameter set | rate (kg/s) | s.e. | seeds |", "|---|---|---|---|---|"]
         for m in res["models"]:
             se = "-" if m["rate_se_kg_s"] is None else f"{m['rate_se_kg_s']:.4f}"
@@ -767,6 +773,12 @@ def markdown(res: dict) -> str:
 
 
 FIELD_LABELS = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
+
+
+def _bed_text(models: list[dict]) -> str:
+    """The grain count(s) of the contact-model comparison's runs, as a bed."""
+    counts = sorted({n for m in models for n in m["n_particles"]})
+    return f"{' / '.join(f'{n:,}'.replace(',', ' ') for n in counts)} grains of 3 mm"
 
 
 def _se_text(se_kg_s: float) -> str:
@@ -955,8 +967,9 @@ def figures(res: dict, fits: dict, runs: list) -> list[Path]:
         ax.set_xticks(range(len(labels)))
         ax.set_xticklabels(labels, rotation=30, ha="right")
         ax.set_ylabel("rate (kg/s)")
-        ax.set_title("paper's parameter sets, both contact models (open: design model; filled: x f)"
-                     if f else "paper's parameter sets, both contact models (design model)")
+        bed = _bed_text(res["models"])
+        ax.set_title(f"paper's parameter sets, {bed} (open: model; filled: x the earlier constant f)"
+                     if f else f"paper's parameter sets, both contact models, {bed}")
         ax.legend(frameon=False, fontsize=7)
         fig.tight_layout()
         files += _save(fig, HERE, "models")
