@@ -118,7 +118,7 @@ def test_sobol_rejects_bad_input():
         sobol_indices(ishigami, [0, 0, 0], [1, 0, 1])
     with pytest.raises(BayescalError, match="constant"):
         sobol_indices(lambda X: np.ones(len(X)), [0, 0], [1, 1], n_base=128)
-    with pytest.raises(BayescalError, match="non-finite"):
+    with pytest.raises(BayescalError, match="non-finite"), np.errstate(invalid="ignore"):  # the NaNs are the input
         sobol_indices(lambda X: np.log(X[:, 0] - 0.5), [0, 0], [1, 1], n_base=128)
 
 
