@@ -272,7 +272,7 @@ seeds = [1]
 
 
 def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, column_slope: float | None = None,
-                 design_pw_offset: float | None = None, ratio_slope: float = 0.29):
+                 design_pw_offset: float | None = None, ratio_slope: float = 0.29, n_points: int = 8):
     """Made-up run folders for the paired-runs analysis: 8 pair points over (mu0, mu_r), design rate
     g = 0.30 + 0.12 (0.8 - mu0) + 0.3 mu_r, true fine/design ratio r = 1.22 - 0.29 mu0 (1.21 at the
     low-friction end, 0.99 at the high one, as the committed column runs), 0.3 % noise on every rate; an
@@ -280,7 +280,7 @@ def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, col
     with the proppant-steel friction 0.3 whose runs are another (1 + pw_offset) higher. With column_slope,
     60 000-grain column runs at every pair point too, with emptying / column = 0.92 + column_slope (mu0 -
     0.05) / 0.75. With design_pw_offset, design-model runs at the 0.3 reading too, (1 + design_pw_offset) g.
-    ratio_slope replaces the ratio's 0.29 (0: one constant ratio)."""
+    ratio_slope replaces the ratio's 0.29 (0: one constant ratio); n_points, the number of pair points."""
     from studies.fidelity import study
 
     monkeypatch.setattr(study, "HERE", tmp_path)
@@ -315,7 +315,8 @@ def _pairs_study(tmp_path, monkeypatch, e2e_offset: float, pw_offset: float, col
             {"status": "ok", "rate_kg_s": noisy, "rate_stderr_kg_s": 0.003 * rate}))
         runs.append(run)
 
-    points = [(0.05 + 0.75 * (k + 0.5) / 8, 0.1 * ((3 * k) % 8 + 0.5) / 8) for k in range(8)]
+    points = [(0.05 + 0.75 * (k + 0.5) / n_points, 0.1 * ((3 * k) % n_points + 0.5) / n_points)
+              for k in range(n_points)]
     for k, (m, r) in enumerate(points):
         values = {mu: round(m, 4), mur: round(r, 4), pw: 0.25}
         add("pairs_design", f"p{k:02d}", 1, values, g(m, r))
@@ -362,6 +363,24 @@ def test_end_to_end_verdict_says_either_way(tmp_path, monkeypatch, offset, consi
     (ridge,) = [g for g in res["groups"] if any(n.startswith("end_to_end_ridge") for n in g["runs"])]
     assert ridge["n_seeds"] == 2 and ridge["n_training_pairs"] == 7 and ridge["runs"][1].startswith("pairs_fine")
     assert [g["checked"] for g in res["groups"] if g["particle_wall_friction"] == 0.3] == [False]
+
+
+def test_end_to_end_at_a_pair_point_uses_its_held_out_prediction(tmp_path, monkeypatch):
+    # 4 pairs over 2 parameters, as committed: the ratio model of the 3 others alone would be below the
+    # model's minimum (4), so the ridge end is checked against the all-pairs model's leave-one-out
+    # predictive there, the held-out table's own number, not left unchecked
+    from studies.fidelity import analyse
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0, n_points=4)
+    pairs = analyse.paired_runs(doc, runs)
+    res = analyse.end_to_end(doc, runs, pairs)
+    (ridge,) = [g for g in res["groups"] if any(n.startswith("end_to_end_ridge") for n in g["runs"])]
+    held = analyse.held_out_pairs(doc, pairs)["rows"]
+    (row,) = [r for r in held if r["fields"] == ridge["fields"]]
+    assert ridge["checked"] and ridge["ratio_held_out"] and ridge["n_training_pairs"] == 3
+    assert ridge["ratio_model"] == pytest.approx(row["predicted"], rel=1e-12)
+    (edem,) = [g for g in res["groups"] if 0.3 in g["fields"].values() and g["particle_wall_friction"] == 0.25]
+    assert edem["checked"] and not edem["ratio_held_out"] and edem["n_training_pairs"] == 4
 
 
 @pytest.mark.parametrize("pw_offset, matters", [(0.0, False), (0.05, True), (-0.05, True)])

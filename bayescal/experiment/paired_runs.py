@@ -36,6 +36,12 @@ GROUP = "group"
 MIN_PAIRS = 3
 
 
+def min_pairs(n_parameters: int) -> int:
+    """Fewest pairs a ratio model over ``n_parameters`` parameters is fitted on: a length scale per
+    parameter, an amplitude and a noise level, and never fewer than MIN_PAIRS."""
+    return max(MIN_PAIRS, n_parameters + 2)
+
+
 @dataclass(frozen=True)
 class PairedRuns:
     """The checked pairs, in the experiment's parameter order (tuples: hashable and comparable)."""
@@ -152,7 +158,7 @@ def check_pairs(loc: str, header: list[str], rows: list[tuple[str, dict[str, Any
         w_design.append(rates[0])
         w_fine.append(rates[1])
     k = len(names) if over is None else len(over)
-    need = max(MIN_PAIRS, k + 2)
+    need = min_pairs(k)
     if len(rows) < need:
         raise _e(loc, f"{len(rows)} pair(s): the ratio model over {k} parameter(s) needs at least {need} (a "
                       f"length scale per parameter, an amplitude and a noise level; never fewer than {MIN_PAIRS}); "

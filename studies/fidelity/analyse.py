@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bayescal.experiment.paired_runs import min_pairs
 from dem.beverloo import BULK_FRACTION, beverloo_constant_from_slope, bulk_density_kg_m3
 
 HERE = Path(__file__).resolve().parent
@@ -478,11 +479,15 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
     """The paper's procedure against the design model times the fine/design ratio model (module doc, 9).
 
     The emptying runs of every series with ``end_to_end = true`` are pooled per model and parameter set,
-    with PAIRS_FINE_MODEL's runs of the same model and set (the ridge ends' first seeds). Where the design model has runs at the same parameters, the ratio model (the
-    experiment's :class:`RatioCorrection`, over the pair fields) is fitted on the PAIRS_FINE_MODEL pairs at
-    *other* points and predicts the fine rate there; z = (fine - predicted) / combined s.e. and the group is
-    consistent when |z| <= END_TO_END_Z. Groups that differ only in the proppant-steel friction are compared
-    with each other the same way (does the reading of Table I matter?)."""
+    with PAIRS_FINE_MODEL's runs of the same model and set (the ridge ends' first seeds). Where the design
+    model has runs at the same parameters, the ratio model (the experiment's :class:`RatioCorrection` over
+    the pair fields, fitted on all PAIRS_FINE_MODEL pairs) predicts the fine rate there without the set's own
+    pair: at a set that is no pair point its prediction, at a pair point its exact leave-one-out predictive
+    (the held-out table's, :func:`held_out_pairs`: the other pairs at the hyperparameters fitted on all;
+    refitting on the others would need more pairs than the model's minimum, and its sd includes the pair's
+    own noise, so it errs wide). z = (fine - predicted) / combined s.e.; the group is consistent when
+    |z| <= END_TO_END_Z. Groups that differ only in the proppant-steel friction are compared with each other
+    the same way (does the reading of Table I matter?)."""
     if not pairs:
         return {}
     fields = pairs["fields"]
@@ -496,6 +501,7 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
         if _model_key(r.overrides) in groups:
             groups[_model_key(r.overrides)].append((r, s))
     done = [item for name in doc["series"] for item in _done(runs, name)]
+    model = _ratio_model(doc, fields, pair_rows) if len(pair_rows) >= min_pairs(len(fields)) else None
     entries, models = [], []
     for key, items in groups.items():
         r0 = items[0][0]
@@ -505,17 +511,21 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
                    "particle_wall_friction": _wall_friction(doc, r0),
                    "rate_kg_s": m, "rate_se_kg_s": se, "n_seeds": n, "checked": False}
         design = _design_runs_like(doc, done, r0)
-        train = [p for p in pair_rows if [p["fields"][f] for f in fields] != theta]
-        if design and len(train) >= len(fields) + 2:
+        own = [i for i, p in enumerate(pair_rows) if [p["fields"][f] for f in fields] == theta]
+        if design and model is not None:
             dm, dse, _ = _fit_se(design)
-            ratio, ratio_rel_sd = (float(v[0]) for v in _ratio_model(doc, fields, train).predict([theta]))
+            if own:
+                cv = model.cross_validate()
+                ratio, ratio_rel_sd = float(cv.mean[own[0]]), float(cv.sd[own[0]] / cv.mean[own[0]])
+            else:
+                ratio, ratio_rel_sd = (float(v[0]) for v in model.predict([theta]))
             pred = dm * ratio
             pred_se = pred * math.hypot(dse / dm, ratio_rel_sd)
             z = (m - pred) / math.hypot(se, pred_se)
             e.update(checked=True, design_runs=[r.name for r, _ in design], design_rate_kg_s=dm,
                      design_se_kg_s=dse, ratio_model=ratio, ratio_model_relative_sd=ratio_rel_sd,
-                     n_training_pairs=len(train), predicted_kg_s=pred, predicted_se_kg_s=pred_se, z=z,
-                     consistent=bool(abs(z) <= END_TO_END_Z))
+                     n_training_pairs=len(pair_rows) - len(own), ratio_held_out=bool(own), predicted_kg_s=pred,
+                     predicted_se_kg_s=pred_se, z=z, consistent=bool(abs(z) <= END_TO_END_Z))
         entries.append(e)
         models.append(_without_wall_friction(r0))
     wall = []
@@ -844,7 +854,8 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
         z = e2e["z_threshold"]
         lines += ["", "## The paper's procedure end to end against design model × ratio model", "",
                   f"Each parameter set's emptying runs against the design model's rate there times the fine/design "
-                  f"ratio model fitted on the {e2e['fine_series']} pairs at the other points; consistent when "
+                  f"ratio model of the {e2e['fine_series']} pairs at the other points (at a pair point: its "
+                  "leave-one-out prediction, as in the held-out table); consistent when "
                   f"|z| ≤ {z:g} (z: the difference over the combined standard error; one seed: the run's own fit "
                   "error, which understates the run-to-run scatter).", "",
                   "| parameters | p-w friction | seeds | emptying (kg/s) | design (kg/s) | ratio model | predicted (kg/s) | z | verdict |",
@@ -854,11 +865,12 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
                     f"{g['rate_kg_s']:.4f} ± {_se_text(g['rate_se_kg_s'])} |")
             if g["checked"]:
                 lines.append(head + f" {g['design_rate_kg_s']:.4f} | {g['ratio_model']:.3f} ± "
-                             f"{100 * g['ratio_model_relative_sd']:.1f} % ({g['n_training_pairs']} pairs) | "
+                             f"{100 * g['ratio_model_relative_sd']:.1f} % ({g['n_training_pairs']} "
+                             f"{'other pairs, held out' if g['ratio_held_out'] else 'pairs'}) | "
                              f"{g['predicted_kg_s']:.4f} ± {g['predicted_se_kg_s']:.4f} | {g['z']:+.2f} | "
                              f"{'consistent' if g['consistent'] else 'NOT consistent'} |")
             else:
-                lines.append(head + " - | - | - | - | not checked (no design runs there, or too few other pairs) |")
+                lines.append(head + " - | - | - | - | not checked (no design runs there, or too few pairs) |")
         for w in e2e["wall_friction"]:
             lines.append(f"\nProppant-steel friction {w['low_friction']:g} → {w['high_friction']:g} at "
                          f"{_fields_text(w['fields'])}: emptying rate {100 * w['relative_change']:+.1f} % ± "
