@@ -74,7 +74,7 @@ def test_result_lines_say_what_the_files_say_either_way():
                                          "particle_particle.rolling_friction": 0.01},
              "particle_wall_friction": 0.25, "n_seeds": 2, "rate_kg_s": 0.35, "rate_se_kg_s": 0.002,
              "predicted_kg_s": 0.36, "predicted_se_kg_s": 0.004, "n_training_pairs": 4, "z": -2.2,
-             "consistent": False}
+             "consistent": False, "ratio_held_out": False}
     wall = {"fields": group["fields"], "low_friction": 0.25, "high_friction": 0.3, "relative_change": 0.03,
             "relative_change_se": 0.01, "matters": True}
     none = summary._end_to_end_lines({"z_threshold": 2.0, "groups": [{"checked": False}]}, summary.FIDELITY)
@@ -85,7 +85,10 @@ def test_result_lines_say_what_the_files_say_either_way():
     assert "**matters**" in matters and "+3.0 ± 1.0 %" in matters
     hit, = summary._end_to_end_lines({"z_threshold": 2.0, "groups": [{**group, "z": 0.5, "consistent": True}]},
                                      summary.FIDELITY)
-    assert "**consistent** (z +0.50" in hit
+    assert "**consistent** (z +0.50" in hit and "held out" not in hit
+    ridge, = summary._end_to_end_lines({"z_threshold": 2.0, "groups": [{**group, "n_training_pairs": 3,
+                                                                        "ratio_held_out": True}]}, summary.FIDELITY)
+    assert "the other 3 pairs (a pair point: its own pair held out, leave-one-out)" in ridge
 
 
 @pytest.mark.parametrize("verdict", [True, False])

@@ -118,7 +118,9 @@ def _end_to_end_lines(e2e: dict, path: Path) -> list[str]:
                    f"proppant-steel friction {g['particle_wall_friction']:g}, {g['n_seeds']} seed(s): "
                    f"{g['rate_kg_s']:.4f} ± {g['rate_se_kg_s']:.4f} kg/s against {g['predicted_kg_s']:.4f} ± "
                    f"{g['predicted_se_kg_s']:.4f} from the design model times the ratio of the other "
-                   f"{g['n_training_pairs']} pairs: **{'consistent' if g['consistent'] else 'not consistent'}** "
+                   f"{g['n_training_pairs']} pairs"
+                   + (" (a pair point: its own pair held out, leave-one-out)" if g["ratio_held_out"] else "")
+                   + f": **{'consistent' if g['consistent'] else 'not consistent'}** "
                    f"(z {g['z']:+.2f}; consistent within ±{z:g}; {where}).")
     for w in e2e.get("wall_friction_design", []):
         out.append(f"- Table I's two proppant-steel frictions, {w['low_friction']:g} (used) and {w['high_friction']:g}, "
