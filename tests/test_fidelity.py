@@ -365,6 +365,42 @@ def test_end_to_end_verdict_says_either_way(tmp_path, monkeypatch, offset, consi
     assert [g["checked"] for g in res["groups"] if g["particle_wall_friction"] == 0.3] == [False]
 
 
+def test_pooled_relative_sd_is_the_one_way_within_group_sd():
+    # by hand: [1.00, 1.02] and [2.00, 1.96] deviate by 0.99 % and 1.01 % of their means, 2 dof
+    from studies.fidelity.analyse import pooled_relative_sd
+
+    sd, dof = pooled_relative_sd([[1.0, 1.02], [2.0, 1.96], [3.0]])
+    assert dof == 2 and sd == pytest.approx(math.sqrt(((0.01 / 1.01) ** 2 + (0.02 / 1.98) ** 2)), rel=1e-12)
+    assert pooled_relative_sd([[1.0], [2.0]]) == (pytest.approx(math.nan, nan_ok=True), 0)
+    # 1 % relative noise on 400 pairs at rates spread by 10x: 0.9-1.1 % (both sides: the estimate's sd at 400
+    # dof is 3.5 %, so this fails if the scale or the dof were wrong, e.g. n instead of n - 1)
+    rng = np.random.default_rng(1)
+    means = rng.uniform(0.1, 1.0, 400)
+    sd, dof = pooled_relative_sd([m * (1 + 0.01 * rng.standard_normal(2)) for m in means])
+    assert dof == 400 and 0.009 < sd < 0.011
+
+
+def test_end_to_end_standard_errors_pool_the_seed_scatter(tmp_path, monkeypatch):
+    # 3 end-to-end sets of 2 seeds (0.3 % noise): each set's s.e. is the pooled relative sd x rate / sqrt 2
+    # (3 dof), not its own 1-dof scatter, unless the runs' fit errors (here cut to 0.03 %) are larger
+    from studies.fidelity import analyse
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0)
+    for r in runs:
+        f = r.folder / "summary.json"
+        f.write_text(json.dumps({**json.loads(f.read_text()),
+                                 "rate_stderr_kg_s": json.loads(f.read_text())["rate_stderr_kg_s"] / 10}))
+    res = analyse.end_to_end(doc, runs, analyse.paired_runs(doc, runs))
+    sc = res["seed_scatter"]
+    assert sc["dof"] == 3 and 0.0 < sc["relative_sd"] < 0.01
+    by_name = {r.name: r for r in runs}
+    for g in res["groups"]:
+        fit = [json.loads((by_name[n].folder / "summary.json").read_text())["rate_stderr_kg_s"] for n in g["runs"]]
+        floor = math.sqrt(sum(e ** 2 for e in fit)) / 2
+        assert g["n_seeds"] == 2 and floor < g["rate_se_kg_s"] == pytest.approx(
+            sc["relative_sd"] * g["rate_kg_s"] / math.sqrt(2), rel=1e-12)
+
+
 def test_end_to_end_at_a_pair_point_uses_its_held_out_prediction(tmp_path, monkeypatch):
     # 4 pairs over 2 parameters, as committed: the ratio model of the 3 others alone would be below the
     # model's minimum (4), so the ridge end is checked against the all-pairs model's leave-one-out

@@ -29,10 +29,10 @@ From the done runs in runs/ it computes, and writes to results.json / results.md
    dependence of the correction, with the emptying's own share a constant. The same test on the
    procedure's own fine/design ratios says whether one constant factor would do for the correction.
 9. The paper's procedure end to end (issue 10 item 2): the emptying runs of the series marked
-   ``end_to_end = true`` (with the pairs' emptying runs of the same sets), pooled per parameter set, against the design
-   model's rate there times the fine/design ratio model fitted on the *other* pairs; consistent when within
-   END_TO_END_Z combined standard errors. The proppant-steel friction's two readings (0.25, 0.3) are
-   compared the same way.
+   ``end_to_end = true`` (with the pairs' emptying runs of the same sets), averaged per parameter set (their
+   seed scatter pooled over the sets), against the design model's rate there times the fine/design ratio
+   model of the *other* pairs; consistent when within END_TO_END_Z combined standard errors. The
+   proppant-steel friction's two readings (0.25, 0.3) are compared the same way.
 
 Everything is computed from the run folders; nothing is typed in.
 """
@@ -366,14 +366,31 @@ def _model_key(overrides: dict) -> tuple:
     return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in overrides.items() if k != "run.seed"))
 
 
-def _fit_se(items: list[tuple]) -> tuple[float, float, int]:
+def _fit_se(items: list[tuple], relative_sd: float | None = None) -> tuple[float, float, int]:
     """Mean rate of a group of runs and its standard error: the seeds' scatter, but never below what the
     runs' own fit errors give the mean (sqrt(sum se_i^2) / n): two seeds that agree by chance (one degree of
     freedom) must not claim more than each run measured. With one seed that fit error alone (which
-    understates the run-to-run scatter: flagged by n = 1 in the outputs)."""
+    understates the run-to-run scatter: flagged by n = 1 in the outputs). With ``relative_sd`` (a seed
+    scatter pooled over several groups, :func:`pooled_relative_sd`) the scatter term is relative_sd m / sqrt(n)
+    instead of the group's own, at any n."""
     m, se, n = _mean_se([s["rate_kg_s"] for _, s in items])
     own = math.sqrt(sum(float(s["rate_stderr_kg_s"]) ** 2 for _, s in items)) / n
+    if relative_sd is not None:
+        return m, max(relative_sd * m / math.sqrt(n), own), n
     return m, own if n == 1 else max(se, own), n
+
+
+def pooled_relative_sd(groups) -> tuple[float, int]:
+    """Seed-to-seed relative sd of one procedure, pooled over groups of runs at different parameters, and its
+    degrees of freedom: s^2 = sum_g sum_i (x_gi / mean_g - 1)^2 / sum_g (n_g - 1), the within-group variance
+    of a one-way layout on the relative scale (the scatter taken as the same fraction of the rate at every
+    set). (nan, 0) when no group has two runs."""
+    ss, dof = 0.0, 0
+    for rates in groups:
+        x = np.asarray(rates, dtype=float)
+        ss += float(np.sum((x / x.mean() - 1.0) ** 2))
+        dof += x.size - 1
+    return (math.sqrt(ss / dof), dof) if dof else (math.nan, 0)
 
 
 def _quotient(num: float, num_se: float, den: float, den_se: float) -> tuple[float, float]:
@@ -502,11 +519,13 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
             groups[_model_key(r.overrides)].append((r, s))
     done = [item for name in doc["series"] for item in _done(runs, name)]
     model = _ratio_model(doc, fields, pair_rows) if len(pair_rows) >= min_pairs(len(fields)) else None
+    # one degree of freedom per set says little about the seed scatter: it is pooled over the sets
+    rel_sd, rel_dof = pooled_relative_sd([[s["rate_kg_s"] for _, s in items] for items in groups.values()])
     entries, models = [], []
     for key, items in groups.items():
         r0 = items[0][0]
         theta = [float(r0.overrides[f]) for f in fields]
-        m, se, n = _fit_se(items)
+        m, se, n = _fit_se(items, rel_sd if rel_dof else None)
         e: dict = {"runs": [r.name for r, _ in items], "fields": dict(zip(fields, theta)),
                    "particle_wall_friction": _wall_friction(doc, r0),
                    "rate_kg_s": m, "rate_se_kg_s": se, "n_seeds": n, "checked": False}
@@ -536,6 +555,7 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
                          **_friction_change(a["rate_kg_s"], a["rate_se_kg_s"], b["rate_kg_s"], b["rate_se_kg_s"])})
     checked = [e for e in entries if e["checked"]]
     return {"z_threshold": END_TO_END_Z, "fine_series": PAIRS_FINE_MODEL, "groups": entries,
+            "seed_scatter": {"relative_sd": rel_sd if rel_dof else None, "dof": rel_dof},
             "wall_friction": wall, "wall_friction_design": wall_friction_at_design(doc, runs, marked, done),
             "all_consistent": None if not checked else all(e["consistent"] for e in checked)}
 
@@ -801,6 +821,15 @@ def _fields_text(fields: dict) -> str:
     return ", ".join(f"{FIELD_LABELS.get(k, k)} {v:g}" for k, v in fields.items())
 
 
+def _scatter_text(e2e: dict) -> str:
+    """Where the emptying runs' standard errors come from (end_to_end's seed_scatter)."""
+    sc = e2e["seed_scatter"]
+    if not sc["dof"]:
+        return "One seed per set: the run's own fit error, which understates the run-to-run scatter."
+    return (f"The emptying runs' s.e.: their seed-to-seed scatter pooled over the sets, relative sd "
+            f"{100 * sc['relative_sd']:.2f} % ({sc['dof']} dof), over √seeds, never below the runs' own fit errors.")
+
+
 def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
     lines: list[str] = []
     if any(pairs.get("fine", {}).values()):
@@ -856,8 +885,7 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
                   f"Each parameter set's emptying runs against the design model's rate there times the fine/design "
                   f"ratio model of the {e2e['fine_series']} pairs at the other points (at a pair point: its "
                   "leave-one-out prediction, as in the held-out table); consistent when "
-                  f"|z| ≤ {z:g} (z: the difference over the combined standard error; one seed: the run's own fit "
-                  "error, which understates the run-to-run scatter).", "",
+                  f"|z| ≤ {z:g} (z: the difference over the combined standard error). " + _scatter_text(e2e), "",
                   "| parameters | p-w friction | seeds | emptying (kg/s) | design (kg/s) | ratio model | predicted (kg/s) | z | verdict |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for g in e2e["groups"]:
