@@ -356,6 +356,7 @@ def test_end_to_end_verdict_says_either_way(tmp_path, monkeypatch, offset, consi
     if not consistent:
         assert res["all_consistent"] is False
     assert edem["ratio_model"] == pytest.approx(1.22 - 0.29 * 0.3, rel=0.02)
+    assert edem["ratio_measured"] == pytest.approx((1.22 - 0.29 * 0.3) * (1 + offset), rel=0.01)
     # the other pair points are not end-to-end sets (their held-out check is the ratio model's own
     # cross-validation); the last one, run again as an end-to-end series, pools both seeds and is checked
     # against the 7 other pairs; the 0.3-friction twin has no design runs and is not checked

@@ -542,7 +542,7 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
             pred_se = pred * math.hypot(dse / dm, ratio_rel_sd)
             z = (m - pred) / math.hypot(se, pred_se)
             e.update(checked=True, design_runs=[r.name for r, _ in design], design_rate_kg_s=dm,
-                     design_se_kg_s=dse, ratio_model=ratio, ratio_model_relative_sd=ratio_rel_sd,
+                     design_se_kg_s=dse, ratio_measured=m / dm, ratio_model=ratio, ratio_model_relative_sd=ratio_rel_sd,
                      n_training_pairs=len(pair_rows) - len(own), ratio_held_out=bool(own), predicted_kg_s=pred,
                      predicted_se_kg_s=pred_se, z=z, consistent=bool(abs(z) <= END_TO_END_Z))
         entries.append(e)
@@ -886,19 +886,20 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
                   f"ratio model of the {e2e['fine_series']} pairs at the other points (at a pair point: its "
                   "leave-one-out prediction, as in the held-out table); consistent when "
                   f"|z| ≤ {z:g} (z: the difference over the combined standard error). " + _scatter_text(e2e), "",
-                  "| parameters | p-w friction | seeds | emptying (kg/s) | design (kg/s) | ratio model | predicted (kg/s) | z | verdict |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| parameters | p-w friction | seeds | emptying (kg/s) | design (kg/s) | emptying / design | ratio model | "
+                  "predicted (kg/s) | z | verdict |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for g in e2e["groups"]:
             head = (f"| {_fields_text(g['fields'])} | {g['particle_wall_friction']:g} | {g['n_seeds']} | "
                     f"{g['rate_kg_s']:.4f} ± {_se_text(g['rate_se_kg_s'])} |")
             if g["checked"]:
-                lines.append(head + f" {g['design_rate_kg_s']:.4f} | {g['ratio_model']:.3f} ± "
-                             f"{100 * g['ratio_model_relative_sd']:.1f} % ({g['n_training_pairs']} "
-                             f"{'other pairs, held out' if g['ratio_held_out'] else 'pairs'}) | "
+                lines.append(head + f" {g['design_rate_kg_s']:.4f} | {g['ratio_measured']:.3f} | "
+                             f"{g['ratio_model']:.3f} ± {100 * g['ratio_model_relative_sd']:.1f} % "
+                             f"({g['n_training_pairs']} {'other pairs, held out' if g['ratio_held_out'] else 'pairs'}) | "
                              f"{g['predicted_kg_s']:.4f} ± {g['predicted_se_kg_s']:.4f} | {g['z']:+.2f} | "
                              f"{'consistent' if g['consistent'] else 'NOT consistent'} |")
             else:
-                lines.append(head + " - | - | - | - | not checked (no design runs there, or too few pairs) |")
+                lines.append(head + " - | - | - | - | - | not checked (no design runs there, or too few pairs) |")
         for w in e2e["wall_friction"]:
             lines.append(f"\nProppant-steel friction {w['low_friction']:g} → {w['high_friction']:g} at "
                          f"{_fields_text(w['fields'])}: emptying rate {100 * w['relative_change']:+.1f} % ± "
