@@ -542,8 +542,8 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
             pred_se = pred * math.hypot(dse / dm, ratio_rel_sd)
             z = (m - pred) / math.hypot(se, pred_se)
             e.update(checked=True, design_runs=[r.name for r, _ in design], design_rate_kg_s=dm,
-                     design_se_kg_s=dse, ratio_measured=m / dm, ratio_model=ratio, ratio_model_relative_sd=ratio_rel_sd,
-                     n_training_pairs=len(pair_rows) - len(own), ratio_held_out=bool(own), predicted_kg_s=pred,
+                     design_se_kg_s=dse, ratio_measured=m / dm, ratio_model=ratio,
+                     ratio_model_relative_sd=ratio_rel_sd, n_training_pairs=len(pair_rows) - len(own), ratio_held_out=bool(own), predicted_kg_s=pred,
                      predicted_se_kg_s=pred_se, z=z, consistent=bool(abs(z) <= END_TO_END_Z))
         entries.append(e)
         models.append(_without_wall_friction(r0))
