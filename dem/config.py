@@ -220,6 +220,11 @@ def hopper_height_m(geometry: GeometryConfig) -> float:
                                       geometry.hopper_half_angle_deg)
 
 
+def longest_settle_s(settle: SettleConfig) -> float:
+    """The longest the settle can last: `time_s` when fixed, else `max_time_s` (after which it fails)."""
+    return settle.time_s if settle.mode == "fixed_time" else settle.max_time_s
+
+
 def max_diameter_m(particles: ParticlesConfig) -> float:
     """Largest diameter the size distribution can draw: diameter_m * (1 + diameter_spread)."""
     return particles.diameter_m * (1.0 + particles.diameter_spread)

@@ -20,8 +20,8 @@ import numpy as np
 
 from dem import analysis, engine, geometry, output, walls
 from dem.checkpoint import RunCheckpoint, new_run_state
-from dem.config import (ConfigError, SiloConfig, check_threads, fill_region_radius_m, fill_z_range_m, particle_count,
-                        run_time_step_limits, validated_contact_laws)
+from dem.config import (ConfigError, SiloConfig, check_threads, fill_region_radius_m, fill_z_range_m,
+                        longest_settle_s, particle_count, run_time_step_limits, validated_contact_laws)
 from dem.engine import R_ABOVE, R_BELOW, R_EXIT_MASS, R_TIME
 from dem.insertion import insert_spheres
 from dem.materials import PairLaw
@@ -179,7 +179,7 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None 
     check_steps = max(1, round(s.check_every_s / dt))
     info = {"mode": s.mode, "ke_guard_j": ke_guard, "criterion_ratio": s.unbalanced_force_ratio}
     t_min = s.time_s
-    t_max = s.time_s if s.mode == "fixed_time" else s.max_time_s
+    t_max = longest_settle_s(s)
     n_max = round(t_max / dt)
     steps = 0
     settled = s.mode == "fixed_time"
@@ -312,8 +312,7 @@ def run_phases(sim: Simulation, cfg: SiloConfig, run_state: dict, ckpt: RunCheck
     if ckpt is not None and ckpt.resumed_phase == "discharge":
         res = PhaseResults(run_state["settle_info"], run_state["settle_perf"])
     else:
-        settle_total = cfg.settle.time_s if cfg.settle.mode == "fixed_time" else cfg.settle.max_time_s
-        phase = _Phase(sim, "settle", progress, vtk, vtk_every, settle_total)
+        phase = _Phase(sim, "settle", progress, vtk, vtk_every, longest_settle_s(cfg.settle))
         settle_info = settle(sim, cfg, phase, resume=resume("settle"), on_chunk=on_chunk("settle"))
         res = PhaseResults(settle_info, phase.close())
         run_state["settle_info"], run_state["settle_perf"] = res.settle_info, res.settle_perf

@@ -1,14 +1,31 @@
-"""What the studies' runners (studies.fidelity, studies.agreement) share: which runs are still to do, the
-per-run lock and the pool that runs them, a few at a time."""
+"""What the studies' runners (studies.fidelity, studies.agreement) share: their command line's common
+subcommands, which runs are still to do, the per-run lock and the pool that runs them, a few at a time."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import shutil
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable
+
+
+def study_parser(doc: str, *, series_help: str, workers_help: str, analyse_help: str):
+    """The command line every study runner has: ``status``, ``run`` (``--series``, ``--workers``,
+    ``--retry-failed``) and ``analyse``. Returns the parser, its subparsers and the ``run`` subparser, for
+    a study's own options."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=doc)
+    sub = ap.add_subparsers(dest="command", required=True)
+    sub.add_parser("status", help="done / failed / pending runs and their rates")
+    run = sub.add_parser("run", help="run the runs that are not done yet, in priority order")
+    run.add_argument("--series", nargs="*", help=series_help)
+    run.add_argument("--workers", type=int, default=1, help=workers_help)
+    run.add_argument("--retry-failed", action="store_true", help="rerun runs whose status is failed")
+    sub.add_parser("analyse", help=analyse_help)
+    return ap, sub, run
 
 
 def runs_to_run(runs: list, read_summary: Callable, retry_failed: bool, wanted: Callable = lambda run: True) -> list:

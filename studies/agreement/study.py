@@ -16,7 +16,6 @@ function for both codes (run_reference.rate_over_window, dem.analysis underneath
 
 from __future__ import annotations
 
-import argparse
 import functools
 import dataclasses
 import json
@@ -32,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.liggghts import run_reference
-from studies.run_lock import claim_run, run_in_pool, runs_to_run
+from studies.run_lock import claim_run, run_in_pool, runs_to_run, study_parser
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -237,15 +236,9 @@ def cmd_run(doc: dict, runs: list[Run], args) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    sub = ap.add_subparsers(dest="command", required=True)
-    sub.add_parser("status", help="done / failed / pending runs and their rates")
-    p = sub.add_parser("run", help="run the runs that are not done yet, in priority order")
-    p.add_argument("--series", nargs="*", help="only these series (default: study.default_series)")
-    p.add_argument("--workers", type=int, default=1, help="runs at once (processes, each on one core; default 1)")
-    p.add_argument("--retry-failed", action="store_true", help="rerun runs whose status is failed")
-    sub.add_parser("analyse", help="the agreement table, results.json / results.md and the figure")
+    ap, _, _ = study_parser(__doc__, series_help="only these series (default: study.default_series)",
+                            workers_help="runs at once (processes, each on one core; default 1)",
+                            analyse_help="the agreement table, results.json / results.md and the figure")
     args = ap.parse_args(argv)
     doc, runs = load_study()
     if args.command == "analyse":

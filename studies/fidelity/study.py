@@ -14,7 +14,6 @@ unless `--retry-failed`. Runs start in `run_order`: series priority, then seed, 
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import os
@@ -26,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studies.run_lock import claim_run, run_in_pool, runs_to_run
+from studies.run_lock import claim_run, run_in_pool, runs_to_run, study_parser
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -179,6 +178,7 @@ def checkpoint_progress(doc: dict, run: Run, path: Path) -> str:
     import pickle
 
     from dem import engine
+    from dem.config import longest_settle_s
 
     with open(path, "rb") as fh:
         blob = pickle.load(fh)
@@ -187,7 +187,7 @@ def checkpoint_progress(doc: dict, run: Run, path: Path) -> str:
     t_sim = float(sim["counters"][engine.C_STEPS]) * float(sim["dt_s"])
     wall = blob["run_state"]["wall_before_s"]
     ps = float(sim["counters"][engine.C_PARTICLE_STEPS])
-    settle_s = cfg.settle.time_s if cfg.settle.mode == "fixed_time" else cfg.settle.max_time_s
+    settle_s = longest_settle_s(cfg.settle)
     if cfg.discharge.mode == "empty" and blob["phase"] == "discharge":
         state = blob["phase_state"]
         above = float(state["records"][int(sim["n_records"]) - 1, engine.R_ABOVE])
@@ -223,20 +223,14 @@ def _run_all(doc: dict, runs: list[Run], args) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    sub = ap.add_subparsers(dest="command", required=True)
-    sub.add_parser("status", help="done / failed / pending runs and their rates")
-    p = sub.add_parser("run", help="run the runs that are not done yet, in priority order")
-    p.add_argument("--series", nargs="*", help="only these series (default: all)")
+    ap, sub, p = study_parser(__doc__, series_help="only these series (default: all)",
+                              workers_help="runs at once (processes; default 1)",
+                              analyse_help="Beverloo fit, checks, plots and results.json from the done runs")
     p.add_argument("--runs", nargs="*", help="only these runs, by name (e.g. the ridge ends of a point set first)")
-    p.add_argument("--workers", type=int, default=1, help="runs at once (processes; default 1)")
     p.add_argument("--threads", type=int, default=1, help="threads per run (default 1)")
-    p.add_argument("--retry-failed", action="store_true", help="rerun runs whose status is failed")
     p.add_argument("--resume-across-versions", action="store_true",
                    help="continue checkpoints written at another thread count or DEM version (recorded in the "
                         "run's summary.json, see dem run --resume-across-versions)")
-    sub.add_parser("analyse", help="Beverloo fit, checks, plots and results.json from the done runs")
     p = sub.add_parser("pairs", help="write the paired runs as an experiment's [correction] paired_runs CSV")
     p.add_argument("--experiment", required=True, help="the experiment file whose parameters and DEM model they are for")
     p.add_argument("--out", required=True, help="the CSV to write (replaced whole)")
