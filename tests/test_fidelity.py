@@ -366,6 +366,24 @@ def test_end_to_end_verdict_says_either_way(tmp_path, monkeypatch, offset, consi
     assert [g["checked"] for g in res["groups"] if g["particle_wall_friction"] == 0.3] == [False]
 
 
+def test_runs_table_keeps_a_point_set_series_points_apart():
+    # two points of one series, the first with two seeds: two rows, each the mean over its own seeds only
+    # (one row over both points would average different parameters: 0.35 here, no rate of either)
+    from studies.fidelity import analyse, study
+
+    def done(point, seed, rate):
+        run = study.Run(f"s-{point}-d3-s{seed}", "s", "a", 0.003, seed, {}, point)
+        return run, {"rate_kg_s": rate, "n_particles": 60000, "wall_s": 1.0, "particle_steps_per_s": 1e6,
+                     "dem_version": "0.1.0+gabc"}
+
+    rows = analyse.series_rows([done("p00", 1, 0.40), done("p01", 1, 0.30), done("p00", 2, 0.42)])
+    assert [(r["point"], r["n_seeds"]) for r in rows] == [("p00", 2), ("p01", 1)]
+    assert rows[0]["rate_mean_kg_s"] == pytest.approx(0.41) and rows[0]["rate_se_kg_s"] == pytest.approx(0.01)
+    assert rows[1]["rate_mean_kg_s"] == pytest.approx(0.30) and rows[1]["rate_se_kg_s"] is None
+    (plain,) = analyse.series_rows([done("", 1, 0.40)])
+    assert plain["point"] is None
+
+
 def test_pooled_relative_sd_is_the_one_way_within_group_sd():
     # by hand: [1.00, 1.02] and [2.00, 1.96] deviate by 0.99 % and 1.01 % of their means, 2 dof
     from studies.fidelity.analyse import pooled_relative_sd

@@ -141,24 +141,31 @@ def _ratio(num: list[float], den: list[float]) -> tuple[float, float]:
     return r, r * math.sqrt((sn / mn) ** 2 + (sd / md) ** 2)
 
 
+def series_rows(done: list[tuple]) -> list[dict]:
+    """The runs table's rows of one series' done (run, summary) pairs: mean rate, s.e. over seeds, walls and
+    speeds."""
+    # one row per diameter and, in a point-set series, per point (a mean over points would mix parameters)
+    groups: dict[tuple[float, str], list] = {}
+    for r, s in done:
+        groups.setdefault((r.diameter_m, r.point), []).append((r, s))
+    rows = []
+    for (d, point), items in sorted(groups.items()):
+        m, se, n = _mean_se([s["rate_kg_s"] for _, s in items])
+        rows.append({"diameter_m": d, "point": point or None, "rate_mean_kg_s": m,
+                     "rate_se_kg_s": None if math.isnan(se) else se,
+                     "n_seeds": n, "rates_kg_s": [s["rate_kg_s"] for _, s in items],
+                     "n_particles": items[0][1]["n_particles"],
+                     "wall_s": [round(s["wall_s"], 1) for _, s in items],
+                     "particle_steps_per_s": [s["particle_steps_per_s"] for _, s in items],
+                     "dem_versions": sorted({s["dem_version"] for _, s in items})})
+    return rows
+
+
 def analyse(doc: dict, runs: list) -> int:
     results: dict = {"note": "computed by studies/fidelity/analyse.py from runs/*/summary.json"}
     rates = {}
     for series in doc["series"]:
-        done = _done(runs, series)
-        by_d: dict[float, list] = {}
-        for r, s in done:
-            by_d.setdefault(r.diameter_m, []).append((r, s))
-        rows = []
-        for d, items in sorted(by_d.items()):
-            m, se, n = _mean_se([s["rate_kg_s"] for _, s in items])
-            rows.append({"diameter_m": d, "rate_mean_kg_s": m, "rate_se_kg_s": None if math.isnan(se) else se,
-                         "n_seeds": n, "rates_kg_s": [s["rate_kg_s"] for _, s in items],
-                         "n_particles": items[0][1]["n_particles"],
-                         "wall_s": [round(s["wall_s"], 1) for _, s in items],
-                         "particle_steps_per_s": [s["particle_steps_per_s"] for _, s in items],
-                         "dem_versions": sorted({s["dem_version"] for _, s in items})})
-        rates[series] = rows
+        rates[series] = series_rows(_done(runs, series))
     results["series"] = rates
 
     fits = {}
@@ -718,7 +725,8 @@ def markdown(res: dict) -> str:
         for r in rows:
             se = "-" if r["rate_se_kg_s"] is None else f"{r['rate_se_kg_s']:.4f}"
             pss = ", ".join(f"{p:.2e}" for p in r["particle_steps_per_s"])
-            lines.append(f"| {series} | {r['diameter_m'] * 1e3:g} | {r['n_particles']} | {r['n_seeds']} | "
+            label = series if r.get("point") is None else f"{series} {r['point']}"
+            lines.append(f"| {label} | {r['diameter_m'] * 1e3:g} | {r['n_particles']} | {r['n_seeds']} | "
                          f"{r['rate_mean_kg_s']:.4f} | {se} | {', '.join(map(str, r['wall_s']))} | {pss} | "
                          f"{', '.join(v.split('+')[-1] for v in r['dem_versions'])} |")
     for name, f in res["beverloo"].items():
