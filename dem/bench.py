@@ -3,7 +3,7 @@
     python -m dem.bench [--threads N] [--settle-steps 80000] [--discharge-steps 60000]
 
 Prints one JSON line per phase: particle-steps (sum over steps of the spheres in the system, as LIGGGHTS
-counts them), wall time, particle-steps per second, peak resident memory and threads. Compilation is
+counts them), wall time, particle-steps per second, peak resident memory, threads and the processor. Compilation is
 done (or loaded from Numba's cache) by a short warm-up run first, so it is not timed.
 """
 
@@ -19,6 +19,7 @@ import numba
 
 from dem.config import load_config
 from dem.silo import PLUG_WALL, build_simulation
+from dem.summary import cpu_model
 
 REFERENCE_CONFIG = Path(__file__).resolve().parent.parent / "experiments" / "silo-8k.toml"
 
@@ -37,7 +38,7 @@ def _phase(sim, name: str, n_steps: int, threads: int) -> dict:
     ps = sim.particle_steps - ps0
     return {"phase": name, "particle_steps": ps, "wall_s": round(wall, 3),
             "particle_steps_per_s": round(ps / wall), "peak_rss_mb": round(peak_rss_mb(), 1),
-            "threads": threads, "particles_end": sim.n_active}
+            "threads": threads, "particles_end": sim.n_active, "cpu": cpu_model()}
 
 
 def main(argv=None) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import platform
 import subprocess
 import time
@@ -32,6 +33,19 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         commit, dirty = "", ""
     return f"{dem.__version__}+g{commit}{'.dirty' if dirty else ''}" if commit else dem.__version__
+
+
+def cpu_model() -> str:
+    """The processor's model name (Linux: /proc/cpuinfo; elsewhere `platform.processor()`), "" if unknown:
+    speeds are comparable only on the same processor."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def run_summary(cfg: SiloConfig, sim: Simulation, phases: PhaseResults, *, seed: int, version: str,
@@ -67,6 +81,7 @@ def run_summary(cfg: SiloConfig, sim: Simulation, phases: PhaseResults, *, seed:
         "package_version": dem.__version__,
         "versions": {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
         "host": platform.node(),
+        "cpu": {"model": cpu_model(), "logical_cores": os.cpu_count()},
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "state_bytes_per_particle": sim.state_bytes_per_particle(),
         "checkpoint": checkpoint,

@@ -334,6 +334,11 @@ def test_dem_run_writes_the_outputs(tmp_path):
     assert summary["n_particles"] == 200 and summary["threads"] == 1 and summary["seed"] == cfg.run.seed
     assert config_from_dict(summary["parameters"]) == cfg
     assert summary["dem_version"].startswith(dem.__version__)
+    # the machine, so that speeds are compared on the same processor (Linux: /proc/cpuinfo's model name)
+    assert summary["cpu"]["logical_cores"] == os.cpu_count()
+    cpuinfo = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    if "model name" in cpuinfo:
+        assert summary["cpu"]["model"] and f": {summary['cpu']['model']}\n" in cpuinfo
     # the default step is physics.md's rule for these grains, recomputed here (impact speed 1 m/s: the fill
     # top is at 36 mm, a free fall of 0.84 m/s)
     z_top = summary["fill_z_range_m"][1]
