@@ -340,7 +340,8 @@ def cmd_export(a: argparse.Namespace) -> int:
 
 
 def cmd_fit(a: argparse.Namespace) -> int:
-    from bayescal.inference.posterior import fit_campaign, fit_settings, summary_table
+    from bayescal.inference.netcdf import summary_table
+    from bayescal.inference.posterior import fit_campaign, fit_settings
 
     store, exp = _campaign_for(a.target)
     fs = fit_settings(exp, walkers=a.walkers, max_steps=a.max_steps, block_steps=a.block_steps, seed=a.seed,

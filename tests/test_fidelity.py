@@ -81,7 +81,7 @@ def test_correction_enters_the_likelihood_mean_and_variance():
     from bayescal_helpers import FixedRateModel
 
     from bayescal.experiment.config import load_experiment
-    from bayescal.inference.posterior import PosteriorModel
+    from bayescal.inference.likelihood import PosteriorModel
 
     exp = load_experiment(REPO / "experiments" / "proppant_silo.toml")
     f, s_f = exp.correction.factor, exp.correction.sigma

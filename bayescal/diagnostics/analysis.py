@@ -48,10 +48,10 @@ from bayescal.diagnostics.verdict import CONFOUNDED, DETERMINED, INERT, WEAK, Th
 
 def _rate_fn(surrogate: Any, correction: Any) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """Corrected model rate f mu and its model sd sqrt((f sigma_GP)^2 + (s_f f mu)^2), the rate term of
-    :meth:`bayescal.inference.posterior.PosteriorModel.rate` (built here directly so that a posterior with further
+    :meth:`bayescal.inference.likelihood.PosteriorModel.rate` (built here directly so that a posterior with further
     observables does not need their surrogates); f, s_f the constant factor, or the ratio model's at each row."""
 
-    from bayescal.inference.posterior import correction_at, corrected_rate
+    from bayescal.inference.likelihood import correction_at, corrected_rate
 
     def fn(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         theta = np.atleast_2d(theta)
@@ -374,7 +374,7 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     :class:`bayescal.diagnostics.verdict.Thresholds`).
     """
     from bayescal.emulator.correction import correction_record, correction_text
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
     from bayescal.diagnostics.ridge import profile_curve
     from bayescal.diagnostics.sensitivity import posterior_box, surrogate_effects, surrogate_sobol
 

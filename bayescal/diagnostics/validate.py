@@ -5,7 +5,7 @@ give two separate verdicts.
 Points. The posterior picks are :func:`bayescal.campaign.selection.spread_picks` of the draws inside the 95 %
 highest-density region (max-min spread in the unit box, starting at both ends of the ridge). The outside
 picks (``--k-outside M``, default 3) are drawn from a seeded uniform sample of the prior box, kept where the
-posterior density (recomputed with the same likelihood, :class:`bayescal.inference.posterior.PosteriorModel`) is
+posterior density (recomputed with the same likelihood, :class:`bayescal.inference.likelihood.PosteriorModel`) is
 below the 95 % region's threshold and the surrogate's corrected rate lies OUTSIDE_SIGMAS = 3 sd or more
 from the measurement (sd as in the likelihood), and spread with the same max-min picker (both ends of the
 kept set's longest axis first: for a ridge, rates above and below the measured one): where the surrogate
@@ -19,7 +19,7 @@ folder is refused).
 Per point: the corrected surrogate prediction f mu_GP +- f sigma_GP, the corrected simulator rate f W (mean
 of the replicates, with its standard error from their scatter, or the run's own batch-means error for a
 single run), and (f, s_f: the likelihood's correction at the point's parameters, the constant ``[correction]``
-factor or the paired runs' ratio model, :func:`bayescal.inference.posterior.correction_at`)
+factor or the paired runs' ratio model, :func:`bayescal.inference.likelihood.correction_at`)
 
 * the surrogate's z-score z = (f W - f mu_GP) / sqrt((f sigma_GP)^2 + (f sigma_DEM)^2), where sigma_DEM is
   the larger of the standard error above and the run-to-run scatter the surrogate's white-noise term
@@ -27,7 +27,7 @@ factor or the paired runs' ratio model, :func:`bayescal.inference.posterior.corr
   predicts; adding them would count the within-run part twice). The factor f cancels.
 * whether f W lies in the measured band y +- 2 sigma_tot, sigma_tot^2 = sigma_meas^2 + (s_f f W)^2 +
   (f se)^2 [+ (sigma_delta f W)^2 with a ``[discrepancy]``], the likelihood's own variance
-  (:func:`bayescal.inference.posterior.total_variance`) with the simulator's standard error in place of the
+  (:func:`bayescal.inference.likelihood.total_variance`) with the simulator's standard error in place of the
   GP term (the simulator replaced the surrogate).
 
 Verdict (a), "does the DEM confirm the surrogate", uses the z-scores at ALL rerun points (posterior,
@@ -85,7 +85,8 @@ def pick_posterior_members(bundle: Any, k: int, hpd: float = HPD_MASS) -> np.nda
 def posterior_model(bundle: Any) -> Any:
     """The posterior's log density as `bayescal fit` sampled it: the stored experiment, the rate surrogate
     and the observables' surrogates saved beside the posterior (a one-line BayescalError if one is missing)."""
-    from bayescal.inference.posterior import PosteriorModel, observable_surrogate_path
+    from bayescal.inference.likelihood import PosteriorModel
+    from bayescal.inference.posterior import observable_surrogate_path
     from bayescal.emulator.surrogate import RateSurrogate, SurrogateError
 
     models = {}
@@ -259,7 +260,7 @@ def measurement_verdict(rows: list[dict]) -> dict:
 def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
     """The validation table and both verdicts from the store's runs and the posterior (see module doc)."""
     from bayescal.emulator.correction import correction_for, correction_record
-    from bayescal.inference.posterior import correction_at, corrected_rate, total_variance
+    from bayescal.inference.likelihood import correction_at, corrected_rate, total_variance
 
     exp = bundle.experiment
     y, sig = exp.measurement.rate_kg_s, exp.measurement.sigma_eff_kg_s
@@ -444,7 +445,7 @@ def run_validation(posterior_path: str | Path, k: int, out_dir: str | Path, *, k
                    figures: Callable[[dict, Any, Path], list[Path]] | None = None) -> dict:
     """Pick, run (or resume) and summarise; returns the result dict (also written to out_dir, with the
     figures ``figures`` draws)."""
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
     from bayescal.campaign.runner import resolve_simulator, run_campaign
     from bayescal.campaign.store import CampaignStore
 

@@ -273,7 +273,7 @@ class CorrectionSpec(Correction):
     model, `over` as given and the pairs (from `paired_runs` or `pairs`, the file's name and hash with them).
     The ratio model is fitted from them in the emulator layer (:func:`bayescal.emulator.correction.correction_for`);
     a consumer that read `factor` alone from a spec would miss the ratio, so
-    :func:`bayescal.inference.posterior.correction_at` refuses one."""
+    :func:`bayescal.inference.likelihood.correction_at` refuses one."""
 
     paired: PairedRuns
 

@@ -2,8 +2,8 @@
 
 Why several ensembles. The walkers of one affine-invariant ensemble are not independent chains (each move
 of a walker uses the positions of the others), so R-hat and ESS computed with walkers as chains only hint at
-convergence. :func:`bayescal.inference.posterior.sample_ensembles` runs ``ensembles`` (``[fit] ensembles``, default 4) ensembles one after
-the other, each exactly as :func:`bayescal.inference.posterior.sample_posterior` runs one (own seed, own initial walkers
+convergence. :func:`bayescal.inference.sampling.sample_ensembles` runs ``ensembles`` (``[fit] ensembles``, default 4) ensembles one after
+the other, each exactly as :func:`bayescal.inference.sampling.sample_posterior` runs one (own seed, own initial walkers
 drawn from the prior and resampled by likelihood, blocks until the chain is ``autocorr_multiple`` tau long or
 ``max_steps``), and judges convergence by comparing the ensembles, which are independent Markov chains.
 
@@ -219,7 +219,7 @@ def ensemble_seed(seed: int, k: int) -> int:
 
 @dataclass
 class EnsembleResult:
-    """E :class:`bayescal.inference.posterior.PosteriorResult` ensembles combined; what ``to_inference_data`` reads
+    """E :class:`bayescal.inference.sampling.PosteriorResult` ensembles combined; what ``to_inference_data`` reads
     (``samples``, ``lp_samples``, ``acceptance_fraction``, ``tau``, ``converged``, ...) over all of them."""
 
     names: list[str]

@@ -11,7 +11,7 @@ campaign store with the same runner as the design, refits surrogate and posterio
 * ``gp_to_irreducible_p95``: the 95th percentile over the draws of f sigma_GP / sigma_irr, sigma_irr the sd the
   likelihood keeps with a perfect surrogate: sqrt(sigma_meas^2 + (s_f f mu)^2 + (sigma_delta f mu)^2), the
   measurement, the correction's and the discrepancy's terms of
-  :func:`bayescal.inference.posterior.total_variance`. Compared with ``target_ratio`` (default 0.25): the
+  :func:`bayescal.inference.likelihood.total_variance`. Compared with ``target_ratio`` (default 0.25): the
   stopping rule. More runs cannot shrink sigma_irr, so once the GP's part is small beside it they buy nothing;
   against sigma_meas alone a large correction or discrepancy sd would keep the rounds going for no gain;
 * ``sigma_gp_max_kg_s``: its maximum; ``loo_rmse_kg_s``: the surrogate's leave-one-point-out error;
@@ -50,9 +50,9 @@ def _unit_volume(unit_draws: np.ndarray) -> float:
 
 
 def refinement_metrics(bundle: Any, n_runs: int) -> dict:
-    """The round's numbers (see module doc) for a loaded posterior (:func:`bayescal.inference.posterior.load_posterior`)."""
+    """The round's numbers (see module doc) for a loaded posterior (:func:`bayescal.inference.netcdf.load_posterior`)."""
     from bayescal.emulator.correction import correction_for
-    from bayescal.inference.posterior import correction_at, corrected_rate, total_variance
+    from bayescal.inference.likelihood import correction_at, corrected_rate, total_variance
 
     exp = bundle.experiment
     D = _region(bundle)
@@ -87,7 +87,8 @@ def refine_campaign(store: Any, experiment: Any, posterior_path: str | Path, m: 
                     log: Callable[[str], None] | None = None) -> list[dict]:
     """Run up to `rounds` refinement rounds of `m` points on `store`; returns the per-round table (round 0 is
     the posterior given). Stops early once gp_to_irreducible_p95 < target_ratio (module doc)."""
-    from bayescal.inference.posterior import fit_campaign, load_posterior
+    from bayescal.inference.netcdf import load_posterior
+    from bayescal.inference.posterior import fit_campaign
     from bayescal.campaign.runner import resolve_simulator, run_campaign
     from bayescal.campaign.selection import variance_picks
 

@@ -12,10 +12,10 @@ validation's K. The marginal median of a ridge-shaped posterior can lie off the 
 
 Predicted rates. The surrogate's mean and latent sd at each set, corrected to the experiment's scale by the
 likelihood's own model (:func:`bayescal.diagnostics.validate.posterior_model`, whose ``rate`` is
-:func:`bayescal.inference.posterior.corrected_rate`: f mu and sqrt((f sigma_GP)^2 + (s_f f mu)^2), with f and
+:func:`bayescal.inference.likelihood.corrected_rate`: f mu and sqrt((f sigma_GP)^2 + (s_f f mu)^2), with f and
 s_f at the set's parameters where ``[correction]`` has paired runs), the
 predictive sd of the measured mean rate about it (its ``total_variance``, i.e.
-:func:`bayescal.inference.posterior.total_variance`: measurement, GP, correction and discrepancy terms) and
+:func:`bayescal.inference.likelihood.total_variance`: measurement, GP, correction and discrepancy terms) and
 z = (f mu - y) / that sd.
 
 Files written into the output folder:
@@ -282,7 +282,7 @@ def export_sets(posterior_path: str | Path, out_dir: str | Path, *, n_members: i
     import logging
 
     from bayescal.emulator.correction import correction_for, correction_record
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
 
     log = log or logging.getLogger(__name__).info
     if n_members is not None and n_members < 0:

@@ -388,7 +388,7 @@ PLOTS = {"corner": corner_plot, "marginals": marginals_plot, "predictive": predi
 def plot_all(posterior_path: str | Path, out_dir: str | Path, which: list[str] | None = None) -> list[Path]:
     """Draw every figure of a posterior netCDF into ``out_dir`` (created); return the files written."""
     from bayescal.errors import BayescalError
-    from bayescal.inference.posterior import read_idata
+    from bayescal.inference.netcdf import read_idata
 
     idata = read_idata(posterior_path)
     out_dir = Path(out_dir)

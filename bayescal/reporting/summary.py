@@ -132,7 +132,7 @@ def _end_to_end_lines(e2e: dict, path: Path) -> list[str]:
 
 
 def _measured_density_line(chk: dict, path: Path) -> str:
-    """The prior-data check of the fit with the density known (bayescal.inference.posterior.prior_data_check)."""
+    """The prior-data check of the fit with the density known (bayescal.inference.conflict.prior_data_check)."""
     th = chk["thresholds"]
     at = ", ".join(f"{SYMBOL.get(n, n)} {_num(v)}" for n, v in zip(chk["names"], chk["closest_theta"]))
     return (f"- With the density measured (the paper's initial EDEM density as a pycnometer-like prior, "

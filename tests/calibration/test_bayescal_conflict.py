@@ -17,8 +17,9 @@ from scipy import integrate, stats
 
 from bayescal.errors import ExperimentConfigError
 from bayescal.experiment.config import Correction, experiment_from_dict, load_experiment
-from bayescal.inference.posterior import (CONFLICT_P, EDGE_MASS, PosteriorModel, edge_mass, prior_data_check, sample_posterior,
-                                search_box)
+from bayescal.inference.conflict import CONFLICT_P, EDGE_MASS, edge_mass, prior_data_check, search_box
+from bayescal.inference.likelihood import PosteriorModel
+from bayescal.inference.sampling import sample_posterior
 from bayescal.testing import ExactRateModel
 
 from bayescal_helpers import REPO, FixedRateModel, experiment_text
@@ -234,7 +235,7 @@ def test_report_section_says_whether_the_model_reaches_the_measurement(tmp_path)
 
 def test_fit_warns_and_stores_the_check(tmp_path, capsys):
     from bayescal.cli import main
-    from bayescal.inference.posterior import read_idata
+    from bayescal.inference.netcdf import read_idata
 
     quiet = _write(tmp_path, "quiet.toml", experiment_text(params=PARAMS_RIDGE.format(rho_prior=""), n=14))
     high = _write(tmp_path, "high.toml", experiment_text(params=PARAMS_RIDGE.format(rho_prior=RHO_HIGH), n=14))

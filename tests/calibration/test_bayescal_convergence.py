@@ -10,7 +10,8 @@ import pytest
 from bayescal.inference.convergence import (ESS_MIN, RHAT_MAX, combine_ensembles, cross_ensemble_diagnostics,
                                            ensemble_seed)
 from bayescal.experiment.config import load_experiment
-from bayescal.inference.posterior import PosteriorModel, sample_ensembles, sample_posterior
+from bayescal.inference.likelihood import PosteriorModel
+from bayescal.inference.sampling import sample_ensembles, sample_posterior
 from bayescal.testing import ExactRateModel
 
 from bayescal_helpers import PARAMS_2
@@ -67,14 +68,14 @@ def test_ess_sees_the_correlation_between_walkers():
     truth = (sa2 + sb2) / (sa2 * (1 + rho) / (1 - rho) / (E * T) + sb2 / (E * T * W))
     dg = cross_ensemble_diagnostics(x[..., None])
     assert dg.ess_bulk[0] == pytest.approx(truth, rel=0.3)
-    from bayescal.inference.posterior import _import_arviz
+    from bayescal.inference.netcdf import _import_arviz
 
     naive = float(_import_arviz().ess(np.transpose(x, (0, 2, 1)).reshape(E * W, T), method="bulk"))
     assert naive > 5 * truth  # what walkers-as-chains would have said
 
 
 def test_one_walker_per_ensemble_gives_arviz_own_numbers():
-    from bayescal.inference.posterior import _import_arviz
+    from bayescal.inference.netcdf import _import_arviz
 
     az = _import_arviz()
     rng = np.random.default_rng(3)
@@ -130,7 +131,7 @@ def test_ensembles_are_independent_reproducible_and_laid_out_as_chains(exp2):
 # ---- a fit on the cheap simulator --------------------------------------------------------------------
 def test_fit_writes_the_cross_ensemble_diagnostics_to_the_netcdf(tmp_path, write_experiment, capsys):
     from bayescal.cli import main
-    from bayescal.inference.posterior import read_idata
+    from bayescal.inference.netcdf import read_idata
 
     cfg = write_experiment(params=PARAMS_2, n=14)
     assert main(["design", str(cfg), "--no-progress", *SIM]) == 0

@@ -57,9 +57,15 @@ def test_ratio_band_covers_the_truth_at_its_nominal_rate(fitted):
     # it does see the dependence: f differs across mu0 by the true ~11 % (0.05 -> 0.8) within 3 %
     lo, hi = fitted.predict(np.array([[0.05, 0.05, 3000.0, 0.5], [0.8, 0.05, 3000.0, 0.5]]))[0]
     assert lo / hi == pytest.approx(np.exp(0.15 * 0.75), rel=0.03)
-    # the paired runs' own held-out check: leave one pair out, 95 % band
-    cv = fitted.cross_validate()
-    assert cv.n == 14 and cv.coverage95 >= 0.8
+    # the paired runs' own held-out check: each pair against the model refitted without it, 95 % band, with
+    # the runs' 1 % errors as the noise floor (a pairs file's stderr columns). Without that floor two of the
+    # 14 refits here collapse their white noise to its bound and miss by z +6.9 and -4.2 (coverage 11 of 14)
+    X, wd, wf = paired_runs(14, 11)
+    floored = RatioCorrection(LOW, HIGH, NAMES, over=OVER, n_restarts_optimizer=2).fit(
+        X, wd, wf, design_stderr_kg_s=0.01 * wd, fine_stderr_kg_s=0.01 * wf)
+    cv = floored.cross_validate()
+    assert cv.method == "held-out refit" and cv.n == 14 and cv.coverage95 >= 0.8
+    assert 0.6 < np.std(cv.std_residuals) < 1.5  # neither too narrow nor too wide
 
 
 def test_constant_and_ratio_corrections_enter_the_likelihood_the_same_way(fitted):
@@ -71,7 +77,7 @@ def test_constant_and_ratio_corrections_enter_the_likelihood_the_same_way(fitted
     from bayescal_helpers import FixedRateModel
 
     from bayescal.experiment.config import load_experiment
-    from bayescal.inference.posterior import PosteriorModel, correction_at
+    from bayescal.inference.likelihood import PosteriorModel, correction_at
 
     exp = load_experiment(Path(__file__).resolve().parents[2] / "experiments" / "proppant_silo.toml",
                           resolve_dem=False)

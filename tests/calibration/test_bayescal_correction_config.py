@@ -154,7 +154,8 @@ def test_round_trip_keeps_the_rows_without_the_file_and_not_the_identity(tmp_pat
 
 def test_constant_correction_is_as_before(tmp_path):
     from bayescal.emulator.correction import correction_for, correction_record
-    from bayescal.inference.posterior import correction_attrs, correction_at
+    from bayescal.inference.likelihood import correction_at
+    from bayescal.inference.netcdf import correction_attrs
 
     exp = load_experiment(write_case(tmp_path, None, correction="factor = 1.2\nsigma = 0.03"))
     assert type(exp.correction) is Correction and exp.correction == Correction(factor=1.2, sigma=0.03)
@@ -241,7 +242,8 @@ def _factor(exp, theta):
 
 def test_the_fit_samples_with_the_ratio_and_records_it(fitted):
     from bayescal.emulator.correction import RatioCorrection
-    from bayescal.inference.posterior import correction_at, load_posterior
+    from bayescal.inference.likelihood import correction_at
+    from bayescal.inference.netcdf import load_posterior
 
     model = fitted["model"]
     assert isinstance(model.correction, RatioCorrection) and model.correction.over == ["mu0"]
@@ -273,7 +275,8 @@ def test_validate_uses_the_factor_at_each_rerun_point(fitted):
     from bayescal.campaign.runner import run_campaign
     from bayescal.campaign.store import CampaignStore
     from bayescal.diagnostics.validate import summarise
-    from bayescal.inference.posterior import load_posterior, total_variance
+    from bayescal.inference.likelihood import total_variance
+    from bayescal.inference.netcdf import load_posterior
     from bayescal.testing import beverloo_ridge
 
     exp, bundle = fitted["exp"], load_posterior(fitted["post"])
@@ -301,7 +304,7 @@ def test_validate_uses_the_factor_at_each_rerun_point(fitted):
 
 
 def test_export_sets_and_refinement_use_the_factor_at_each_set(fitted, tmp_path):
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
     from bayescal.inference.refine import _region, refinement_metrics
     from bayescal.reporting.export_sets import export_sets
 
@@ -330,7 +333,8 @@ def test_refinement_stops_against_the_sd_more_runs_cannot_shrink(fitted):
     import dataclasses
 
     from bayescal.emulator.correction import correction_for
-    from bayescal.inference.posterior import correction_at, load_posterior
+    from bayescal.inference.likelihood import correction_at
+    from bayescal.inference.netcdf import load_posterior
     from bayescal.inference.refine import _region, refinement_metrics
 
     bundle = load_posterior(fitted["post"])
@@ -353,7 +357,7 @@ def test_analysis_and_report_say_which_correction(fitted, tmp_path):
     from types import SimpleNamespace
 
     from bayescal.diagnostics.analysis import analyse_posterior
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
     from bayescal.reporting.report.sections import _experiment_section
 
     res = analyse_posterior(fitted["post"], tmp_path / "an", n_base=64, n_effect_draws=20, n_effect_grid=9, n_x=11,

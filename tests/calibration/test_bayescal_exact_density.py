@@ -35,7 +35,8 @@ def test_exact_parameter_is_held_by_the_design_and_carried_by_the_fit(tmp_path, 
     from bayescal.campaign.runner import run_campaign
     from bayescal.campaign.store import CampaignStore
     from bayescal.experiment.config import load_experiment
-    from bayescal.inference.posterior import fit_campaign, load_posterior
+    from bayescal.inference.netcdf import load_posterior
+    from bayescal.inference.posterior import fit_campaign
     from bayescal.testing import beverloo_ridge
 
     exp = load_experiment(write_experiment(params=EXACT_RHO, n=14), resolve_dem=False)

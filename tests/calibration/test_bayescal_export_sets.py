@@ -35,7 +35,7 @@ def _rows(path):
 
 
 def test_median_inside_the_box_and_members_distinct(exported):
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
 
     exp = load_posterior(POSTERIOR).experiment
     rows = _rows(exported / "sets.csv")
@@ -58,7 +58,8 @@ def test_members_are_the_validated_points(exported):
 
 
 def test_predicted_rates_are_the_corrected_surrogate(exported):
-    from bayescal.inference.posterior import corrected_rate, load_posterior, total_variance
+    from bayescal.inference.likelihood import corrected_rate, total_variance
+    from bayescal.inference.netcdf import load_posterior
 
     b = load_posterior(POSTERIOR)
     exp = b.experiment

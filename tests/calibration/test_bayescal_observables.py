@@ -22,7 +22,8 @@ from bayescal.experiment.observables import (
     settled_bed_top_m,
     settled_bulk_density_kg_m3,
 )
-from bayescal.inference.posterior import PosteriorModel, sample_posterior
+from bayescal.inference.likelihood import PosteriorModel
+from bayescal.inference.sampling import sample_posterior
 from bayescal.testing import ExactRateModel, beverloo_ridge_rate
 
 from bayescal_helpers import PARAMS_2, REPO, FixedRateModel, experiment_text
@@ -375,7 +376,8 @@ def _bulk_sim(params, seed, threads=1):
 
 
 def test_fit_campaign_records_and_saves_the_observable(tmp_path, toy2):
-    from bayescal.inference.posterior import fit_campaign, read_idata
+    from bayescal.inference.netcdf import read_idata
+    from bayescal.inference.posterior import fit_campaign
     from bayescal.campaign.runner import run_campaign
     from bayescal.campaign.store import CampaignStore
     from bayescal.emulator.surrogate import RateSurrogate

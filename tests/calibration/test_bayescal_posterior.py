@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from bayescal.experiment.config import Correction, Measurement, load_experiment
-from bayescal.inference.posterior import PosteriorModel, credible_interval, sample_posterior
+from bayescal.inference.likelihood import PosteriorModel
+from bayescal.inference.sampling import credible_interval, sample_posterior
 from bayescal.testing import ExactRateModel, beverloo_ridge_rate
 
 from bayescal_helpers import PARAMS_2, FixedRateModel
@@ -87,7 +88,8 @@ def test_credible_intervals_cover_at_the_nominal_rate(exp2):
 
 
 def test_fit_recovers_a_known_truth_through_the_gp(tmp_path, toy_experiment):
-    from bayescal.inference.posterior import fit_campaign, read_idata
+    from bayescal.inference.netcdf import read_idata
+    from bayescal.inference.posterior import fit_campaign
     from bayescal.campaign.runner import run_campaign
     from bayescal.campaign.store import CampaignStore
     from bayescal.testing import beverloo_ridge

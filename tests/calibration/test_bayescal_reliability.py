@@ -239,13 +239,14 @@ def test_read_only_commands_work_in_a_read_only_folder(read_only_campaign, tmp_p
     ["design", "{cfg}", "--refine", "{store}", "--n", "2", "--refine-out", "{blocker}/r"],
 ])
 def test_unwritable_outputs_are_refused_before_any_compute(tmp_path, write_experiment, capsys, monkeypatch, argv):
+    import bayescal.inference.netcdf
     import bayescal.inference.posterior
 
     def no_compute(*a, **k):
         raise AssertionError("computed before checking the output path")
 
     monkeypatch.setattr(bayescal.inference.posterior, "fit_campaign", no_compute)
-    monkeypatch.setattr(bayescal.inference.posterior, "load_posterior", no_compute)
+    monkeypatch.setattr(bayescal.inference.netcdf, "load_posterior", no_compute)
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")
     (tmp_path / "folder").mkdir()

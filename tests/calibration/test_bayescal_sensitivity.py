@@ -226,12 +226,9 @@ def small_posterior(tmp_path_factory):
     from bayescal_helpers import experiment_text
 
     from bayescal.experiment.config import load_experiment
-    from bayescal.inference.posterior import (
-        PosteriorModel,
-        sample_posterior,
-        to_inference_data,
-        write_idata,
-    )
+    from bayescal.inference.likelihood import PosteriorModel
+    from bayescal.inference.netcdf import to_inference_data, write_idata
+    from bayescal.inference.sampling import sample_posterior
     from bayescal.emulator.surrogate import RateSurrogate
 
     d = tmp_path_factory.mktemp("analyse")
@@ -253,7 +250,7 @@ def small_posterior(tmp_path_factory):
 
 def test_analyse_end_to_end_through_the_cli(small_posterior, tmp_path, capsys):
     from bayescal.cli import main
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
     from bayescal.diagnostics.sensitivity import parameter_effects
     from bayescal.diagnostics.verdict import Thresholds, classify
 

@@ -81,7 +81,7 @@ def test_hpd_mask_keeps_the_mass():
 def test_variance_picks_beat_random_picks(fitted):
     # conditioning on the chosen points must lower the GP sd where the posterior lives more than as many
     # random posterior draws do (the greedy rule targets the largest remaining uncertainty)
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
 
     b = load_posterior(fitted[2])
     region = b.draws[hpd_mask(b.lp, 0.95)][::5]
@@ -197,7 +197,7 @@ def test_measurement_band_uses_the_likelihoods_variance_with_its_discrepancy(wel
     from bayescal.campaign.store import CampaignStore
     from bayescal.diagnostics.validate import summarise
     from bayescal.experiment.config import Discrepancy
-    from bayescal.inference.posterior import load_posterior
+    from bayescal.inference.netcdf import load_posterior
 
     store, exp, post = well_fitted
     out = tmp_path / "val"

@@ -34,7 +34,8 @@ def build_report(target: str | Path, out_html: str | Path, *, posterior: str | P
     work folder when :mod:`bayescal.diagnostics.analysis` imports (``analyse=False`` skips it).
     """
     from bayescal.experiment.config import experiment_from_dict
-    from bayescal.inference.posterior import fit_campaign, read_idata
+    from bayescal.inference.netcdf import read_idata
+    from bayescal.inference.posterior import fit_campaign
 
     log = log or (lambda s: None)
     out_html = Path(out_html)

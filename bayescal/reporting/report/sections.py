@@ -275,7 +275,7 @@ def _posterior_section(c: _Ctx, det: Determination, plot_files: dict[str, Path])
     az_summary = None
     names = det.names
     try:
-        from bayescal.inference.posterior import _import_arviz
+        from bayescal.inference.netcdf import _import_arviz
 
         az = _import_arviz()
         with warnings.catch_warnings():
@@ -382,7 +382,7 @@ def _posterior_section(c: _Ctx, det: Determination, plot_files: dict[str, Path])
 
 def _conflict_section(c: _Ctx) -> list[Block]:
     """The prior-data conflict check of the fit (posterior attribute ``prior_data_check``, written by
-    :func:`bayescal.inference.posterior.prior_data_check`) in plain words: can the model reach the measurement at all?"""
+    :func:`bayescal.inference.conflict.prior_data_check`) in plain words: can the model reach the measurement at all?"""
     b: list[Block] = [Heading(3, "Prior-data conflict check", "conflict")]
     raw = c.idata.posterior.attrs.get("prior_data_check")
     try:
