@@ -1,8 +1,14 @@
 """Checkpoints of a silo run, so an hours-long run survives a crash or the end of a session.
 
-A checkpoint is one pickle file (written to a temporary name and `os.replace`d, so it is whole or absent)
-holding the `Simulation`'s state (arrays and counters, not its work arrays), the phase the run is in with
-that phase's loop state, and the run's identity (config, seed, thread count, DEM version).
+A checkpoint is one `.npz` file (`FILE_NAME` in a run's folder), written to a temporary name in the same
+folder and `os.replace`d, so it is whole or absent. It holds the `Simulation`'s state (arrays and counters,
+not its work arrays), the phase the run is in with that phase's loop state, and the run's identity (config
+and its SHA-256, seed, thread count, DEM version). Its member `header` is UTF-8 JSON: the format, the
+identity, and the state with every array replaced by a reference to its own member; the arrays are plain
+numeric `.npy` members read with `allow_pickle=False`. Nothing in the file can execute on load (see
+docs/trust.md), and the identity is checked from the header before any array is read.
+Earlier DEM versions wrote pickles (`OLD_FILE_NAME`); they are never read, only named in the refusal.
+
 `run_silo(..., checkpoint=path)` writes one every `every_steps` steps and, when it finds a matching file at
 start, continues from it; a file of another run is refused with a message rather than silently used or
 overwritten. `Checkpointer` reads and writes the file; `RunCheckpoint` is a run's side of it (resuming,
@@ -17,8 +23,10 @@ run without checkpoints.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
-import pickle
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -28,13 +36,111 @@ import numpy as np
 from dem import engine
 from dem.config import ConfigError, SiloConfig, config_to_dict
 
-FORMAT = 2  # 2: the Simulation's state() without its work arrays
+FORMAT = 3  # 3: npz arrays + JSON header (1 and 2 were pickles, never read: they could run code)
+FILE_NAME = "checkpoint.npz"  # in a run's output folder
+OLD_FILE_NAME = "checkpoint.pkl"  # what DEM versions up to format 2 wrote there
+HEADER = "header"  # the npz member holding the JSON header
+_ZIP_MAGIC = b"PK\x03\x04"
 # identity fields a run may be continued across on request: the physics (config, seed) stays the same
 RESUMABLE_CHANGES = ("threads", "dem_version")
 
 
 class CheckpointError(ValueError):
     """A checkpoint file exists but belongs to another run (or is unreadable); the message says what to do."""
+
+
+def old_format_refusal(folder: str | Path) -> str | None:
+    """The one-line refusal for an old-format (pickle) checkpoint in `folder`, None when there is none. The
+    file is never opened: unpickling runs whatever code its author put in it."""
+    old = Path(folder) / OLD_FILE_NAME
+    if not old.exists():
+        return None
+    return (f"{old}: an old-format (pickle) checkpoint of an earlier DEM version, which is not read (loading "
+            f"a pickle can run code); move it away to start the run afresh")
+
+
+def config_sha256(config: dict) -> str:
+    """SHA-256 of a config's canonical JSON (sorted keys): the config's identity in one header field."""
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
+
+
+def write(path: str | Path, blob: dict) -> None:
+    """Write `blob` (nested dicts / lists of JSON values and NumPy arrays, numeric dtypes only) as a
+    checkpoint: a temporary file in the same folder, fsync'd, then renamed over `path`."""
+    arrays: dict[str, np.ndarray] = {}
+
+    def encode(value: Any, where: str) -> Any:
+        if isinstance(value, dict):
+            return {str(k): encode(v, f"{where}.{k}") for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [encode(v, f"{where}.{i}") for i, v in enumerate(value)]
+        if isinstance(value, np.ndarray):
+            if value.dtype.kind not in "biuf":
+                raise TypeError(f"checkpoint {where}: array of dtype {value.dtype} (numeric only)")
+            arrays[where] = value
+            return {"__array__": where}
+        if isinstance(value, np.generic):
+            return value.item()
+        return value
+
+    header = json.dumps(encode(blob, "state"), allow_nan=True).encode()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **{HEADER: np.frombuffer(header, dtype=np.uint8)}, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read(path: str | Path, check: Callable[[dict], None] | None = None) -> dict:
+    """The blob `write` saved at `path`. `check(blob_without_arrays)` runs on the header alone, before any
+    array is read (the identity check; it raises to refuse). CheckpointError when the file is not a
+    checkpoint of this format; nothing in the file is executed (no pickle: `allow_pickle=False`)."""
+    path = Path(path)
+    with open(path, "rb") as fh:
+        magic = fh.read(len(_ZIP_MAGIC))
+    if magic != _ZIP_MAGIC:
+        raise CheckpointError(f"{path}: not a checkpoint of this DEM version (an .npz file; a pickle is never "
+                              f"read, it could run code); move it away to start the run afresh")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            header = npz[HEADER]
+            if header.dtype != np.uint8 or header.ndim != 1:
+                raise ValueError(f"member {HEADER!r} is not UTF-8 bytes")
+            blob = json.loads(header.tobytes().decode())
+            if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+                raise CheckpointError(f"{path}: not a checkpoint of this DEM version (format "
+                                      f"{blob.get('format') if isinstance(blob, dict) else '?'}, this DEM "
+                                      f"reads {FORMAT}); move it away to start afresh")
+            if check is not None:
+                check(blob)
+            return _decode(blob, npz)
+    except CheckpointError:
+        raise
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+        raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); move it "
+                              f"away to start the run afresh") from None
+
+
+def _decode(value: Any, npz: Any) -> Any:
+    """The header's value with each {"__array__": name} replaced by that member of `npz`."""
+    if isinstance(value, dict):
+        if set(value) == {"__array__"}:
+            return npz[value["__array__"]]
+        return {k: _decode(v, npz) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_decode(v, npz) for v in value]
+    return value
+
+
+def _as_json(value: Any) -> Any:
+    """`value` as it comes back from a header (tuples as lists, NumPy scalars as Python numbers)."""
+    return json.loads(json.dumps(value, default=lambda v: v.item()))
 
 
 def reseed(seed: int, step: int) -> None:
@@ -59,63 +165,41 @@ class Checkpointer:
         return step // self.every_steps > last_step // self.every_steps
 
     def save(self, sim: Any, phase: str, phase_state: dict, run_state: dict) -> None:
-        blob = {"format": FORMAT, "identity": self.identity, "sim": sim.state(), "phase": phase,
-                "phase_state": phase_state, "run_state": run_state}
-        tmp = self.path.with_name(self.path.name + f".tmp-{os.getpid()}")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as fh:
-            pickle.dump(blob, fh, protocol=pickle.HIGHEST_PROTOCOL)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
+        blob = {"format": FORMAT, "identity": self.identity,
+                "config_sha256": config_sha256(_as_json(self.identity.get("config"))), "phase": phase,
+                "sim": sim.state(), "phase_state": phase_state, "run_state": run_state}
+        write(self.path, blob)
         self.written += 1
 
     def load(self, accept_changed: tuple[str, ...] = ()) -> dict | None:
-        """The saved state of this run, None if there is no checkpoint; CheckpointError if it is another's.
+        """The saved state of this run, None if there is no checkpoint; CheckpointError if it is another's
+        (checked from the header, before its arrays are read) or an old-format pickle (never opened).
 
         accept_changed: identity fields allowed to differ (RESUMABLE_CHANGES: continue a run on more
         threads or after a DEM fix); the run then goes on with the same physics but is no longer
         bit-reproducible from scratch, which the caller records."""
+        old = old_format_refusal(self.path.parent)
+        if old is not None:
+            raise CheckpointError(old)
         if not self.path.exists():
             return None
-        try:
-            with open(self.path, "rb") as fh:
-                blob = pickle.load(fh)
-        except Exception as exc:
-            raise CheckpointError(f"{self.path}: unreadable checkpoint ({type(exc).__name__}: {exc}); move it "
-                                  f"away to start the run afresh") from None
-        if isinstance(blob, dict) and blob.get("format") == 1:
-            blob = _upgrade_format_1(blob)
-        if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-            raise CheckpointError(f"{self.path}: not a checkpoint of this DEM version; move it away to start afresh")
-        theirs = blob["identity"]
-        diff = sorted(k for k in set(theirs) | set(self.identity) if theirs.get(k) != self.identity.get(k))
-        refused = [k for k in diff if k not in accept_changed]
-        if refused:
-            hint = (" (a thread count or DEM version alone may be continued with --resume-across-versions)"
-                    if set(refused) <= set(RESUMABLE_CHANGES) else "")
-            raise CheckpointError(f"{self.path} is a checkpoint of another run (differs in: {', '.join(refused)}); "
-                                  f"use another output folder, or move it away to start afresh{hint}")
-        return blob
+        mine = _as_json(self.identity)
+
+        def check(blob: dict) -> None:
+            theirs = blob.get("identity") or {}
+            diff = sorted(k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k))
+            refused = [k for k in diff if k not in accept_changed]
+            if refused:
+                hint = (" (a thread count or DEM version alone may be continued with --resume-across-versions)"
+                        if set(refused) <= set(RESUMABLE_CHANGES) else "")
+                raise CheckpointError(f"{self.path} is a checkpoint of another run (differs in: "
+                                      f"{', '.join(refused)}); use another output folder, or move it away to "
+                                      f"start afresh{hint}")
+
+        return read(self.path, check)
 
     def remove(self) -> None:
         self.path.unlink(missing_ok=True)
-
-
-def _upgrade_format_1(blob: dict) -> dict:
-    """Format 1 (DEM 0.1.0 up to commit 35c3cbc) saved the Simulation's whole __dict__, work arrays included,
-    and 9 counters (no C_PENDING_SINCE: that code re-inserted spheres at once, so any still waiting count
-    their wait from the checkpoint's step)."""
-    from dem.simulation import Simulation
-
-    sim = {k: v for k, v in blob["sim"].items() if k not in Simulation.NOT_STATE}
-    sim["list_capacity"] = int(sim["nbr"].shape[0])
-    old = sim["counters"]
-    counters = np.zeros(engine.N_COUNTERS)
-    counters[: old.shape[0]] = old
-    counters[engine.C_PENDING_SINCE] = old[engine.C_STEPS]
-    sim["counters"] = counters
-    return dict(blob, sim=sim, format=FORMAT)
 
 
 def restore(sim: Any, saved: dict) -> None:
@@ -124,7 +208,7 @@ def restore(sim: Any, saved: dict) -> None:
 
 
 def new_run_state() -> dict:
-    """What a run carries across its sessions besides the Simulation, pickled with every checkpoint: the wall
+    """What a run carries across its sessions besides the Simulation, saved with every checkpoint: the wall
     time of the earlier sessions, the settle phase's info and performance once it is over, the VTK frames
     written, how often it was resumed, and (after a resumption across versions) its `lineage`."""
     return {"wall_before_s": 0.0, "settle_info": None, "settle_perf": None, "vtk_frames": [], "resumed": 0}

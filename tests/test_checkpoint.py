@@ -47,9 +47,7 @@ def test_interrupted_run_resumes_to_identical_numbers(tmp_path, monkeypatch, n_s
         with pytest.raises(Interrupt):
             silo.run_silo(cfg, threads=1, seed=4, checkpoint=tmp_path / "run.ckpt", checkpoint_every_s=every)
     assert checkpoint.Checkpointer(tmp_path / "run.ckpt", 1, {}).path.exists()
-    import pickle
-
-    blob = pickle.loads((tmp_path / "run.ckpt").read_bytes())
+    blob = checkpoint.read(tmp_path / "run.ckpt")
     assert blob["phase"] == phase
     # only the state is saved: no work arrays, the pair list cut to its pairs
     assert not {"fbuf", "tbuf", "spare_nbr", "spare_hist"} & set(blob["sim"])
@@ -82,7 +80,7 @@ def test_checkpoint_of_another_run_is_refused(tmp_path, monkeypatch):
             silo.run_silo(cfg, threads=1, seed=4, checkpoint=tmp_path / "run.ckpt")
     with pytest.raises(ConfigError, match="another run .*seed"):
         silo.run_silo(cfg, threads=1, seed=5, checkpoint=tmp_path / "run.ckpt")
-    (tmp_path / "bad.ckpt").write_bytes(b"not a pickle")
+    (tmp_path / "bad.ckpt").write_bytes(b"PK\x03\x04 not a zip")
     with pytest.raises(ConfigError, match="unreadable checkpoint"):
         silo.run_silo(cfg, threads=1, seed=4, checkpoint=tmp_path / "bad.ckpt")
 
@@ -139,28 +137,3 @@ def test_resume_on_more_threads_only_when_asked_and_recorded(tmp_path, monkeypat
     with pytest.raises(ConfigError, match="another run .*seed"):  # the physics must still match
         silo.run_silo(cfg, threads=1, seed=5, checkpoint=_interrupted_checkpoint(tmp_path, monkeypatch, cfg),
                       checkpoint_every_s=0.01, resume_across_versions=True)
-
-
-def test_format_1_checkpoint_of_an_older_dem_resumes_across_versions(tmp_path, monkeypatch):
-    import pickle
-
-    from dem.simulation import Simulation
-
-    cfg = with_overrides(load_config(TINY), SHORT)
-    path = _interrupted_checkpoint(tmp_path, monkeypatch, cfg)
-    blob = pickle.loads(path.read_bytes())
-    # as DEM 0.1.0+g35c3cbc wrote it: the whole __dict__ with work arrays, 9 counters, no list_capacity
-    state = dict(blob["sim"])
-    capacity = state.pop("list_capacity")
-    state["nbr"] = np.concatenate([state["nbr"], np.zeros(capacity - len(state["nbr"]), dtype=np.int32)])
-    state["hist"] = np.concatenate([state["hist"], np.zeros((capacity - len(state["hist"]), state["hist"].shape[1]))])
-    for name in Simulation.NOT_STATE:
-        state[name] = np.zeros(1)
-    state["counters"] = state["counters"][:9]
-    blob.update(format=1, sim=state, identity=dict(blob["identity"], dem_version="0.1.0+g35c3cbc"))
-    path.write_bytes(pickle.dumps(blob))
-    with pytest.raises(ConfigError, match="dem_version"):
-        silo.run_silo(cfg, threads=1, seed=4, checkpoint=path, checkpoint_every_s=0.01)
-    res = silo.run_silo(cfg, threads=1, seed=4, checkpoint=path, checkpoint_every_s=0.01, resume_across_versions=True)
-    assert res.status == "ok" and res.summary["checkpoint"]["lineage"][0]["dem_version"] == "0.1.0+g35c3cbc"
-    assert res.mass_in_silo_kg[-1] > 0.5 * res.mass_in_silo_kg[0]  # the recirculating column kept its grains

@@ -8,7 +8,7 @@
 A run is (series, diameter, seed); it is done when `runs/<run>/summary.json` exists (written atomically by
 `dem.silo.run_silo` at the end of the run). Done runs are never redone; a killed run leaves no summary and
 is simply run again, or, in a series with `checkpoint_every_s`, continues from its last checkpoint
-(`runs/<run>.partial/checkpoint.pkl`, see dem.checkpoint). Failed runs (status "failed" in their summary) are kept and reported, not retried,
+(`runs/<run>.partial/checkpoint.npz`, see dem.checkpoint). Failed runs (status "failed" in their summary) are kept and reported, not retried,
 unless `--retry-failed`. Runs start in `run_order`: series priority, then seed, then cost.
 """
 
@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dem import checkpoint
 from studies.run_lock import claim_run, run_in_pool, runs_to_run, study_parser
 
 HERE = Path(__file__).resolve().parent
@@ -144,9 +145,10 @@ def _execute_locked(doc: dict, run: Run, threads: int, across_versions: bool) ->
     cfg = run_config(doc, run)
     tmp = run.folder.with_name(run.folder.name + ".partial")
     every = doc["series"][run.series].get("checkpoint_every_s")
-    ckpt = tmp / "checkpoint.pkl" if every else None
-    if ckpt is None or not ckpt.exists():
+    ckpt = tmp / checkpoint.FILE_NAME if every else None
+    if ckpt is None or not (ckpt.exists() or (tmp / checkpoint.OLD_FILE_NAME).exists()):
         shutil.rmtree(tmp, ignore_errors=True)  # a killed run without a checkpoint starts afresh
+    # an old-format (pickle) checkpoint is kept and refused by run_silo, never read
     result = run_silo(cfg, out_dir=tmp, threads=threads, seed=run.seed, checkpoint=ckpt,
                       checkpoint_every_s=every or 0.01, resume_across_versions=across_versions)
     os.replace(tmp, run.folder)  # the folder appears whole, with its summary, or not at all
@@ -163,9 +165,11 @@ def cmd_status(doc: dict, runs: list[Run], _args) -> int:
         failed = [r.name for r, s in items if s and s["status"] != "ok"]
         print(f"{series}: {len(done)}/{len(items)} done" + (f", failed: {', '.join(failed)}" if failed else ""))
         for r, s in items:
-            ckpt = r.folder.with_name(r.folder.name + ".partial") / "checkpoint.pkl"
-            if s is None and ckpt.exists():
-                print(f"  {r.name}: in progress, {checkpoint_progress(doc, r, ckpt)}")
+            partial = r.folder.with_name(r.folder.name + ".partial")
+            if s is None and (partial / checkpoint.FILE_NAME).exists():
+                print(f"  {r.name}: in progress, {checkpoint_progress(doc, r, partial / checkpoint.FILE_NAME)}")
+            elif s is None and (old := checkpoint.old_format_refusal(partial)):
+                print(f"  {r.name}: in progress or stopped; {old}")
             if s and s["status"] == "ok":
                 print(f"  {r.name}: {s['rate_kg_s']:.4f} +- {s['rate_stderr_kg_s']:.4f} kg/s  "
                       f"({s['n_particles']} grains, {s['wall_s']:.0f} s, {s['particle_steps_per_s']:.3g} ps/s)")
@@ -175,13 +179,10 @@ def cmd_status(doc: dict, runs: list[Run], _args) -> int:
 def checkpoint_progress(doc: dict, run: Run, path: Path) -> str:
     """How far a checkpointed run has got: phase, simulated time, particle-steps per second so far, and for
     an emptying silo's discharge the share of its mass out (its end is the silo empty, not max_time_s)."""
-    import pickle
-
     from dem import engine
     from dem.config import longest_settle_s
 
-    with open(path, "rb") as fh:
-        blob = pickle.load(fh)
+    blob = checkpoint.read(path)
     sim = blob["sim"]
     cfg = run_config(doc, run)
     t_sim = float(sim["counters"][engine.C_STEPS]) * float(sim["dt_s"])
