@@ -15,8 +15,18 @@ numbers.
 Kept draws. Each ensemble drops its own burn-in (2 tau_max of that ensemble); all are thinned by the same
 step, the smallest of the ensembles' tau_min / 2; each then keeps its last n draws, n the smallest count over
 the ensembles (a longer ensemble loses a little more of its start), so the posterior stays a rectangular
-ArviZ (chain, draw) array with chain = ensemble x walkers (ensemble-major; ``sample_stats.chain_ensemble``
-names the ensemble of each chain).
+ArviZ (chain, draw) array.
+
+Layout of the posterior file (:data:`CHAIN_LAYOUT`): one ArviZ chain per ensemble, its draws the kept steps in
+order with the walkers of a step one after the other (draw = kept step x walkers + walker). That is the very
+array the R-hat below is computed on, so ``arviz.rhat(idata)`` and the r_hat of ``arviz.summary(idata)`` on
+the file are the fit's (with one ensemble arviz, which needs two chains, gives NaN; the fit's R-hat then
+compares the ensemble's time halves, below). ``sample_stats.walker`` and ``sample_stats.step`` give each draw's walker and emcee
+step; ``acceptance_fraction`` is over (chain, walker). Files written before (chains = ensemble x walkers,
+``sample_stats.chain_ensemble`` naming the ensemble of each chain) still load (:func:`draws_by_ensemble`).
+arviz's own ESS on this layout is NOT the fit's: the walker-interleaved series has the sawtooth
+autocorrelation described below, and arviz's ESS of it overstates; the fit's ESS is in
+``sample_stats.ess_bulk`` / ``ess_tail`` and in :func:`bayescal.inference.netcdf.summary_table`.
 
 The diagnostic (:func:`cross_ensemble_diagnostics`), per parameter, on the kept draws x[e, t, w] (ensemble,
 kept step, walker):
@@ -61,6 +71,7 @@ import numpy as np
 RHAT_MAX = 1.01  # split R-hat across ensembles must be below this, per parameter
 ESS_MIN = 400  # bulk and tail ESS over all kept draws must be at least this, per parameter
 TAIL_PROBS = (0.05, 0.95)  # quantiles of the tail ESS (as arviz)
+CHAIN_LAYOUT = "ensemble"  # posterior attribute chain_layout of files with one chain per ensemble (module doc)
 
 METHOD = ("split R-hat: arviz.rhat(method='rank') with each ensemble's kept draws (all walkers, step order) as "
           "one chain; ESS bulk / tail: arviz.ess(method='mean') of the per-step walker mean of the rank-normalised "
@@ -138,7 +149,7 @@ def _rhat(x: np.ndarray) -> float:
     """Rank-normalised split R-hat with each ensemble (E, T, W) flattened in step order as one chain."""
     E, T, W = x.shape
     chains = x.reshape(E, T * W)
-    if E == 1:  # nothing to compare across: the two time halves of the one ensemble
+    if E == 1:  # nothing to compare across: the two time halves of the one ensemble (arviz needs two chains)
         half = T // 2
         chains = np.stack([x[0, :half].ravel(), x[0, T - half:].ravel()])
     if chains.shape[1] < 4:
@@ -246,18 +257,26 @@ class EnsembleResult:
 
     @property
     def samples(self) -> np.ndarray:
-        """Kept draws as (chain = ensemble x walker, draw, d), ensemble-major."""
+        """Kept draws as (chain = ensemble, draw = kept step x walkers + walker, d): the file's layout."""
         D = self.draws
         E, T, W, d = D.shape
-        return np.transpose(D, (0, 2, 1, 3)).reshape(E * W, T, d)
+        return D.reshape(E, T * W, d)
 
     @property
     def lp_samples(self) -> np.ndarray:
-        return np.concatenate([r.lp[self._kept(e)].T for e, r in enumerate(self.ensembles)], axis=0)
+        """Log posterior of :attr:`samples`, (ensemble, draw)."""
+        return np.stack([r.lp[self._kept(e)].ravel() for e, r in enumerate(self.ensembles)])
 
     @property
-    def chain_ensemble(self) -> np.ndarray:
-        return np.repeat(np.arange(len(self.ensembles)), self.walkers)
+    def walker_of_draw(self) -> np.ndarray:
+        """(ensemble, draw): the walker each draw of :attr:`samples` comes from."""
+        return np.tile(np.arange(self.walkers), (len(self.ensembles), self.n_draws))
+
+    @property
+    def step_of_draw(self) -> np.ndarray:
+        """(ensemble, draw): the emcee step (from 0, burn-in included) each draw of :attr:`samples` was taken at."""
+        steps = self.starts[:, None] + self.thin * np.arange(self.n_draws)[None, :]
+        return np.repeat(steps, self.walkers, axis=1)
 
     @property
     def acceptance_fraction(self) -> np.ndarray:
@@ -350,8 +369,11 @@ def add_to_inference_data(idata: Any, result: EnsembleResult) -> None:
     pc = {"parameter": names}
     ec = {"ensemble": np.arange(E)}
     epc = {"ensemble": np.arange(E), "parameter": names}
-    ss["chain_ensemble"] = xr.DataArray(result.chain_ensemble, dims=["chain"], coords={"chain": ss.coords["chain"]},
-                                        attrs={"long_name": "the ensemble each chain (walker) belongs to"})
+    cd = {"chain": ss.coords["chain"], "draw": ss.coords["draw"]}
+    ss["walker"] = xr.DataArray(result.walker_of_draw, dims=["chain", "draw"], coords=cd,
+                                attrs={"long_name": "the walker of the ensemble (chain) each draw comes from"})
+    ss["step"] = xr.DataArray(result.step_of_draw, dims=["chain", "draw"], coords=cd,
+                              attrs={"long_name": "the emcee step each draw was taken at (from 0, burn-in included)"})
     ss["rhat_across_ensembles"] = xr.DataArray(dg.rhat, dims=["parameter"], coords=pc, attrs={
         "long_name": "rank-normalised split R-hat across ensembles", "threshold": f"< {RHAT_MAX:g}"})
     ss["ess_bulk"] = xr.DataArray(dg.ess_bulk, dims=["parameter"], coords=pc, attrs={
@@ -379,7 +401,7 @@ def add_to_inference_data(idata: Any, result: EnsembleResult) -> None:
                "reached_autocorr_target": int(result.reached_target),
                "convergence_table": dg.table()}
     ss.attrs.update(verdict)
-    idata.posterior.attrs.update({"convergence_ok": int(dg.ok), "ensembles": E,
+    idata.posterior.attrs.update({"chain_layout": CHAIN_LAYOUT, "convergence_ok": int(dg.ok), "ensembles": E,
                                   "rhat_across_ensembles": json.dumps(dict(zip(names, map(float, dg.rhat)))),
                                   "ess_bulk": json.dumps(dict(zip(names, map(float, dg.ess_bulk)))),
                                   "ess_tail": json.dumps(dict(zip(names, map(float, dg.ess_tail))))})
@@ -387,15 +409,21 @@ def add_to_inference_data(idata: Any, result: EnsembleResult) -> None:
 
 # ---- reading a posterior file back ---------------------------------------------------------------
 def draws_by_ensemble(idata: Any, var: str) -> np.ndarray | None:
-    """A posterior variable of ``idata`` as (ensemble, draw, walker), from ``sample_stats.chain_ensemble``;
-    None for a file written before it (walkers only, one ensemble)."""
+    """A posterior variable of ``idata`` as (ensemble, kept step, walker): a file of one chain per ensemble
+    (:data:`CHAIN_LAYOUT`) reshaped by its ``walkers``, an earlier one (chains = walkers) grouped by
+    ``sample_stats.chain_ensemble``; None for a file from before the ensembles (walkers only, one ensemble)."""
     ss = idata.sample_stats if "sample_stats" in idata.groups() else None
-    if ss is None or "chain_ensemble" not in ss:
+    if ss is None:
         return None
-    ens = np.asarray(ss["chain_ensemble"].values, dtype=int)
     x = np.asarray(idata.posterior[var].transpose("chain", "draw", ...).values, dtype=float)
     if x.ndim != 2:
         return None
+    if idata.posterior.attrs.get("chain_layout") == CHAIN_LAYOUT:
+        W = int(ss.attrs["walkers"])
+        return x.reshape(x.shape[0], x.shape[1] // W, W) if x.shape[1] % W == 0 else None
+    if "chain_ensemble" not in ss:
+        return None
+    ens = np.asarray(ss["chain_ensemble"].values, dtype=int)
     groups = [x[ens == e].T for e in np.unique(ens)]
     if len({g.shape for g in groups}) != 1:
         return None

@@ -79,7 +79,7 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
 
     if not hasattr(result, "diagnostics"):  # one PosteriorResult: an EnsembleResult of one (same draws)
         result = combine_ensembles([result])
-    S = result.samples  # (chain = ensemble x walker, draw, d)
+    S = result.samples  # (chain = ensemble, draw = kept step x walkers + walker, d): convergence.CHAIN_LAYOUT
     nc, nd, d = S.shape
     flat = S.reshape(-1, d)
     model_rate, model_sd = model.rate(flat)
@@ -110,7 +110,7 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
             sample_stats={"lp": result.lp_samples},
         )
     ss = idata.sample_stats
-    ss["acceptance_fraction"] = xr.DataArray(result.acceptance_fraction, dims=["chain"],
+    ss["acceptance_fraction"] = xr.DataArray(result.acceptance_fraction.reshape(nc, -1), dims=["chain", "walker"],
                                              coords={"chain": ss.coords["chain"]})
     ss["tau"] = xr.DataArray(result.tau, dims=["parameter"], coords={"parameter": names},
                              attrs={"long_name": "integrated autocorrelation time (steps)"})
@@ -224,8 +224,9 @@ def correction_attrs(correction: Any) -> dict[str, Any]:
 
 def summary_table(idata: Any, names: list[str]) -> Any:
     """arviz.summary of the parameters and rate_model; with ensembles recorded, its r_hat, ess_bulk,
-    ess_tail and mcse_mean are the cross-ensemble ones (bayescal.inference.convergence), not walkers-as-chains, and
-    mcse_sd (walkers-as-chains only) is dropped."""
+    ess_tail and mcse_mean are the cross-ensemble ones (bayescal.inference.convergence; arviz's r_hat on the file
+    is already that R-hat, its ESS of the walker-interleaved draws is not that ESS), and mcse_sd (arviz's, from
+    that ESS) is dropped."""
     from bayescal.inference.convergence import summary_diagnostics
 
     az = _import_arviz()

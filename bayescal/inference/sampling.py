@@ -10,7 +10,8 @@ Burn-in of 2 tau_max is dropped and the chain thinned by tau_min / 2. That is on
 (:func:`sample_posterior`); walkers of an ensemble are not independent, so R-hat / ESS with walkers as chains
 are indicative only. ``fit_campaign`` therefore samples ``[fit] ensembles`` (default 4) independent ensembles
 and judges convergence across them (split R-hat < 1.01, bulk and tail ESS >= 400 per parameter; how, and why
-so, in :mod:`bayescal.inference.convergence`). Chains of the InferenceData are ensembles x walkers (ensemble-major).
+so, in :mod:`bayescal.inference.convergence`). Each chain of the InferenceData is one ensemble, its draws the
+kept steps in order, walkers one after the other within a step (the layout R-hat is computed on).
 """
 
 from __future__ import annotations

@@ -114,14 +114,16 @@ def test_ensembles_are_independent_reproducible_and_laid_out_as_chains(exp2):
     one = sample_posterior(model, **kw)
     assert np.array_equal(res.ensembles[0].chain, one.chain)
     assert np.array_equal(combine_ensembles([one]).samples, one.samples)
-    # layout: chain = ensemble x walker, ensemble-major; draws the same count in every chain
+    # layout: chain = ensemble, draw = kept step x walkers + walker; the same count in every chain
     S = res.samples
-    E, W = 3, 16
-    assert S.shape == (E * W, res.n_draws, 2) and res.lp_samples.shape == (E * W, res.n_draws)
-    assert list(res.chain_ensemble) == [e for e in range(E) for _ in range(W)]
+    E, W, T = 3, 16, res.n_draws
+    assert S.shape == (E, T * W, 2) and res.lp_samples.shape == (E, T * W)
     for e, r in enumerate(res.ensembles):
-        kept = r.chain[res.starts[e]::res.thin][: res.n_draws]
-        assert np.array_equal(S[e * W:(e + 1) * W], np.transpose(kept, (1, 0, 2)))
+        kept = r.chain[res.starts[e]::res.thin][:T]
+        assert np.array_equal(S[e], kept.reshape(T * W, 2))
+        assert np.array_equal(res.lp_samples[e], r.lp[res.starts[e]::res.thin][:T].ravel())
+        steps, walkers = res.step_of_draw[e], res.walker_of_draw[e]  # each draw's own step and walker
+        assert np.array_equal(S[e], r.chain[steps, walkers])
         assert res.starts[e] >= r.burn
     assert res.converged == (res.reached_target and res.diagnostics.ok)
     line = res.summary()
@@ -141,20 +143,20 @@ def test_fit_writes_the_cross_ensemble_diagnostics_to_the_netcdf(tmp_path, write
     back = read_idata(post)
     ss = back.sample_stats
     E, W = 3, 16
-    assert int(ss.attrs["ensembles"]) == E and back.posterior.sizes["chain"] == E * W
+    assert int(ss.attrs["ensembles"]) == E and back.posterior.sizes["chain"] == E
     for v in ("rhat_across_ensembles", "ess_bulk", "ess_tail"):
         assert ss[v].dims == ("parameter",) and list(ss[v].coords["parameter"].values) == ["mu0", "rho"], v
     for v in ("ensemble_seed", "ensemble_n_steps", "ensemble_reached_target", "ensemble_acceptance"):
         assert ss[v].dims == ("ensemble",) and ss[v].size == E, v
     assert ss["ensemble_tau"].shape == (E, 2) and ss["ensemble_mean"].shape == (E, 2)
-    assert list(ss["chain_ensemble"].values) == [e for e in range(E) for _ in range(W)]
+    assert np.array_equal(ss["walker"].values[0, :2 * W], np.tile(np.arange(W), 2))
     assert float(ss.attrs["rhat_max_threshold"]) == RHAT_MAX and float(ss.attrs["ess_min_threshold"]) == ESS_MIN
     ok = bool(int(ss.attrs["convergence_ok"]))
     assert int(back.posterior.attrs["convergence_ok"]) == int(ok)
     assert rc == (0 if int(ss.attrs["converged"]) else 1)
-    # the stored numbers are the diagnostic of the stored draws (chain -> ensemble x walker)
+    # the stored numbers are the diagnostic of the stored draws (draw -> kept step x walkers + walker)
     D = np.stack([back.posterior[n].values for n in ("mu0", "rho")], axis=-1)  # (chain, draw, d)
-    D = np.transpose(D.reshape(E, W, D.shape[1], 2), (0, 2, 1, 3))
+    D = D.reshape(E, D.shape[1] // W, W, 2)
     dg = cross_ensemble_diagnostics(D, ["mu0", "rho"])
     assert np.allclose(dg.rhat, ss["rhat_across_ensembles"].values)
     assert np.allclose(dg.ess_bulk, ss["ess_bulk"].values) and np.allclose(dg.ess_tail, ss["ess_tail"].values)

@@ -116,8 +116,8 @@ def test_fit_recovers_a_known_truth_through_the_gp(tmp_path, toy_experiment):
         assert g in back.groups(), g
     assert float(back.observed_data["rate"].values[0]) == pytest.approx(y)
     ss = back.sample_stats
-    E = exp.fit.ensembles  # chains are ensembles x walkers
-    assert ss["acceptance_fraction"].shape == (E * 16,) and list(ss["tau"].coords["parameter"].values) == exp.names
+    E = exp.fit.ensembles  # one chain per ensemble, an acceptance per walker of it
+    assert ss["acceptance_fraction"].shape == (E, 16) and list(ss["tau"].coords["parameter"].values) == exp.names
     assert int(ss.attrs["converged"]) in (0, 1) and int(ss.attrs["n_steps"]) == res.n_steps
     assert int(ss.attrs["ensembles"]) == E and ss["rhat_across_ensembles"].shape == (4,)
     a = back.posterior.attrs
