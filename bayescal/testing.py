@@ -99,3 +99,55 @@ class ExactRateModel:
             kw[n] = X[:, j]
         mu = beverloo_ridge_rate(**kw)
         return (mu, np.zeros_like(mu)) if return_std else mu
+
+
+# ---- a cheap two-experiment simulator: the silo at two outlet sizes (bayescal.joint's tests) -------------
+# Beverloo's k made to rise with friction, k = 1.2 + mu0 (made up, steeper than the DEM's 1.38-1.41 between the
+# committed friction sets, so that the two outlets' ratio carries mu0), on 3 mm grains: the rate at either
+# outlet is rho times a friction term (a ridge each), their ratio ((D1 - k d) / (D2 - k d))^2.5 depends on
+# mu0 only, so the two experiments together cut the ridge. Not a physical model of friction.
+TWO_OUTLET_GRAIN_M = 3e-3
+
+
+def two_outlet_rate(mu0, rho, outlet_m: float) -> np.ndarray:
+    """Noise-free rate (kg/s) of the two-outlet stand-in: :func:`dem.beverloo.beverloo_rate_kg_s` with
+    k = 1.2 + mu0 and d = 3 mm, times exp(-0.8 (mu0 - 0.3)); broadcasts over array arguments."""
+    mu0, rho = np.asarray(mu0, dtype=float), np.asarray(rho, dtype=float)
+    return beverloo_rate_kg_s(rho, outlet_m, TWO_OUTLET_GRAIN_M, k=1.2 + mu0) * np.exp(-0.8 * (mu0 - 0.3))
+
+
+def _two_outlet_outcome(params: dict[str, float], seed: int, outlet_m: float):
+    from bayescal.campaign.runner import RunOutcome
+
+    rng = np.random.default_rng(seed)
+    p = {**DEFAULTS, **params}
+    rate = float(two_outlet_rate(p["mu0"], p["rho"], outlet_m)) * (1.0 + NOISE * rng.standard_normal())
+    t = np.arange(0.0, 1.7 / rate + 0.2, 1.0 / 50.0)
+    mass = np.clip(1.7 - rate * t, 0.0, None)
+    return RunOutcome(status="ok", rate_kg_s=rate, rate_stderr_kg_s=0.002 * rate, times_s=t, mass_kg=mass,
+                      dem_version="analytic-two-outlet", summary={"simulator": "bayescal.testing", "seed": seed,
+                                                                   "outlet_m": outlet_m})
+
+
+def outlet_35mm(params: dict[str, float], seed: int, threads: int = 1):
+    """The two-outlet stand-in at the paper's 35 mm outlet, 1 % seeded noise."""
+    return _two_outlet_outcome(params, seed, 0.035)
+
+
+def outlet_20mm(params: dict[str, float], seed: int, threads: int = 1):
+    """The two-outlet stand-in at a 20 mm outlet, 1 % seeded noise."""
+    return _two_outlet_outcome(params, seed, 0.020)
+
+
+class TwoOutletModel:
+    """:func:`two_outlet_rate` at one outlet as a surrogate-like object (``predict(X, return_std)``), with a
+    constant relative latent sd ``rel_sd`` standing in for a GP's (0: exact)."""
+
+    def __init__(self, names: list[str], outlet_m: float, rel_sd: float = 0.0):
+        self.names, self.outlet_m, self.rel_sd = list(names), float(outlet_m), float(rel_sd)
+
+    def predict(self, X: np.ndarray, return_std: bool = False):
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        col = {n: X[:, j] for j, n in enumerate(self.names)}
+        mu = two_outlet_rate(col.get("mu0", DEFAULTS["mu0"]), col.get("rho", DEFAULTS["rho"]), self.outlet_m)
+        return (mu, self.rel_sd * mu) if return_std else mu

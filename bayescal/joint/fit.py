@@ -1,0 +1,169 @@
+"""A joint calibration's fit: each experiment's surrogate from its own campaign, the joint posterior by the
+same emcee ensembles as a single fit, its checks, and the posterior file.
+
+The file has the single fit's layout (:func:`bayescal.inference.netcdf.to_inference_data`) for the primary
+experiment (the joint file's first; its shared errors folded into its correction, which is its marginal), so
+the commands that read a posterior read it; besides, for every experiment KEY: ``rate_model__KEY``
+(posterior, its corrected prediction with the shared factors), ``rate__KEY`` (posterior_predictive, the
+shared errors drawn once per draw for all experiments) and ``rate__KEY`` (observed_data, with its sigma), and
+the attributes ``joint`` (the joint file resolved: every experiment's document, the shared errors),
+``joint_checks`` (:mod:`bayescal.joint.checks`, JSON) and the joint ``likelihood``. Each experiment's
+surrogate is saved as ``<stem>.joint.KEY.surrogate.json`` (the primary's also as ``<stem>.surrogate.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from bayescal.errors import BayescalError
+from bayescal.joint.config import JointConfig
+from bayescal.joint.model import JointModel
+
+
+@dataclass
+class MemberFit:
+    """One experiment of a joint fit: its posterior model and what its surrogate was fitted on."""
+
+    model: Any
+    surrogate: Any
+    cv: Any
+    observables: dict
+    design: dict
+    provenance: dict
+
+
+def joint_surrogate_path(out: str | Path, key: str) -> Path:
+    return Path(out).with_suffix(f".joint.{key}.surrogate.json")
+
+
+def fit_member(experiment: Any, settings: Any, log: Callable[[str], None]) -> MemberFit:
+    """The rate surrogate (and one per observable) of one experiment from its own campaign (its [design]
+    store, opened read-only and checked against the experiment), and its PosteriorModel."""
+    from bayescal.campaign.store import CampaignStore
+    from bayescal.emulator.surrogate import RateSurrogate
+    from bayescal.inference.likelihood import PosteriorModel
+    from bayescal.inference.posterior import fit_observable_surrogates
+
+    path = experiment.store_path()
+    if path is None or not path.exists():
+        raise BayescalError(f"experiment {experiment.name!r}: campaign store not found: {path}; run "
+                            f"`bayescal design {experiment.source}` first")
+    with CampaignStore.open(path, read_only=True) as store:
+        store.check_experiment(experiment)
+        X, y, run_ids = store.training_data(experiment.names)
+        by_id = {r.run_id: r for r in store.runs("done")}
+        points = np.array([by_id[i].point_index for i in run_ids], dtype=int)
+        log(f"{experiment.name}: fitting on {y.size} done run(s) of {path}")
+        sur = RateSurrogate(experiment.lows, experiment.highs, experiment.names,
+                            n_restarts_optimizer=settings.gp_restarts, random_state=settings.seed,
+                            exact_powers=experiment.exact_powers).fit(X, y, groups=points)
+        log(f"{experiment.name}: {sur.describe()}")
+        cv = sur.cross_validate()
+        log(f"{experiment.name}: {cv.text()}")
+        extra = fit_observable_surrogates(store, experiment, settings, log)
+        meta = store.meta()
+        prov = {"campaign": str(path), "campaign_config_hash": meta["config_hash"],
+                "campaign_simulator": meta.get("simulator", "dem"), "n_runs": int(y.size),
+                "dem_versions": sorted({r.dem_version or "?" for r in by_id.values()})}
+    model = PosteriorModel(experiment, sur, observable_models={k: v["surrogate"] for k, v in extra.items()})
+    return MemberFit(model=model, surrogate=sur, cv=cv, observables=extra,
+                     design={"X": X, "y": y, "point": points, "run_id": run_ids}, provenance=prov)
+
+
+def sample(model: Any, settings: Any, log: Callable[[str], None] | None = None, progress: bool = False) -> Any:
+    from bayescal.inference.sampling import sample_ensembles
+
+    fs = settings
+    return sample_ensembles(model, ensembles=fs.ensembles, walkers=fs.walkers, block_steps=fs.block_steps,
+                            max_steps=fs.max_steps, autocorr_multiple=fs.autocorr_multiple, seed=fs.seed,
+                            progress=progress, log=log)
+
+
+def flat_draws(result: Any) -> np.ndarray:
+    S = result.samples
+    return S.reshape(-1, S.shape[-1])
+
+
+def joint_inference_data(result: Any, model: JointModel, fits: dict[str, MemberFit], *, seed: int,
+                         prior_draws: int, provenance: dict, checks: dict) -> Any:
+    """The joint posterior as InferenceData (the layout of the module doc)."""
+    from bayescal.inference.netcdf import to_inference_data
+
+    key0 = model.keys[0]
+    view = model.single_view(key0, model.experiment)
+    f0 = fits[key0]
+    idata = to_inference_data(result, view, surrogate=f0.surrogate, cv=f0.cv, design=f0.design,
+                              provenance={**f0.provenance, **provenance}, prior_draws=prior_draws, seed=seed,
+                              observables=f0.observables)
+    S = result.samples
+    nc, nd, _ = S.shape
+    flat = S.reshape(-1, S.shape[-1])
+    m, _ = model.predictions(flat)
+    y_rep = model.replicate(flat, np.random.default_rng([seed, 17]))
+    for i, k in enumerate(model.keys):
+        mod = model.members[k]
+        idata.posterior[f"rate_model__{k}"] = (("chain", "draw"), m[:, i].reshape(nc, nd),
+                                               {"units": "kg s-1", "experiment": k,
+                                                "long_name": f"{k}: corrected model rate with the shared factors"})
+        idata.posterior_predictive[f"rate__{k}"] = (("chain", "draw"), y_rep[:, i].reshape(nc, nd),
+                                                    {"units": "kg s-1", "experiment": k,
+                                                     "long_name": f"{k}: replicated measured value (shared errors "
+                                                                  f"drawn once for all experiments)"})
+        idata.observed_data[f"rate__{k}"] = (("rate__dim_0",), np.array([mod.measurement.rate_kg_s]),
+                                             {"units": "kg s-1", "experiment": k,
+                                              "sigma_kg_s": mod.measurement.sigma_eff_kg_s,
+                                              "source": str(mod.experiment.source)})
+    idata.posterior.attrs.update({"joint": json.dumps(model.config.as_dict()), "joint_experiments": json.dumps(
+        model.keys), "joint_checks": json.dumps(checks), "likelihood": model.likelihood_text()})
+    return idata
+
+
+def fit_joint(config: JointConfig, out: str | Path, *, settings: Any = None, progress: bool = False,
+              log: Callable[[str], None] | None = None, cross_check: bool = True) -> tuple[Any, Any, dict]:
+    """Fit every experiment's surrogate, sample the joint posterior, run the checks
+    (:func:`bayescal.joint.checks.joint_checks`; with ``cross_check`` each experiment's own posterior is
+    sampled too, with the same settings) and write ``out`` and the surrogates. Returns (idata, result, checks)."""
+    from bayescal.inference.netcdf import write_idata
+    from bayescal.inference.posterior import observable_surrogate_path
+    from bayescal.joint.checks import joint_checks
+
+    log = log or logging.getLogger(__name__).info
+    t0 = time.perf_counter()
+    fs = settings or config.experiment.fit
+    fits = {e.name: fit_member(e, fs, log) for e in config.experiments}
+    model = JointModel(config, {k: f.model for k, f in fits.items()})
+    log(f"joint posterior of {', '.join(model.keys)}: {model.likelihood_text()}")
+    res = sample(model, fs, log, progress)
+    own = {}
+    if cross_check:
+        for k in model.keys:
+            log(f"{k} alone (for the cross-experiment check):")
+            own[k] = flat_draws(sample(model.single_view(k), fs, log))
+    draws = flat_draws(res)
+    checks = joint_checks(model, draws, own or None, seed=fs.seed)
+    for line in checks["lines"]:
+        log(line)
+    prov = {"command": " ".join(sys.argv), "fit_wall_s": time.perf_counter() - t0,
+            "joint_campaigns": json.dumps({k: f.provenance for k, f in fits.items()}, default=str)}
+    idata = joint_inference_data(res, model, fits, seed=fs.seed, prior_draws=fs.prior_draws, provenance=prov,
+                                 checks=checks)
+    from bayescal.inference.conflict import prior_data_check
+
+    view = model.single_view(model.keys[0], model.experiment)  # the primary's check, as a single fit has it
+    idata.posterior.attrs.update(prior_data_check(view, draws, seed=fs.seed).as_attrs())
+    out = Path(out)
+    write_idata(idata, out)
+    fits[model.keys[0]].surrogate.save(out.with_suffix(".surrogate.json"))
+    for name, v in fits[model.keys[0]].observables.items():
+        v["surrogate"].save(observable_surrogate_path(out, name))
+    for k, f in fits.items():
+        f.surrogate.save(joint_surrogate_path(out, k))
+    return idata, res, checks

@@ -1,0 +1,169 @@
+"""The joint likelihood of several experiments over shared parameters.
+
+With theta the shared parameters, experiment i has its own posterior model (its surrogate, correction and
+discrepancy: :class:`bayescal.inference.posterior.PosteriorModel`) giving the corrected prediction m_i(theta) and
+its own total variance v_i(theta) (measurement, GP, own correction, own discrepancy: the single fit's one
+home, ``PosteriorModel.total_variance``). Independent experiments multiply (Gelman et al., Bayesian Data
+Analysis, 3rd ed. 2013, ch. 2-3). An error common to a group G of experiments (a shared correction factor F_G
+with relative sd s_G, or a shared relative discrepancy s_G; Kennedy & O'Hagan 2001, J. R. Statist. Soc. B 63,
+425, with one delta for several outputs) is one random epsilon_G for all of them, y_i = F_G m_i (1 + epsilon_G)
++ own errors, so to first order the measured values of the group are jointly normal:
+
+    y ~ N(m', C),   m'_i = (prod_G F_G) m_i,   C = diag(v_i(m')) + sum_G s_G^2 m'_G m'_G^T
+
+(a rank-one term per shared error, entered once for the group; counting it once per experiment instead,
+s_G^2 m'_i^2 on each diagonal only, treats the common error as independent and averages it away).
+Each experiment's further observables stay independent terms, as in the single fit. The log-likelihood is
+the sum of the independent experiments' own log-likelihoods and one multivariate normal over the grouped ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+from bayescal.joint.config import JointConfig
+
+
+class SharedFactorCorrection:
+    """An experiment's own parameter-dependent correction times a shared factor, with the shared relative sd
+    added in quadrature: what the single-experiment view of a joint fit uses (its marginal, in which the
+    shared error is one more relative error). Everything else is the base correction's."""
+
+    def __init__(self, base: Any, factor: float, rel_sigma: float):
+        self.base, self.shared_factor, self.shared_sigma = base, float(factor), float(rel_sigma)
+
+    def predict(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f, s = self.base.predict(theta)
+        return f * self.shared_factor, np.sqrt(np.asarray(s) ** 2 + self.shared_sigma ** 2)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.base, name)
+
+
+def fold_shared(correction: Any, factor: float, rel_sigma: float) -> Any:
+    """``correction`` with a shared factor and relative sd folded in (constant stays constant)."""
+    if factor == 1.0 and rel_sigma == 0.0:
+        return correction
+    if hasattr(correction, "predict"):
+        return SharedFactorCorrection(correction, factor, rel_sigma)
+    return dataclasses.replace(correction, factor=correction.factor * factor,
+                               sigma=math.hypot(correction.sigma, rel_sigma))
+
+
+class JointModel:
+    """Vectorised joint log prior / likelihood / posterior over rows of theta (n, d) in the joint parameter
+    order (``config.experiment.names``); ``members`` maps each experiment's name to its PosteriorModel (over
+    its own box and parameter order). Duck-compatible with PosteriorModel for the sampler."""
+
+    def __init__(self, config: JointConfig, members: dict[str, Any]):
+        self.config = config
+        self.experiment = config.experiment
+        self.keys = list(config.keys)
+        missing = [k for k in self.keys if k not in members]
+        if missing:
+            raise ValueError(f"experiment {missing[0]!r} of the joint file has no posterior model")
+        self.members = {k: members[k] for k in self.keys}
+        names = self.experiment.names
+        self.columns = {k: [names.index(n) for n in m.experiment.names] for k, m in self.members.items()}
+        self.y = np.array([m.measurement.rate_kg_s for m in self.members.values()])
+        self.factor = np.ones(len(self.keys))
+        self.shared_sigma2 = np.zeros(len(self.keys))
+        for s in config.shared:
+            for k in s.members:
+                self.factor[self.keys.index(k)] *= s.factor
+                self.shared_sigma2[self.keys.index(k)] += s.sigma ** 2
+        self.grouped = [i for i, k in enumerate(self.keys) if any(k in s.members for s in config.shared)]
+
+    def member_theta(self, key: str, theta: np.ndarray) -> np.ndarray:
+        return np.atleast_2d(theta)[:, self.columns[key]]
+
+    def predictions(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(m', v): each experiment's corrected prediction times its shared factors (n, k), and its own total
+        variance there (n, k; the shared errors not included)."""
+        theta = np.atleast_2d(theta)
+        m = np.empty((theta.shape[0], len(self.keys)))
+        v = np.empty_like(m)
+        for i, (k, mod) in enumerate(self.members.items()):
+            rate, sd = mod.rate(self.member_theta(k, theta))
+            m[:, i], sd = self.factor[i] * rate, self.factor[i] * sd
+            v[:, i] = mod.total_variance(m[:, i], sd)
+        return m, v
+
+    def covariance(self, m: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """C (n, k, k) of all the experiments' measured values given :meth:`predictions`' output."""
+        C = np.zeros(m.shape + (m.shape[1],))
+        idx = np.arange(m.shape[1])
+        C[:, idx, idx] = v
+        for s in self.config.shared:
+            sel = np.array([k in s.members for k in self.keys], dtype=float)
+            mg = m * sel
+            C += s.sigma ** 2 * mg[:, :, None] * mg[:, None, :]
+        return C
+
+    def _own_loglik(self, key: str, theta: np.ndarray, rate_term: bool) -> np.ndarray:
+        """One experiment's log-likelihood (its rate and observables), or its observables only."""
+        mod = self.members[key]
+        th = self.member_theta(key, theta)
+        ll = mod.log_prob(th) - mod.experiment.log_prior(th)
+        return ll if rate_term else ll - mod.rate_loglik(*mod.rate(th))
+
+    def loglik(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.atleast_2d(theta)
+        ll = np.zeros(theta.shape[0])
+        for i, k in enumerate(self.keys):
+            ll += self._own_loglik(k, theta, rate_term=i not in self.grouped)
+        if self.grouped:
+            m, v = self.predictions(theta)
+            g = self.grouped
+            C = self.covariance(m[:, g], v[:, g])
+            r = self.y[g] - m[:, g]
+            sign, logdet = np.linalg.slogdet(C)
+            q = np.einsum("ni,ni->n", r, np.linalg.solve(C, r[:, :, None])[:, :, 0])
+            ll += -0.5 * q - 0.5 * logdet - 0.5 * len(g) * math.log(2.0 * math.pi)
+        return ll
+
+    def log_prob(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        lp = self.experiment.log_prior(theta)
+        ok = np.isfinite(lp)
+        if ok.any():
+            lp[ok] += self.loglik(theta[ok])
+        return lp
+
+    def residuals(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(z, chi2, C): each experiment's standardized residual (y_i - m'_i) / sqrt(C_ii) (n, k), the joint
+        chi-square r^T C^-1 r over all of them (n,; k degrees of freedom at a fixed theta) and C."""
+        m, v = self.predictions(theta)
+        C = self.covariance(m, v)
+        r = self.y - m
+        z = r / np.sqrt(np.diagonal(C, axis1=1, axis2=2))
+        chi2 = np.einsum("ni,ni->n", r, np.linalg.solve(C, r[:, :, None])[:, :, 0])
+        return z, chi2, C
+
+    def replicate(self, theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Replicated measured values (n, k) of every experiment, the shared errors drawn once per row."""
+        m, v = self.predictions(theta)
+        C = self.covariance(m, v)
+        L = np.linalg.cholesky(C)
+        return m + np.einsum("nij,nj->ni", L, rng.standard_normal(m.shape))
+
+    def single_view(self, key: str, experiment: Any = None) -> Any:
+        """Experiment ``key``'s own PosteriorModel with its shared errors folded in (its marginal in the joint
+        model), over ``experiment`` (default its own; the primary's view takes the joint box)."""
+        mod = self.members[key]
+        i = self.keys.index(key)
+        return type(mod)(experiment or mod.experiment, mod.rate_model, measurement=mod.measurement,
+                         correction=fold_shared(mod.correction, self.factor[i], math.sqrt(self.shared_sigma2[i])),
+                         observable_models=mod.observable_models, discrepancy=mod.discrepancy)
+
+    def likelihood_text(self) -> str:
+        parts = [f"{k}: {self.members[k].likelihood_text()}" for k in self.keys]
+        if self.config.shared:
+            parts.append("shared, once per group (rank-one covariance over its predictions): " + "; ".join(
+                f"{s.name} ({s.kind}) x{s.factor:g} +- {100 * s.sigma:g} % over {', '.join(s.members)}"
+                for s in self.config.shared))
+        return " | ".join(parts)

@@ -1,0 +1,191 @@
+"""Several experiments in one calibration (bayescal.joint) on the cheap two-outlet simulator of
+bayescal.testing: the silo at 35 mm and 20 mm, each a ridge of rho against mu0, their ratio mu0's alone.
+
+The statistical checks use the exact posterior on a grid over (mu0, rho) (the likelihood is what is tested;
+the sampler is the single fit's, tested elsewhere), with theta and the data drawn from the prior and the model
+(simulation-based calibration: a calibrated pipeline covers the truth at the nominal rate; Talts et al. 2018,
+arXiv:1804.06788), judged two-sided against the central 99 % binomial band.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import binom, multivariate_normal
+
+from bayescal.errors import ExperimentConfigError
+from bayescal.experiment.config import experiment_from_dict
+from bayescal.inference.likelihood import PosteriorModel
+from bayescal.joint.checks import joint_checks
+from bayescal.joint.config import make_joint
+from bayescal.joint.model import JointModel
+from bayescal.testing import TwoOutletModel, two_outlet_rate
+
+OUTLETS = {"outlet_35mm": 0.035, "outlet_20mm": 0.020}
+SIGMA_REL = 0.01  # each measurement's relative sd
+SHARED_REL = 0.10  # the common factor's relative sd: ten times the measurements', so counting it wrong shows
+
+
+def doc(name: str, rate: float, sigma: float, corr_sigma: float = 0.0, rho_high: float = 5500.0) -> dict:
+    return {"experiment": {"name": name}, "simulator": {"name": f"bayescal.testing:{name}"},
+            "parameters": {"mu0": {"low": 0.05, "high": 0.8}, "rho": {"low": 1500.0, "high": rho_high,
+                                                                      "unit": "kg/m³"}},
+            "measurement": {"rate_kg_s": rate, "sigma_kg_s": sigma},
+            "correction": {"factor": 1.0, "sigma": corr_sigma}, "design": {"n": 16, "replicates": 1, "seed": 3}}
+
+
+def joint_model(rates: dict[str, float], shared: float | None = SHARED_REL, per_term: bool = False,
+                sigma_scale: float = 1.0) -> JointModel:
+    """The two-outlet joint model with the given measured rates: with the common factor's sd entered once
+    (``shared``), or the wrong way, in each experiment's own [correction] sigma (``per_term``)."""
+    exps = [experiment_from_dict(doc(k, r, sigma_scale * SIGMA_REL * r, SHARED_REL if per_term else 0.0))
+            for k, r in rates.items()]
+    tables = [{"name": "common", "kind": "correction", "sigma": shared}] if shared and not per_term else []
+    cfg = make_joint(exps, tables)
+    return JointModel(cfg, {e.name: PosteriorModel(e, TwoOutletModel(e.names, OUTLETS[e.name])) for e in exps})
+
+
+GRID_MU0 = np.linspace(0.05, 0.8, 121)
+GRID_RHO = np.linspace(1500.0, 5500.0, 241)
+GRID = np.column_stack([g.ravel() for g in np.meshgrid(GRID_MU0, GRID_RHO, indexing="ij")])
+
+
+def grid_posterior(model: JointModel) -> np.ndarray:
+    lp = model.log_prob(GRID)
+    w = np.exp(lp - lp.max())
+    return (w / w.sum()).reshape(GRID_MU0.size, GRID_RHO.size)
+
+
+def central_interval(grid: np.ndarray, marginal: np.ndarray, prob: float = 0.9) -> tuple[float, float]:
+    c = np.cumsum(marginal)
+    a = (1 - prob) / 2
+    return float(np.interp(a, c, grid)), float(np.interp(1 - a, c, grid))
+
+
+def coverage(pipeline, n_rep: int = 200, seed: int = 0) -> dict[str, int]:
+    """How often the 90 % central intervals of mu0 and rho hold the truth, theta and data drawn from the
+    prior and the true model: a common relative error epsilon ~ N(0, SHARED_REL^2) on both rates, each rate's
+    own 1 %."""
+    rng = np.random.default_rng(seed)
+    hits = {"mu0": 0, "rho": 0}
+    for _ in range(n_rep):
+        mu0, rho = rng.uniform(0.05, 0.8), rng.uniform(1500.0, 5500.0)
+        eps = SHARED_REL * rng.standard_normal()
+        rates = {k: float(two_outlet_rate(mu0, rho, d)) * (1 + eps) for k, d in OUTLETS.items()}
+        rates = {k: r * (1 + SIGMA_REL * rng.standard_normal()) for k, r in rates.items()}
+        post = grid_posterior(pipeline(rates))
+        for name, grid, marg, truth in (("mu0", GRID_MU0, post.sum(1), mu0), ("rho", GRID_RHO, post.sum(0), rho)):
+            lo, hi = central_interval(grid, marg)
+            hits[name] += lo <= truth <= hi
+    return hits
+
+
+def band(n_rep: int = 200, prob: float = 0.9) -> tuple[int, int]:
+    """Central 99 % binomial band of the hit count of a calibrated 90 % interval."""
+    return int(binom.ppf(0.005, n_rep, prob)), int(binom.ppf(0.995, n_rep, prob))
+
+
+def test_shared_correction_is_one_correlated_term():
+    """The joint log-likelihood is the bivariate normal with the common factor's rank-one covariance, and
+    not the sum of two terms each carrying it (which it would be if counted per term)."""
+    rates = {"outlet_35mm": 0.40, "outlet_20mm": 0.075}
+    model = joint_model(rates)
+    wrong = joint_model(rates, per_term=True)
+    theta = np.array([[0.3, 2000.0], [0.6, 3500.0], [0.3, 1700.0]])
+    m = np.column_stack([two_outlet_rate(theta[:, 0], theta[:, 1], d) for d in OUTLETS.values()])
+    y = np.array(list(rates.values()))
+    diff = []
+    for i in range(theta.shape[0]):
+        C = np.diag((SIGMA_REL * y) ** 2) + SHARED_REL ** 2 * np.outer(m[i], m[i])
+        want = multivariate_normal(m[i], C).logpdf(y)
+        assert model.loglik(theta[i:i + 1])[0] == pytest.approx(want, rel=1e-10, abs=1e-10)
+        per_term = sum(multivariate_normal(m[i, j], C[j, j]).logpdf(y[j]) for j in range(2))
+        assert wrong.loglik(theta[i:i + 1])[0] == pytest.approx(per_term, rel=1e-10)
+        diff.append(abs(want - per_term))
+    # both rates 25 % below the measured ones at (0.3, 1700): one common 2.5 sd deviation, not two
+    assert diff[2] > 2.0, diff  # so the test tells the two readings apart
+
+
+def test_shared_correction_entered_once_is_calibrated_and_per_term_is_not():
+    """Both 90 % intervals inside the binomial band with the common error entered once; counting it per
+    term makes rho's interval too narrow (the common error averaged away) and mu0's too wide (the ratio,
+    free of it, given its variance twice): both fall outside the band, on opposite sides."""
+    lo, hi = band()
+    right = coverage(joint_model_from_rates)
+    assert lo <= right["mu0"] <= hi and lo <= right["rho"] <= hi, (right, lo, hi)
+    wrong = coverage(lambda r: joint_model(r, per_term=True))
+    assert wrong["rho"] < lo and wrong["mu0"] > hi, (wrong, lo, hi)
+
+
+def joint_model_from_rates(rates):
+    return joint_model(rates)
+
+
+def test_joint_recovers_theta_two_sided_and_rejects_a_too_narrow_pipeline():
+    """The correct joint pipeline covers the truth at the nominal rate (two-sided); one that takes each
+    measurement's sd as half what it is (a realistic slip: a repeat's sd read as the mean's) does not."""
+    lo, hi = band()
+    right = coverage(joint_model_from_rates, seed=1)
+    assert lo <= right["mu0"] <= hi and lo <= right["rho"] <= hi, right
+    wrong = coverage(lambda r: joint_model(r, sigma_scale=0.25), seed=1)
+    assert min(wrong.values()) < lo, wrong
+
+
+def grid_draws(model: JointModel, n: int, rng: np.random.Generator) -> np.ndarray:
+    p = grid_posterior(model).ravel()
+    idx = rng.choice(p.size, size=n, p=p)
+    step = np.array([GRID_MU0[1] - GRID_MU0[0], GRID_RHO[1] - GRID_RHO[0]])
+    return GRID[idx] + (rng.uniform(size=(n, 2)) - 0.5) * step * 0.999
+
+
+def own_draws(model: JointModel, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    out = {}
+    for k in model.keys:
+        view = model.single_view(k)
+        lp = view.log_prob(GRID)
+        w = np.exp(lp - lp.max())
+        out[k] = GRID[rng.choice(GRID.shape[0], size=4000, p=w / w.sum())]
+    return out
+
+
+@pytest.mark.parametrize("offset, conflict", [(1.0, False), (0.80, True)])
+def test_conflict_between_experiments_detected(offset, conflict):
+    """20 mm measured at the truth (offset 1) or 20 % below what any mu0 in the box gives for the ratio
+    (offset 0.8): the best joint set's residuals and the cross-experiment predictive say so, and only then.
+    No shared error here, so each rate pins rho x its friction term at 1 %."""
+    rng = np.random.default_rng(5)
+    mu0, rho = 0.4, 2600.0
+    rates = {"outlet_35mm": float(two_outlet_rate(mu0, rho, 0.035)),
+             "outlet_20mm": offset * float(two_outlet_rate(0.05, rho, 0.020))}
+    if not conflict:
+        rates["outlet_20mm"] = float(two_outlet_rate(mu0, rho, 0.020))
+    model = joint_model(rates, shared=None)
+    ch = joint_checks(model, grid_draws(model, 4000, rng), own_draws(model, rng))
+    assert ch["conflict"] is conflict
+    assert ch["best_joint_set"]["reproduces_all"] is not conflict
+    zmax = max(abs(v) for v in ch["best_joint_set"]["z"].values())
+    assert (zmax > 2.0) is conflict, ch["best_joint_set"]
+    # each experiment alone is fine: the conflict is between them, not with the prior
+    assert not any(c["conflict"] for c in ch["per_experiment"].values())
+    if conflict:
+        assert all(c["tail_p"] < 0.01 for c in ch["cross"]), ch["cross"]
+    else:
+        assert all(c["tail_p"] > 0.05 for c in ch["cross"]), ch["cross"]
+
+
+def test_joint_file_refuses_other_units_and_priors():
+    a = experiment_from_dict(doc("outlet_35mm", 0.4, 0.004))
+    d = doc("outlet_20mm", 0.07, 0.0007)
+    d["parameters"]["rho"]["unit"] = "g/cm³"
+    with pytest.raises(ExperimentConfigError, match="unit"):
+        make_joint([a, experiment_from_dict(d)])
+    d = doc("outlet_20mm", 0.07, 0.0007)
+    d["parameters"]["mu0"].update(prior="normal", mean=0.3, sd=0.1)
+    with pytest.raises(ExperimentConfigError, match="prior"):
+        make_joint([a, experiment_from_dict(d)])
+    with pytest.raises(ExperimentConfigError, match=r"shared\[0\].sigma"):
+        make_joint([a, experiment_from_dict(doc("outlet_20mm", 0.07, 0.0007))], [{"kind": "correction"}])
+    cfg = make_joint([a, experiment_from_dict(doc("outlet_20mm", 0.07, 0.0007, rho_high=4000.0))])
+    assert cfg.experiment.highs.tolist() == [0.8, 4000.0]  # the intersected box
