@@ -130,9 +130,7 @@ def test_density_exponent_verdict_can_say_either(tmp_path, monkeypatch):
 def test_progress_of_an_emptying_run_is_its_mass_out_not_its_time_limit(tmp_path):
     # an emptying discharge ends when the silo is empty, long before discharge.max_time_s: its progress is
     # the share of the mass out (here 0.425 of 1.7 kg: 25 %); a column's stays the share of its fixed time
-    import pickle
-
-    from dem import engine
+    from dem import checkpoint, engine
     from studies.fidelity import study
 
     doc, runs = study.load_study()
@@ -143,14 +141,14 @@ def test_progress_of_an_emptying_run_is_its_mass_out_not_its_time_limit(tmp_path
     records[:3, engine.R_ABOVE] = [1.7, 1.5, 1.275]
     blob = {"sim": {"counters": counters, "dt_s": 1e-3, "n_records": 3}, "phase": "discharge",
             "phase_state": {"records": records, "above": 1.7}, "run_state": {"wall_before_s": 60.0, "resumed": 0}}
-    path = tmp_path / "checkpoint.pkl"
-    path.write_bytes(pickle.dumps(blob))
+    path = tmp_path / checkpoint.FILE_NAME
+    checkpoint.write(path, {"format": checkpoint.FORMAT, **blob})
     text = study.checkpoint_progress(doc, by_name["pairs_fine_emptying-p09-d3-s1"], path)
     assert "1.0000 s simulated, 25 % of the mass out" in text and "1e+06 particle-steps/s" in text
     column = study.checkpoint_progress(doc, by_name["pairs_fine_column-p09-d3-s1"], path)
     assert "% of the mass out" not in column and " s simulated (" in column
     # while it settles, an emptying run's yardstick is its settle time (0.55 s), not settle + max_time_s
-    path.write_bytes(pickle.dumps({**blob, "phase": "settle"}))
+    checkpoint.write(path, {"format": checkpoint.FORMAT, **blob, "phase": "settle"})
     text = study.checkpoint_progress(doc, by_name["pairs_fine_emptying-p09-d3-s1"], path)
     assert "1.0000 of 0.550 s of settling" in text
 
@@ -358,11 +356,14 @@ def test_end_to_end_verdict_says_either_way(tmp_path, monkeypatch, offset, consi
     assert edem["ratio_model"] == pytest.approx(1.22 - 0.29 * 0.3, rel=0.02)
     assert edem["ratio_measured"] == pytest.approx((1.22 - 0.29 * 0.3) * (1 + offset), rel=0.01)
     # the other pair points are not end-to-end sets (their held-out check is the ratio model's own
-    # cross-validation); the last one, run again as an end-to-end series, pools both seeds and is checked
-    # against the 7 other pairs; the 0.3-friction twin has no design runs and is not checked
+    # cross-validation); the last one, run again as an end-to-end series, is checked with its new seed only
+    # (its pair's fine run trained the ratio model: left out of the mean, issue 27 item 1) against the model
+    # refitted on the 7 other pairs; the 0.3-friction twin has no design runs and is not checked
     assert len(res["groups"]) == 3
     (ridge,) = [g for g in res["groups"] if any(n.startswith("end_to_end_ridge") for n in g["runs"])]
-    assert ridge["n_seeds"] == 2 and ridge["n_training_pairs"] == 7 and ridge["runs"][1].startswith("pairs_fine")
+    assert ridge["n_seeds"] == 1 and ridge["n_training_pairs"] == 7 and ridge["ratio_held_out"]
+    assert ridge["runs"] == ["end_to_end_ridge-p00-d3-s2"]
+    assert ridge["training_runs_left_out"] == ["pairs_fine_emptying-p07-d3-s1"]
     assert [g["checked"] for g in res["groups"] if g["particle_wall_friction"] == 0.3] == [False]
 
 
@@ -416,14 +417,17 @@ def test_end_to_end_standard_errors_pool_the_seed_scatter(tmp_path, monkeypatch)
     for g in res["groups"]:
         fit = [json.loads((by_name[n].folder / "summary.json").read_text())["rate_stderr_kg_s"] for n in g["runs"]]
         floor = math.sqrt(sum(e ** 2 for e in fit)) / 2
-        assert g["n_seeds"] == 2 and floor < g["rate_se_kg_s"] == pytest.approx(
-            sc["relative_sd"] * g["rate_kg_s"] / math.sqrt(2), rel=1e-12)
+        # the ridge end's pair run trained the ratio model: its scatter counts (3 dof) but not its rate
+        n = 1 if g["training_runs_left_out"] else 2
+        floor = math.sqrt(sum(e ** 2 for e in fit)) / n
+        assert g["n_seeds"] == n and floor < g["rate_se_kg_s"] == pytest.approx(
+            sc["relative_sd"] * g["rate_kg_s"] / math.sqrt(n), rel=1e-12)
 
 
 def test_end_to_end_at_a_pair_point_uses_its_held_out_prediction(tmp_path, monkeypatch):
-    # 4 pairs over 2 parameters, as committed: the ratio model of the 3 others alone would be below the
-    # model's minimum (4), so the ridge end is checked against the all-pairs model's leave-one-out
-    # predictive there, the held-out table's own number, not left unchecked
+    # 4 pairs over 2 parameters, as committed: the ridge end is checked against the ratio model refitted on
+    # the 3 others (min_refit_pairs, one below the likelihood model's 4), the held-out table's refit (its
+    # mean there carries the pair's own noise in the log-normal mean: equal to 0.1 %, not exactly)
     from studies.fidelity import analyse
 
     doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0, n_points=4)
@@ -433,7 +437,7 @@ def test_end_to_end_at_a_pair_point_uses_its_held_out_prediction(tmp_path, monke
     held = analyse.held_out_pairs(doc, pairs)["rows"]
     (row,) = [r for r in held if r["fields"] == ridge["fields"]]
     assert ridge["checked"] and ridge["ratio_held_out"] and ridge["n_training_pairs"] == 3
-    assert ridge["ratio_model"] == pytest.approx(row["predicted"], rel=1e-12)
+    assert ridge["ratio_model"] == pytest.approx(row["predicted"], rel=1e-3)
     (edem,) = [g for g in res["groups"] if 0.3 in g["fields"].values() and g["particle_wall_friction"] == 0.25]
     assert edem["checked"] and not edem["ratio_held_out"] and edem["n_training_pairs"] == 4
 
@@ -617,5 +621,6 @@ def test_held_out_pairs_say_either_way(tmp_path, monkeypatch, outlier):
     assert held["n"] == 8 and [r["point"] for r in held["rows"]] == [r["point"] for r in rows]
     inside = [r["inside"] for r in held["rows"]]
     assert inside == [True] * 8 if not outlier else (inside[3] is False and held["rows"][3]["z"] > 2)
+    assert held["method"] == "held-out refit" and held["holds"] is (not outlier)
     text = "\n".join(analyse._pairs_markdown({**pairs, "held_out": held}, {}, []))
-    assert f"**{sum(inside)} of 8 inside the 95 % band**" in text
+    assert f"{sum(inside)} of 8 inside the 95 % band; the check **{'FAILS' if outlier else 'holds'}**" in text

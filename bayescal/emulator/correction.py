@@ -29,14 +29,19 @@ from typing import Any
 
 import numpy as np
 
-from bayescal.emulator.surrogate import RateSurrogate
+from bayescal.emulator.surrogate import Z95, CVReport, RateSurrogate
 from bayescal.errors import SurrogateError
+from bayescal.experiment.paired_runs import min_refit_pairs
 
 RATIO_RESTARTS = 4  # optimiser restarts of the ratio GP built from an experiment's paired runs
 # Its largest length scale (unit box): a handful of pairs cannot show the ratio flat along a direction they
 # barely span, so its band must keep growing there (RateSurrogate, length_scale_max)
 RATIO_LENGTH_SCALE_MAX = 2.0
 RATIO_SEED = 0  # its random_state: the same pairs give the same model in every command
+# The held-out check holds when every pair refitted without it is within this many predictive sd (issue 27):
+# wide enough that 4-8 honest pairs pass together (P(|z| > 2.5) = 1.2 % each), narrow enough that a pair the
+# model has not learnt fails
+HELD_OUT_Z_MAX = 2.5
 
 
 class RatioCorrection:
@@ -65,13 +70,15 @@ class RatioCorrection:
                                 length_scale_max=RATIO_LENGTH_SCALE_MAX)
 
     def fit(self, X: Any, design_rate_kg_s: Any, fine_rate_kg_s: Any, groups: Any = None,
-            design_stderr_kg_s: Any = None, fine_stderr_kg_s: Any = None) -> "RatioCorrection":
+            design_stderr_kg_s: Any = None, fine_stderr_kg_s: Any = None,
+            min_pairs: int | None = None) -> "RatioCorrection":
         """Fit on paired runs: row i of ``X`` (physical units, all parameters) was run at both fidelities.
 
         With the two rates' standard errors (both or neither), the variance they give the log ratio,
         (se_fine / W_fine)^2 + (se_design / W_design)^2 (first-order propagation), is a fixed floor under
         each pair's noise (``RateSurrogate.fit(known_variance=...)``): with a handful of pairs the fitted
-        white noise can otherwise collapse and leave the band narrower than the runs' own errors."""
+        white noise can otherwise collapse and leave the band narrower than the runs' own errors.
+        ``min_pairs``: accept this few (a held-out refit, :func:`min_refit_pairs`; default the GP's own d + 2)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         w_design = np.asarray(design_rate_kg_s, dtype=float).ravel()
         w_fine = np.asarray(fine_rate_kg_s, dtype=float).ravel()
@@ -90,7 +97,7 @@ class RatioCorrection:
                 raise SurrogateError(f"paired runs: {w_design.size} pairs but {se_d.size} design and {se_f.size} "
                                      "fine standard errors; give one of each per pair")
             known = (se_f / w_fine) ** 2 + (se_d / w_design) ** 2
-        self.gp.fit(X[:, self._idx], w_fine / w_design, groups=groups, known_variance=known)
+        self.gp.fit(X[:, self._idx], w_fine / w_design, groups=groups, known_variance=known, min_runs=min_pairs)
         self._cv = None
         return self
 
@@ -100,15 +107,54 @@ class RatioCorrection:
         mean, sd = self.gp.predict(np.atleast_2d(np.asarray(X, dtype=float))[:, self._idx], return_std=True)
         return self.factor * mean, np.hypot(sd / mean, self.factor_sigma)
 
-    def cross_validate(self):
-        """Held-out check of the ratio (leave one pair, or one group of pairs, out): see RateSurrogate. Its
-        ``rmse_kg_s`` is of the ratio (no unit)."""
+    def cross_validate(self) -> CVReport:
+        """Held-out check of the ratio: each pair (or group of pairs) against the model *refitted without it*,
+        every hyperparameter again (same kernel, bounds, restarts, seed and noise floor), so a held-out pair
+        tells the model nothing. A leave-one-out at the hyperparameters fitted on all pairs does not hold out:
+        with 4 pairs their length scales and amplitude already know where the outlier is (issue 27: p08 inside
+        its band that way, z +9.8 refitted). A refit may use :func:`min_refit_pairs` pairs, one below the
+        likelihood's model; a group that would leave fewer is not checked (nan). z is of the log ratio over
+        the refit's predictive sd, its latent and white-noise parts and the held-out pair's own known
+        variance; ``rmse_kg_s`` is of the ratio (no unit)."""
         if self._cv is None:
-            self._cv = self.gp.cross_validate()
+            self._cv = held_out_refit(self.gp)
         return self._cv
 
     def describe(self) -> str:
         return "fine/design ratio " + self.gp.describe(samples="pairs", quantity="ratio", unit="")
+
+
+def held_out_refit(gp: RateSurrogate) -> CVReport:
+    """Leave each group (default each run) of a fitted log-output ``gp`` out, refit a GP of its settings on the
+    rest and predict the left-out rows (see :meth:`RatioCorrection.cross_validate`)."""
+    n = gp.y_.size
+    groups = np.arange(n) if gp.groups_ is None else gp.groups_
+    need = min_refit_pairs(len(gp.gp_names))
+    m, s = np.full(n, np.nan), np.full(n, np.nan)
+    for g in np.unique(groups):
+        out = groups == g
+        if np.count_nonzero(~out) < need:
+            continue
+        refit = RateSurrogate(gp.lows, gp.highs, gp.names, n_restarts_optimizer=gp.n_restarts_optimizer,
+                              random_state=gp.random_state, output="log", length_scale_max=gp.length_scale_max)
+        refit.fit(gp.X_[~out], gp.y_[~out], known_variance=gp.known_variance_[~out], min_runs=need)
+        mg, sg = refit.predict_transformed(gp.X_[out], include_noise=True)
+        m[out], s[out] = mg, np.sqrt(sg**2 + gp.known_variance_[out])
+    z = (np.log(gp.y_) - m) / s
+    checked = np.isfinite(z)
+    mean = np.exp(m + 0.5 * s * s)
+    rmse = float(np.sqrt(np.mean((gp.y_[checked] - mean[checked]) ** 2))) if checked.any() else float("nan")
+    return CVReport(method="held-out refit", n=int(checked.sum()), rmse_kg_s=rmse,
+                    coverage95=float(np.mean(np.abs(z[checked]) <= Z95)) if checked.any() else float("nan"),
+                    std_residuals=z, mean=mean, lo95=np.exp(m - Z95 * s), hi95=np.exp(m + Z95 * s),
+                    sd=mean * np.sqrt(np.expm1(s * s)))
+
+
+def held_out_holds(z: Any) -> bool:
+    """The held-out verdict: every checked pair within |z| <= HELD_OUT_Z_MAX (issue 27's threshold)."""
+    z = np.asarray(z, dtype=float)
+    z = z[np.isfinite(z)]
+    return bool(z.size) and bool(np.all(np.abs(z) <= HELD_OUT_Z_MAX))
 
 
 def correction_for(experiment: Any) -> Any:
@@ -159,7 +205,10 @@ def correction_record(correction: Any) -> dict[str, Any]:
             "pairs_sha256": None if pairs is None else pairs.sha256,
             "cross_validation": {"method": cv.method, "n": cv.n, "coverage95": d["coverage95"],
                                  "rmse_ratio": d["rmse_kg_s"], "std_residual_mean": d["std_residual_mean"],
-                                 "std_residual_sd": d["std_residual_sd"]}}
+                                 "std_residual_sd": d["std_residual_sd"],
+                                 "z": [float(v) for v in cv.std_residuals], "z_max": HELD_OUT_Z_MAX,
+                                 "min_refit_pairs": min_refit_pairs(len(correction.over)),
+                                 "holds": held_out_holds(cv.std_residuals)}}
 
 
 def correction_text(record: dict[str, Any]) -> str:
@@ -173,4 +222,6 @@ def correction_text(record: dict[str, Any]) -> str:
              f" times factor {record['factor']:g} ± {100 * record['sigma']:.1f} %")
     return (f"parameter-dependent factor f(theta) over {', '.join(record['over'])} from {record['n_pairs']} paired "
             f"runs ({src}){const}: {record['model']}; {cv['method']} check: {100 * cv['coverage95']:.0f} % of the "
-            f"held-out pairs inside the 95 % band, RMSE {cv['rmse_ratio']:.3g} (ratio)")
+            f"held-out pairs inside the 95 % band, RMSE {cv['rmse_ratio']:.3g} (ratio)"
+            + ("" if "holds" not in cv else f"; {'holds' if cv['holds'] else 'FAILS'} (|z| <= {cv['z_max']:g} at "
+               f"every pair, largest {max(abs(z) for z in cv['z']):.2f})"))

@@ -163,7 +163,10 @@ class RateSurrogate:
         """What the GP is fitted to: log rate minus its exact part, or the rate (linear output)."""
         return np.log(y) - self._exact_log(X) if self.output_ == "log" else y
 
-    def fit(self, X: Any, y: Any, groups: Any = None, known_variance: Any = None) -> "RateSurrogate":
+    def fit(self, X: Any, y: Any, groups: Any = None, known_variance: Any = None,
+            min_runs: int | None = None) -> "RateSurrogate":
+        """``min_runs``: the fewest runs accepted (default d + 2, one per hyperparameter); a held-out refit
+        (:meth:`bayescal.emulator.correction.RatioCorrection.cross_validate`) is allowed fewer."""
         from sklearn.exceptions import ConvergenceWarning
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
@@ -177,7 +180,7 @@ class RateSurrogate:
             raise SurrogateError(f"{X.shape[0]} parameter rows but {y.size} rates")
         if not np.all(np.isfinite(X)) or not np.all(np.isfinite(y)):
             raise SurrogateError("surrogate training data contain NaN or inf")
-        need = d + 2
+        need = d + 2 if min_runs is None else int(min_runs)
         if y.size < need:
             raise SurrogateError(
                 f"only {y.size} completed run(s): a Gaussian process on {d} parameters needs at least {need} "

@@ -42,6 +42,15 @@ def min_pairs(n_parameters: int) -> int:
     return max(MIN_PAIRS, n_parameters + 2)
 
 
+def min_refit_pairs(n_parameters: int) -> int:
+    """Fewest pairs a *held-out refit* of the ratio model is fitted on (the model refitted without the pairs it
+    predicts, every hyperparameter again): n_parameters + 1, the fewest points in general position that fix a
+    trend along every direction (a plane through them). Its hyperparameters are then weakly determined, which
+    is why the model the likelihood uses needs :func:`min_pairs`; a refit one pair below that minimum must
+    still be allowed, or a calibration at the minimum could not be held-out-checked at all."""
+    return n_parameters + 1
+
+
 @dataclass(frozen=True)
 class PairedRuns:
     """The checked pairs, in the experiment's parameter order (tuples: hashable and comparable)."""

@@ -29,9 +29,10 @@ From the done runs in runs/ it computes, and writes to results.json / results.md
    dependence of the correction, with the emptying's own share a constant. The same test on the
    procedure's own fine/design ratios says whether one constant factor would do for the correction.
 9. The paper's procedure end to end (issue 10 item 2): the emptying runs of the series marked
-   ``end_to_end = true`` (with the pairs' emptying runs of the same sets), averaged per parameter set (their
-   seed scatter pooled over the sets), against the design model's rate there times the fine/design ratio
-   model of the *other* pairs; consistent when within END_TO_END_Z combined standard errors. The
+   ``end_to_end = true`` (only runs that trained nothing: a pair's own fine run is left out of the mean),
+   averaged per parameter set (their seed scatter pooled over the sets), against the design model's rate
+   there times the fine/design ratio model refitted on the *other* pairs; consistent when within END_TO_END_Z
+   combined standard errors. The
    proppant-steel friction's two readings (0.25, 0.3) are compared the same way.
 
 Everything is computed from the run folders; nothing is typed in.
@@ -46,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bayescal.experiment.paired_runs import min_pairs
+from bayescal.experiment.paired_runs import min_pairs, min_refit_pairs
 from dem.beverloo import BULK_FRACTION, beverloo_constant_from_slope, bulk_density_kg_m3
 
 HERE = Path(__file__).resolve().parent
@@ -470,9 +471,10 @@ def _design_runs_like(doc: dict, done: list[tuple], run) -> list[tuple]:
     return [(r, s) for r, s in done if _model_key(r.overrides) == key]
 
 
-def _ratio_model(doc: dict, fields: list[str], rows: list[dict]):
+def _ratio_model(doc: dict, fields: list[str], rows: list[dict], min_pairs: int | None = None):
     """The experiment's fine/design ratio model (RatioCorrection over the pair fields, the correction's
-    restarts and seed, each pair's standard errors as its noise floor) fitted on the pair ``rows``."""
+    restarts and seed, each pair's standard errors as its noise floor) fitted on the pair ``rows`` (as few as
+    ``min_pairs``: a refit without a held-out pair)."""
     from bayescal.emulator.correction import RATIO_RESTARTS, RATIO_SEED, RatioCorrection
 
     box = doc["point_sets"][PAIRS_POINTS]["box"]
@@ -480,38 +482,45 @@ def _ratio_model(doc: dict, fields: list[str], rows: list[dict]):
                          n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
     return rc.fit([[p["fields"][f] for f in fields] for p in rows], [p["design_rate_kg_s"] for p in rows],
                   [p["fine_rate_kg_s"] for p in rows], design_stderr_kg_s=[p["design_se_kg_s"] for p in rows],
-                  fine_stderr_kg_s=[p["fine_se_kg_s"] for p in rows])
+                  fine_stderr_kg_s=[p["fine_se_kg_s"] for p in rows], min_pairs=min_pairs)
 
 
 def held_out_pairs(doc: dict, pairs: dict) -> dict:
-    """Each PAIRS_FINE_MODEL pair against the ratio model of the others (issue 10 item 4: held-out pairs
-    inside the 95 % band): RatioCorrection.cross_validate, exact leave-one-out at the hyperparameters fitted
-    on all pairs (what `bayescal fit` reports for the experiment's correction), per pair the measured ratio,
-    the prediction with its 95 % band and z."""
+    """Each PAIRS_FINE_MODEL pair against the ratio model *refitted* on the others, every hyperparameter
+    again (RatioCorrection.cross_validate, issue 27 item 1): per pair the measured ratio, the prediction with
+    its 95 % band and z; ``holds`` when every |z| <= HELD_OUT_Z_MAX. A refit needs min_refit_pairs pairs (one
+    fewer than the likelihood's model: a plane through the pair fields), so a model at its minimum can be
+    checked at all."""
+    from bayescal.emulator.correction import HELD_OUT_Z_MAX, held_out_holds
+
     rows = (pairs or {}).get("fine", {}).get(PAIRS_FINE_MODEL, [])
-    if not pairs or len(rows) < 3:
+    fields = (pairs or {}).get("fields", [])
+    if not pairs or len(rows) < min_pairs(len(fields)):
         return {}
-    fields = pairs["fields"]
     cv = _ratio_model(doc, fields, rows).cross_validate()
     out = [{"point": p["point"], "fields": p["fields"], "ratio": p["ratio"], "predicted": float(m),
             "lo95": float(lo), "hi95": float(hi), "z": float(z), "inside": bool(lo <= p["ratio"] <= hi)}
            for p, m, lo, hi, z in zip(rows, cv.mean, cv.lo95, cv.hi95, cv.std_residuals)]
-    return {"method": cv.method, "rows": out, "n_inside": sum(r["inside"] for r in out), "n": len(out)}
+    return {"method": cv.method, "rows": out, "n_inside": sum(r["inside"] for r in out), "n": len(out),
+            "z_max": HELD_OUT_Z_MAX, "min_refit_pairs": min_refit_pairs(len(fields)),
+            "model_min_pairs": min_pairs(len(fields)), "holds": held_out_holds(cv.std_residuals)}
 
 
 def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
     """The paper's procedure against the design model times the fine/design ratio model (module doc, 9).
 
-    The emptying runs of every series with ``end_to_end = true`` are pooled per model and parameter set,
-    with PAIRS_FINE_MODEL's runs of the same model and set (the ridge ends' first seeds). Where the design
-    model has runs at the same parameters, the ratio model (the experiment's :class:`RatioCorrection` over
-    the pair fields, fitted on all PAIRS_FINE_MODEL pairs) predicts the fine rate there without the set's own
-    pair: at a set that is no pair point its prediction, at a pair point its exact leave-one-out predictive
-    (the held-out table's, :func:`held_out_pairs`: the other pairs at the hyperparameters fitted on all;
-    refitting on the others would need more pairs than the model's minimum, and its sd includes the pair's
-    own noise, so it errs wide). z = (fine - predicted) / combined s.e.; the group is consistent when
-    |z| <= END_TO_END_Z. Groups that differ only in the proppant-steel friction are compared with each other
-    the same way (does the reading of Table I matter?)."""
+    The emptying runs of every series with ``end_to_end = true`` are pooled per model and parameter set. Only
+    runs that trained nothing enter a set's mean: a PAIRS_FINE_MODEL run (a pair's fine half, the ridge ends'
+    first seeds) trained the ratio model and is left out of it (listed as ``training_runs_left_out``); its
+    scatter about its set's seeds still counts in the pooled seed scatter, which says how the procedure
+    repeats, not what the model learnt. Where the design model has runs at the same parameters, the ratio
+    model (the experiment's :class:`RatioCorrection` over the pair fields) fitted on the pairs *not at this
+    set* predicts the fine rate there: all pairs at a set that is no pair point, the others, every
+    hyperparameter refitted (``min_refit_pairs`` of them suffice), at a pair point. Its latent sd is the
+    ratio's uncertainty (the new seeds' own scatter is in the measured s.e.). z = (fine - predicted) /
+    combined s.e.; the group is consistent when |z| <= END_TO_END_Z. Groups that differ only in the
+    proppant-steel friction are compared with each other the same way (does the reading of Table I
+    matter?)."""
     if not pairs:
         return {}
     fields = pairs["fields"]
@@ -521,36 +530,37 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
     for name in marked:
         for r, s in _done(runs, name):
             groups.setdefault(_model_key(r.overrides), []).append((r, s))
-    for r, s in _done(runs, PAIRS_FINE_MODEL):  # a pair's fine run is also an end-to-end run of its set
+    training: dict[tuple, list] = {}  # a pair's fine run at an end-to-end set: scatter only, never the mean
+    for r, s in _done(runs, PAIRS_FINE_MODEL):
         if _model_key(r.overrides) in groups:
-            groups[_model_key(r.overrides)].append((r, s))
+            training.setdefault(_model_key(r.overrides), []).append((r, s))
     done = [item for name in doc["series"] for item in _done(runs, name)]
-    model = _ratio_model(doc, fields, pair_rows) if len(pair_rows) >= min_pairs(len(fields)) else None
+    enough = len(pair_rows) >= min_pairs(len(fields))
     # one degree of freedom per set says little about the seed scatter: it is pooled over the sets
-    rel_sd, rel_dof = pooled_relative_sd([[s["rate_kg_s"] for _, s in items] for items in groups.values()])
+    rel_sd, rel_dof = pooled_relative_sd([[s["rate_kg_s"] for _, s in items + training.get(key, [])]
+                                          for key, items in groups.items()])
     entries, models = [], []
     for key, items in groups.items():
         r0 = items[0][0]
         theta = [float(r0.overrides[f]) for f in fields]
         m, se, n = _fit_se(items, rel_sd if rel_dof else None)
         e: dict = {"runs": [r.name for r, _ in items], "fields": dict(zip(fields, theta)),
+                   "training_runs_left_out": [r.name for r, _ in training.get(key, [])],
                    "particle_wall_friction": _wall_friction(doc, r0),
                    "rate_kg_s": m, "rate_se_kg_s": se, "n_seeds": n, "checked": False}
         design = _design_runs_like(doc, done, r0)
-        own = [i for i, p in enumerate(pair_rows) if [p["fields"][f] for f in fields] == theta]
-        if design and model is not None:
+        others = [p for p in pair_rows if [p["fields"][f] for f in fields] != theta]
+        if design and enough and len(others) >= min_refit_pairs(len(fields)):
             dm, dse, _ = _fit_se(design)
-            if own:
-                cv = model.cross_validate()
-                ratio, ratio_rel_sd = float(cv.mean[own[0]]), float(cv.sd[own[0]] / cv.mean[own[0]])
-            else:
-                ratio, ratio_rel_sd = (float(v[0]) for v in model.predict([theta]))
+            ratio, ratio_rel_sd = (float(v[0]) for v in _ratio_model(
+                doc, fields, others, min_pairs=min_refit_pairs(len(fields))).predict([theta]))
             pred = dm * ratio
             pred_se = pred * math.hypot(dse / dm, ratio_rel_sd)
             z = (m - pred) / math.hypot(se, pred_se)
             e.update(checked=True, design_runs=[r.name for r, _ in design], design_rate_kg_s=dm,
                      design_se_kg_s=dse, ratio_measured=m / dm, ratio_model=ratio,
-                     ratio_model_relative_sd=ratio_rel_sd, n_training_pairs=len(pair_rows) - len(own), ratio_held_out=bool(own), predicted_kg_s=pred,
+                     ratio_model_relative_sd=ratio_rel_sd, n_training_pairs=len(others),
+                     ratio_held_out=len(others) < len(pair_rows), predicted_kg_s=pred,
                      predicted_se_kg_s=pred_se, z=z, consistent=bool(abs(z) <= END_TO_END_Z))
         entries.append(e)
         models.append(_without_wall_friction(r0))
@@ -825,6 +835,11 @@ def _se_text(se_kg_s: float) -> str:
     return f"{se_kg_s:.4f}" if se_kg_s >= 5e-5 else f"{se_kg_s:.1g}"
 
 
+def _pct_text(fraction: float) -> str:
+    """A relative sd as a percentage: 1 decimal, or 1 significant digit when that would read 0.0 %."""
+    return f"{100 * fraction:.1f} %" if fraction >= 5e-4 else f"{100 * fraction:.1g} %"
+
+
 def _fields_text(fields: dict) -> str:
     return ", ".join(f"{FIELD_LABELS.get(k, k)} {v:g}" for k, v in fields.items())
 
@@ -867,9 +882,13 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
                      "**one constant factor would not do**: the correction must depend on the parameters.")]
     held = pairs.get("held_out") or {}
     if held.get("rows"):
-        lines += ["", f"Held out ({held['method']} of the ratio model over the {PAIRS_FINE_MODEL} pairs, at the "
-                      "hyperparameters fitted on all of them, as `bayescal fit` reports it): "
-                      f"**{held['n_inside']} of {held['n']} inside the 95 % band**.", "",
+        verdict = ("**holds**" if held["holds"] else "**FAILS**")
+        lines += ["", f"Held out ({held['method']}: each {PAIRS_FINE_MODEL} pair against the ratio model refitted on "
+                      "the others, every hyperparameter again, same kernel, bounds and noise floor; a refit needs "
+                      f"{held['min_refit_pairs']} pairs, one below the {held['model_min_pairs']} of the model the "
+                      "likelihood uses, the fewest that fix a trend along both pair fields): "
+                      f"{held['n_inside']} of {held['n']} inside the 95 % band; the check {verdict} "
+                      f"(|z| ≤ {held['z_max']:g} at every pair).", "",
                   "| point | parameters | fine / design | predicted from the others | 95 % band | z | inside |",
                   "|---|---|---|---|---|---|---|"]
         lines += [f"| {r['point']} | {_fields_text(r['fields'])} | {r['ratio']:.3f} | {r['predicted']:.3f} | "
@@ -891,18 +910,21 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
         z = e2e["z_threshold"]
         lines += ["", "## The paper's procedure end to end against design model × ratio model", "",
                   f"Each parameter set's emptying runs against the design model's rate there times the fine/design "
-                  f"ratio model of the {e2e['fine_series']} pairs at the other points (at a pair point: its "
-                  "leave-one-out prediction, as in the held-out table); consistent when "
+                  f"ratio model of the {e2e['fine_series']} pairs at the other points (at a pair point: refitted "
+                  "without its pair, as in the held-out table). Only runs that trained nothing are in a set's mean: "
+                  "a pair's own fine run is left out of it (its scatter still counts below); consistent when "
                   f"|z| ≤ {z:g} (z: the difference over the combined standard error). " + _scatter_text(e2e), "",
                   "| parameters | p-w friction | seeds | emptying (kg/s) | design (kg/s) | emptying / design | ratio model | "
                   "predicted (kg/s) | z | verdict |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for g in e2e["groups"]:
-            head = (f"| {_fields_text(g['fields'])} | {g['particle_wall_friction']:g} | {g['n_seeds']} | "
+            left = len(g.get("training_runs_left_out", []))
+            head = (f"| {_fields_text(g['fields'])} | {g['particle_wall_friction']:g} | {g['n_seeds']}"
+                    + (f" (+{left} pair run left out)" if left else "") + " | "
                     f"{g['rate_kg_s']:.4f} ± {_se_text(g['rate_se_kg_s'])} |")
             if g["checked"]:
                 lines.append(head + f" {g['design_rate_kg_s']:.4f} | {g['ratio_measured']:.3f} | "
-                             f"{g['ratio_model']:.3f} ± {100 * g['ratio_model_relative_sd']:.1f} % "
+                             f"{g['ratio_model']:.3f} ± {_pct_text(g['ratio_model_relative_sd'])} "
                              f"({g['n_training_pairs']} {'other pairs, held out' if g['ratio_held_out'] else 'pairs'}) | "
                              f"{g['predicted_kg_s']:.4f} ± {g['predicted_se_kg_s']:.4f} | {g['z']:+.2f} | "
                              f"{'consistent' if g['consistent'] else 'NOT consistent'} |")
