@@ -8,34 +8,47 @@ Each replication does what a user's calibration does, on a cheap simulator with 
 3. a fresh design of the campaign's size (Latin hypercube, the first points replicated) run on the simulator
    with its ~1 % run-to-run scatter;
 4. the Gaussian-process surrogate fitted to those runs, and emcee sampling the posterior as ``bayescal fit``
-   does (bayescal.inference.posterior.PosteriorModel and sample_posterior);
-5. the rank of theta* among L posterior draws, per parameter, and whether theta* lies in the central
-   50 / 90 / 95 % credible intervals.
+   does (PosteriorModel and sample_ensembles, the experiment's ``[fit]`` settings: 4 ensembles);
+5. the rank of the truth among L posterior draws, and whether it lies in the central 50 / 90 / 95 % credible
+   intervals, for each parameter and for two data-informed quantities (:data:`QUANTITIES`): the pipeline's
+   corrected predicted rate f(theta) mu(theta), and its log-likelihood log p(y | theta), each evaluated at the
+   draws and at theta*.
 
-If the pipeline is calibrated, every rank is uniform on 0..L and each interval holds theta* at its nominal
+If the pipeline is calibrated, every rank is uniform on 0..L and each interval holds the truth at its nominal
 rate. A posterior too narrow puts the truth in the tails (U-shaped ranks, coverage below nominal); one too
-wide puts it in the middle (a hump, coverage above nominal). ``verdict`` checks both sides: the count of
-covered replications at each level against the central 99 % interval of Binomial(n, level), and the rank
-histogram against uniform with a chi-square test at 1 %.
+wide puts it in the middle (a hump, coverage above nominal). The parameters' ranks alone can barely fail
+here: one measured rate leaves three of the four posteriors at their prior and rho's width comes from mu0's
+box along the ridge, so a pipeline with a wrong correction or a wrong sigma_meas still ranks its parameters
+uniformly (issue 27: 8-24 % of studies flag such defects). The data-informed quantities are what the one
+measurement constrains (Modrak et al. 2023, Bayesian Analysis, "Simulation-based calibration checking for
+Bayesian computation: the choice of test quantities shapes sensitivity"): a biased correction shifts the
+truth's predicted rate away from the posterior's, a sigma too small puts it in the tails. Their power is
+measured on deliberately wrong pipelines by :mod:`studies.sbc.power`.
 
-    python -m studies.sbc run [--layout silo|column] [--reps 200] [--workers 2]   # resumable: done ones kept
+``verdict`` (the one rule, also the power study's): for each ranked quantity, the count of covered
+replications at each level against the central binomial interval, and the rank histogram against uniform
+(chi-square); each of these checks at level FAMILY_ALPHA / (number of checks) (Bonferroni), so a calibrated
+pipeline passes the whole verdict in at least 1 - FAMILY_ALPHA of studies.
+
+    python -m studies.sbc run [--layout silo|column] [--reps 100] [--workers 1]   # resumable: done ones kept
     python -m studies.sbc summarise [--layout silo|column]  # table + rank histograms from the committed file
-
-The simulator is bayescal.testing.beverloo_ridge (Beverloo's law times a made-up friction factor, 1 %
-scatter): not a physical model, a stand-in with the DEM's structure (rate proportional to rho, friction
-trading off against it) that costs nothing to run.
+    python -m studies.sbc power run|summarise               # the power table (studies/sbc/power.py)
 
 Two layouts (``--layout``), each with its own files:
 
 - ``silo`` (replications.jsonl, sbc.md): experiments/proppant_silo.toml, the GP over all four parameters and
-  one constant correction factor;
+  one constant correction factor, one emcee ensemble, on bayescal.testing.beverloo_ridge (the surrogate's own
+  form: log W linear in the frictions). Kept as it was run; its replications rank the parameters only;
 - ``column`` (replications_column.jsonl, sbc_column.md): the shipped experiments/proppant_column.toml, its
   layout in full: rho carried exactly (the design holds it at 2000 kg/m3 and spreads 24 points over the
-  other three), and a correction r(mu0, mur) x factor whose r is the ratio model fitted to paired runs. The
-  cheap simulator gets a fine twin, its rate times a made-up ratio (:func:`fine_over_design`, +10 % at the
-  lowest friction, fading with mu0, as the study's pairs do), run at the committed pairs' points with
-  0.2 % scatter. The measurement is simulated from the fine twin: y = factor g(theta*) r(theta*) (1 + s_f e1)
-  + sigma_meas e2, so the ratio model's error, not only its band, is inside what is checked.
+  other three), a correction r(mu0, mur) x factor whose r is the ratio model fitted to paired runs, the
+  experiment's [fit] settings. The simulator is :mod:`studies.sbc.simulator` (log-rate saturating in mu0, an
+  interaction of the frictions, W proportional to rho) with a fine twin whose ratio is concentrated at low mu0,
+  run at the committed pairs' points; the measurement is simulated from the fine twin: y = factor g(theta*)
+  r(theta*) (1 + s_f e1) + sigma_meas e2, so the ratio model's error, not only its band, is inside what is
+  checked. Each replication also records the posterior CDF of the data-informed quantities at the truth
+  under the power study's importance sampler (``is_u``) beside emcee's (``emcee_u``): the check that the
+  cheaper sampler is faithful.
 """
 
 from __future__ import annotations
@@ -49,21 +62,21 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "replications.jsonl"
 LAYOUTS = ("silo", "column")
-# The column layout's fine twin: its scatter, and the made-up ratio's size and decay over mu0
-FINE_NOISE = 0.002
-RATIO_AMPLITUDE = 0.10
-RATIO_MU0_SCALE = 0.15
 LEVELS = (0.5, 0.9, 0.95)
-# Two-sided acceptance: a coverage count outside this central binomial interval, or a rank histogram
-# whose chi-square p-value is below SBC_P_MIN, fails the check.
-BINOMIAL_ACCEPT = 0.99
-SBC_P_MIN = 0.01
+# The data-informed quantities ranked beside the parameters: the corrected predicted rate f mu (kg/s) and the
+# log-likelihood of the measurement, at each draw and at the truth
+QUANTITIES = ("rate_at_truth", "loglik_at_truth")
+# The one threshold of every SBC verdict here: a calibrated pipeline fails a verdict in at most this share of
+# studies, its checks (coverage at each level and the rank histogram, per quantity) split it (Bonferroni)
+FAMILY_ALPHA = 0.05
+MIN_PER_BIN = 5  # rank histograms get as many bins (at most 10) as keep >= this many expected per bin
+SEED = 20261216
 
 
 @dataclass(frozen=True)
 class SBCSettings:
     """One replication's pipeline at the campaign's size and ``bayescal fit``'s defaults (``layout`` "silo";
-    :meth:`column` for the shipped column layout)."""
+    :meth:`column` for the shipped column layout, its experiment's [fit] settings)."""
 
     layout: str = "silo"
     design_points: int = 32
@@ -74,20 +87,31 @@ class SBCSettings:
     max_steps: int = 20000
     autocorr_multiple: float = 50.0
     gp_restarts: int = 4
+    ensembles: int = 1
     rank_draws: int = 99  # L: ranks take the values 0..L
     factor: float = 1.365  # correction f and its relative sd s_f, as in experiments/proppant_silo.toml
     factor_sigma: float = 0.024
     sigma_meas_kg_s: float = 0.02
+    is_draws: int = 20000  # prior draws of the importance sampler (power study, and its check here)
 
     @classmethod
     def column(cls, **kw) -> "SBCSettings":
-        """The shipped layout: experiments/proppant_column.toml's design size and constant factor."""
-        return cls(**{"layout": "column", "design_points": 24, "factor": 1.242, "factor_sigma": 0.010, **kw})
+        """The shipped layout: experiments/proppant_column.toml's design size, constant factor, measurement
+        sigma and [fit] settings (walkers, steps, autocorrelation target, GP restarts, 4 ensembles)."""
+        exp = _load("column")
+        fit, d, c = exp.fit, exp.design, exp.correction
+        base = dict(layout="column", design_points=d.n, replicated_points=d.replicated_points, replicates=d.replicates,
+                    walkers=fit.walkers, block_steps=fit.block_steps, max_steps=fit.max_steps,
+                    autocorr_multiple=float(fit.autocorr_multiple), gp_restarts=fit.gp_restarts,
+                    ensembles=fit.ensembles, factor=float(c.factor), factor_sigma=float(c.sigma),
+                    sigma_meas_kg_s=float(exp.measurement.sigma_eff_kg_s))
+        return cls(**{**base, **kw})
 
     @classmethod
     def fast(cls, layout: str = "silo") -> "SBCSettings":
-        """Smaller chains for the test suite (the design keeps the campaign's size)."""
-        small = dict(walkers=16, block_steps=500, max_steps=2000, autocorr_multiple=20.0, gp_restarts=1, rank_draws=49)
+        """Smaller chains for the test suite (the design keeps the campaign's size; one ensemble)."""
+        small = dict(walkers=16, block_steps=500, max_steps=2000, autocorr_multiple=20.0, gp_restarts=1, rank_draws=49,
+                     ensembles=1, is_draws=5000)
         return cls.column(**small) if layout == "column" else cls(**small)
 
 
@@ -101,89 +125,152 @@ def results_path(layout: str) -> Path:
     return HERE / f"replications{_suffix(layout)}.jsonl"
 
 
-def fine_over_design(mu0, mur):
-    """The column layout's made-up fine/design ratio: +RATIO_AMPLITUDE at mu0 = 0.05, mur = 0.05, decaying
-    over RATIO_MU0_SCALE in mu0, and +-RATIO_AMPLITUDE / 10 of that across mur's box."""
-    mu0, mur = np.asarray(mu0, dtype=float), np.asarray(mur, dtype=float)
-    return 1.0 + RATIO_AMPLITUDE * np.exp(-(mu0 - 0.05) / RATIO_MU0_SCALE) * (1.0 + 2.0 * (mur - 0.05))
+def _load(layout: str):
+    from bayescal.experiment.config import load_experiment
+
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: use one of {', '.join(LAYOUTS)}")
+    name = "proppant_silo.toml" if layout == "silo" else "proppant_column.toml"
+    return load_experiment(HERE.parents[1] / "experiments" / name, resolve_dem=False)
 
 
 def experiment(settings: SBCSettings):
     """The layout's experiment (four parameters and boxes) with the SBC's constant correction; for the
-    column layout its pairs are still the committed file's (``replicate`` puts the fine twin's in)."""
-    from bayescal.experiment.config import Correction, load_experiment
+    column layout its pairs are still the committed file's (:func:`simulate` puts the fine twin's in)."""
+    from bayescal.experiment.config import Correction
 
-    if settings.layout not in LAYOUTS:
-        raise ValueError(f"layout {settings.layout!r}: use one of {', '.join(LAYOUTS)}")
-    name = "proppant_silo.toml" if settings.layout == "silo" else "proppant_column.toml"
-    exp = load_experiment(HERE.parents[1] / "experiments" / name, resolve_dem=False)
+    exp = _load(settings.layout)
     if settings.layout == "silo":
         return replace(exp, correction=Correction(factor=settings.factor, sigma=settings.factor_sigma))
     return replace(exp, correction=replace(exp.correction, factor=settings.factor, sigma=settings.factor_sigma))
 
 
-def twin_pairs(exp, rng: np.random.Generator):
-    """Paired runs of the cheap simulator and its fine twin at the experiment's own pair points (the
-    committed pairs'), each with its scatter and that scatter as its standard error."""
-    from bayescal.testing import NOISE, rate_of
+def design_rates(exp, X, layout: str) -> np.ndarray:
+    """The layout's simulator, noise-free, at rows of X: the column layout's :mod:`studies.sbc.simulator`,
+    the silo layout's bayescal.testing stand-in."""
+    if layout == "column":
+        from studies.sbc.simulator import rates
 
-    paired = exp.correction.paired
-    i0, ir = exp.names.index("mu0"), exp.names.index("mur")
-    g = np.array([rate_of(dict(zip(exp.names, x))) for x in paired.theta])
-    fine = g * fine_over_design([x[i0] for x in paired.theta], [x[ir] for x in paired.theta])
-    design = g * (1 + NOISE * rng.standard_normal(len(g)))
-    fine = fine * (1 + FINE_NOISE * rng.standard_normal(len(g)))
-    return replace(paired, design_rate_kg_s=tuple(map(float, design)), fine_rate_kg_s=tuple(map(float, fine)),
-                   design_stderr_kg_s=tuple(map(float, NOISE * design)),
-                   fine_stderr_kg_s=tuple(map(float, FINE_NOISE * fine)), file=None, sha256=None)
+        return rates(exp, X)
+    from bayescal.testing import rate_of
+
+    return np.array([rate_of(dict(zip(exp.names, x))) for x in np.atleast_2d(X)])
+
+
+def design_points(exp, settings: SBCSettings, rng: np.random.Generator) -> np.ndarray:
+    """A campaign's parameter sets as `bayescal design` makes them: a Latin hypercube over the parameters
+    without an exact power, the first ``replicated_points`` repeated ``replicates`` times in all."""
+    from bayescal.campaign.design import initial_design
+
+    free = initial_design(settings.design_points, len(exp.design_dims), seed=int(rng.integers(2**31)))
+    X = exp.to_physical(exp.design_unit_points(free))
+    return np.vstack([X] + [X[: settings.replicated_points]] * (settings.replicates - 1))
+
+
+def simulate(settings: SBCSettings, rng: np.random.Generator, X: np.ndarray | None = None) -> dict:
+    """One replication's data: the truth, the measurement, the design runs (at ``X``, or a fresh design) and,
+    in the column layout, the experiment with the fine twin's paired runs in place of the committed ones."""
+    from studies.sbc import simulator
+
+    exp = experiment(settings)
+    truth = exp.sample_prior(1, rng)[0]
+    g = float(design_rates(exp, truth, settings.layout)[0])
+    if settings.layout == "column":  # the measurement comes from the fine twin; the pairs are the twin's
+        g *= float(simulator.ratio(exp, truth)[0])
+        exp = replace(exp, correction=replace(exp.correction, paired=simulator.twin_pairs(exp, rng)))
+    y = settings.factor * g * (1 + settings.factor_sigma * rng.standard_normal()) \
+        + settings.sigma_meas_kg_s * rng.standard_normal()
+    X = design_points(exp, settings, rng) if X is None else X
+    rates = design_rates(exp, X, settings.layout) * (1 + simulator.DESIGN_NOISE * rng.standard_normal(len(X)))
+    n = settings.design_points
+    groups = np.concatenate([np.arange(n)] + [np.arange(settings.replicated_points)] * (settings.replicates - 1))
+    return {"exp": exp, "truth": truth, "y": float(y), "X": X, "rates": rates, "groups": groups}
+
+
+def measurement(y: float, sigma_kg_s: float):
+    from bayescal.experiment.config import Measurement
+
+    return Measurement(rate_kg_s=float(y), sigma_kg_s=float(sigma_kg_s), sigma_is="mean")
+
+
+def quantities(model, theta: np.ndarray) -> np.ndarray:
+    """The data-informed quantities (:data:`QUANTITIES`) at rows of theta: (n, 2)."""
+    rate, sd = model.rate(theta)
+    return np.column_stack([rate, model.rate_loglik(rate, sd)])
+
+
+def covered_from_u(u: float) -> dict[str, bool]:
+    """Inside the central credible interval at each level, from the posterior CDF u at the truth."""
+    return {str(p): bool((1 - p) / 2 <= u <= (1 + p) / 2) for p in LEVELS}
+
+
+def importance_weights(model, theta: np.ndarray) -> np.ndarray:
+    """Normalised likelihood weights of prior draws ``theta``: self-normalised importance sampling of the
+    very posterior ``model.log_prob`` defines, the prior as the proposal (Owen 2013, Monte Carlo theory,
+    methods and examples, ch. 9)."""
+    lp = model.log_prob(theta) - model.experiment.log_prior(theta)
+    w = np.exp(lp - np.max(lp))
+    return w / w.sum()
+
+
+def weighted_ranks(values: np.ndarray, weights: np.ndarray, at_truth: np.ndarray, rank_draws: int,
+                   rng: np.random.Generator) -> tuple[list[int], list[float]]:
+    """Per column: the rank of the truth among ``rank_draws`` draws resampled by weight, and the posterior CDF
+    at the truth (the weighted share of draws below it)."""
+    pick = rng.choice(len(weights), size=rank_draws, p=weights)
+    below = values < at_truth[None, :]
+    return [int(v) for v in below[pick].sum(0)], [float(v) for v in weights @ below]
+
+
+def fit_surrogate(exp, data: dict, settings: SBCSettings, seed: int):
+    from bayescal.emulator.surrogate import RateSurrogate
+
+    return RateSurrogate(exp.lows, exp.highs, exp.names, n_restarts_optimizer=settings.gp_restarts,
+                         random_state=seed, exact_powers=exp.exact_powers).fit(data["X"], data["rates"],
+                                                                               groups=data["groups"])
 
 
 def replicate(rep: int, settings: SBCSettings = SBCSettings(), keep_draws: bool = False) -> dict:
-    """One SBC replication (seeded by ``rep``): the truth, its ranks and interval hits per parameter (and,
-    with ``keep_draws``, the posterior draws per parameter under "draws")."""
-    from bayescal.campaign.design import initial_design
-    from bayescal.experiment.config import Measurement
-    from bayescal.inference.posterior import PosteriorModel, credible_interval, sample_posterior
-    from bayescal.emulator.surrogate import RateSurrogate
-    from bayescal.testing import NOISE, rate_of
+    """One SBC replication (seeded by ``rep``): the truth, its ranks and interval hits per parameter and, in
+    the column layout, per data-informed quantity (with ``keep_draws``, the posterior draws under "draws")."""
+    from bayescal.inference.posterior import PosteriorModel, credible_interval, sample_ensembles
 
-    exp = experiment(settings)
-    rng = np.random.default_rng([20261216, rep])
-    truth = exp.sample_prior(1, rng)[0]
-    g = rate_of(dict(zip(exp.names, truth)))
-    if settings.layout == "column":  # the measurement comes from the fine twin; the pairs are the twin's
-        g *= float(fine_over_design(truth[exp.names.index("mu0")], truth[exp.names.index("mur")]))
-        exp = replace(exp, correction=replace(exp.correction, paired=twin_pairs(exp, rng)))
-    y = settings.factor * g * (1 + settings.factor_sigma * rng.standard_normal()) \
-        + settings.sigma_meas_kg_s * rng.standard_normal()
-
-    # the design spreads over the parameters without an exact power, as `bayescal design` does
-    free = initial_design(settings.design_points, len(exp.design_dims), seed=int(rng.integers(2**31)))
-    X = exp.to_physical(exp.design_unit_points(free))
-    X = np.vstack([X] + [X[: settings.replicated_points]] * (settings.replicates - 1))
-    rates = np.array([rate_of(dict(zip(exp.names, x))) for x in X]) * (1 + NOISE * rng.standard_normal(len(X)))
-    sur = RateSurrogate(exp.lows, exp.highs, exp.names, n_restarts_optimizer=settings.gp_restarts,
-                        random_state=rep, exact_powers=exp.exact_powers).fit(X, rates)
-
-    model = PosteriorModel(exp, sur, measurement=Measurement(rate_kg_s=float(y), sigma_kg_s=settings.sigma_meas_kg_s,
-                                                             sigma_is="mean"))
-    res = sample_posterior(model, walkers=settings.walkers, block_steps=settings.block_steps,
-                           max_steps=settings.max_steps, autocorr_multiple=settings.autocorr_multiple, seed=rep)
+    rng = np.random.default_rng([SEED, rep])
+    data = simulate(settings, rng)
+    exp, truth = data["exp"], data["truth"]
+    sur = fit_surrogate(exp, data, settings, rep)
+    model = PosteriorModel(exp, sur, measurement=measurement(data["y"], settings.sigma_meas_kg_s))
+    res = sample_ensembles(model, ensembles=settings.ensembles, walkers=settings.walkers,
+                           block_steps=settings.block_steps, max_steps=settings.max_steps,
+                           autocorr_multiple=settings.autocorr_multiple, seed=rep)
     draws = res.samples.reshape(-1, exp.ndim)
+    values, at_truth, names = draws, truth, list(exp.names)
+    if settings.layout == "column":
+        values = np.column_stack([draws, quantities(model, draws)])
+        at_truth = np.concatenate([truth, quantities(model, truth)[0]])
+        names += list(QUANTITIES)
     pick = np.linspace(0, len(draws) - 1, settings.rank_draws).round().astype(int)  # evenly spaced: thinned
-    out = {"rep": rep, "y_kg_s": float(y), "truth": dict(zip(exp.names, map(float, truth))),
+    out = {"rep": rep, "y_kg_s": data["y"], "truth": dict(zip(exp.names, map(float, truth))),
            "converged": bool(res.converged), "tau_max": float(np.max(res.tau)), "n_steps": res.n_steps,
            "rank_draws": settings.rank_draws, "ranks": {}, "covered": {}}
-    for j, name in enumerate(exp.names):
-        out["ranks"][name] = int(np.sum(draws[pick, j] < truth[j]))
-        out["covered"][name] = {str(p): bool(lo <= truth[j] <= hi)
-                                for p in LEVELS for lo, hi in [credible_interval(draws[:, j], p)]}
+    for j, name in enumerate(names):
+        out["ranks"][name] = int(np.sum(values[pick, j] < at_truth[j]))
+        out["covered"][name] = {str(p): bool(lo <= at_truth[j] <= hi)
+                                for p in LEVELS for lo, hi in [credible_interval(values[:, j], p)]}
+    if settings.layout == "column":  # the importance sampler of the power study on the same posterior
+        theta = exp.sample_prior(settings.is_draws, rng)
+        w = importance_weights(model, theta)
+        _, u = weighted_ranks(quantities(model, theta), w, at_truth[exp.ndim:], settings.rank_draws, rng)
+        out["is_u"] = dict(zip(QUANTITIES, u))
+        out["emcee_u"] = {q: float(np.mean(values[:, exp.ndim + i] < at_truth[exp.ndim + i]))
+                          for i, q in enumerate(QUANTITIES)}
+        out["is_ess"] = float(1.0 / np.sum(w * w))
     if keep_draws:
-        out["draws"] = {name: draws[:, j].copy() for j, name in enumerate(exp.names)}
+        out["draws"] = {name: values[:, j].copy() for j, name in enumerate(names)}
     return out
 
 
-def binomial_bounds(n: int, level: float, accept: float = BINOMIAL_ACCEPT) -> tuple[int, int]:
+def binomial_bounds(n: int, level: float, accept: float) -> tuple[int, int]:
     """Central ``accept`` interval of Binomial(n, level): covered counts a calibrated pipeline gives."""
     from scipy.stats import binom
 
@@ -191,35 +278,53 @@ def binomial_bounds(n: int, level: float, accept: float = BINOMIAL_ACCEPT) -> tu
     return int(binom.ppf(a, n, level)), int(binom.isf(a, n, level))
 
 
+def rank_bins(n: int, rank_draws: int) -> int:
+    """Bins of a rank histogram of n replications: at most 10, at least MIN_PER_BIN expected in each."""
+    return int(max(2, min(10, n // MIN_PER_BIN, rank_draws + 1)))
+
+
+def rank_histogram(ranks: np.ndarray, rank_draws: int, bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """Counts of ranks 0..L in ``bins`` bins of (nearly) equal width, and the counts a uniform rank gives."""
+    b = (np.asarray(ranks) * bins) // (rank_draws + 1)
+    width = np.bincount((np.arange(rank_draws + 1) * bins) // (rank_draws + 1), minlength=bins)
+    return np.bincount(b, minlength=bins), len(ranks) * width / (rank_draws + 1)
+
+
 def verdict(reps: list[dict], names: list[str] | None = None) -> dict:
-    """Two-sided checks per parameter: coverage counts against their binomial band at each level, and the
-    rank histogram (10 bins) against uniform. ``ok`` is False when any check fails."""
+    """The rule (module doc): per quantity, coverage counts against their binomial band at each level and
+    the rank histogram against uniform, each at FAMILY_ALPHA / (number of checks); ``ok`` is False when any
+    check fails. Parameters go under "parameters", data-informed quantities under "quantities"."""
     from scipy.stats import chisquare
 
     names = names or list(reps[0]["ranks"])
     n = len(reps)
     L = reps[0]["rank_draws"]
-    table: dict = {"n_replications": n, "levels": list(LEVELS), "binomial_accept": BINOMIAL_ACCEPT,
-                   "rank_p_min": SBC_P_MIN, "parameters": {}}
+    n_checks = len(names) * (len(LEVELS) + 1)
+    alpha = FAMILY_ALPHA / n_checks
+    bins = rank_bins(n, L)
+    table: dict = {"n_replications": n, "levels": list(LEVELS), "family_alpha": FAMILY_ALPHA, "n_checks": n_checks,
+                   "binomial_accept": 1 - alpha, "rank_p_min": alpha, "rank_bins": bins, "parameters": {},
+                   "quantities": {}}
     ok = True
-    bins = 10
     for name in names:
         row: dict = {"coverage": {}}
         for p in LEVELS:
             k = sum(r["covered"][name][str(p)] for r in reps)
-            lo, hi = binomial_bounds(n, p)
+            lo, hi = binomial_bounds(n, p, 1 - alpha)
             passed = lo <= k <= hi
             ok &= passed
             row["coverage"][str(p)] = {"covered": k, "fraction": k / n, "accept": [lo, hi], "ok": passed,
                                        "side": "ok" if passed else ("too narrow" if k < lo else "too wide")}
-        ranks = np.array([r["ranks"][name] for r in reps])
-        counts = np.histogram(ranks, bins=bins, range=(-0.5, L + 0.5))[0]
-        p_value = float(chisquare(counts).pvalue)
+        counts, expected = rank_histogram(np.array([r["ranks"][name] for r in reps]), L, bins)
+        p_value = float(chisquare(counts, expected).pvalue)
         row["rank_histogram"] = counts.tolist()
+        row["rank_expected"] = expected.tolist()
         row["rank_chi2_p"] = p_value
-        row["rank_ok"] = p_value >= SBC_P_MIN
+        row["rank_ok"] = p_value >= alpha
         ok &= row["rank_ok"]
-        table["parameters"][name] = row
+        table["quantities" if name in QUANTITIES else "parameters"][name] = row
+    if not table["quantities"]:
+        del table["quantities"]
     table["ok"] = bool(ok)
     return table
 
@@ -272,6 +377,28 @@ def run(reps: int, workers: int, layout: str = "silo") -> int:
     return 0
 
 
+def sampler_agreement(reps: list[dict]) -> dict | None:
+    """How far the power study's importance sampler's posterior CDF at the truth is from emcee's, per
+    data-informed quantity, over the replications that recorded both."""
+    both = [r for r in reps if "is_u" in r]
+    if not both:
+        return None
+    out = {"n": len(both), "is_ess_min": float(min(r["is_ess"] for r in both))}
+    for q in QUANTITIES:
+        d = np.array([r["is_u"][q] - r["emcee_u"][q] for r in both])
+        out[q] = {"max_abs_diff": float(np.max(np.abs(d))), "rms_diff": float(np.sqrt(np.mean(d * d)))}
+    return out
+
+
+def _rows_md(table: dict, group: str, symbol=lambda name: name) -> list[str]:
+    n = table["n_replications"]
+    out = []
+    for name, row in table.get(group, {}).items():
+        cells = [f"{c['covered']} / {n} ({c['accept'][0]}–{c['accept'][1]}) {c['side']}" for c in row["coverage"].values()]
+        out.append(f"| {symbol(name)} | " + " | ".join(cells) + f" | {row['rank_chi2_p']:.3g} |")
+    return out
+
+
 def summarise(layout: str = "silo") -> dict:
     """sbc[_layout].json, .md and the rank-histogram figure from the layout's replications file."""
     path = results_path(layout)
@@ -282,48 +409,62 @@ def summarise(layout: str = "silo") -> dict:
     table = verdict(reps)
     table["converged_fraction"] = float(np.mean([r["converged"] for r in reps]))
     table["settings"] = asdict(settings_for(layout))  # `run` always uses the layout's defaults
+    agree = sampler_agreement(reps)
+    if agree:
+        table["importance_sampler_vs_emcee"] = agree
     (HERE / f"{stem}.json").write_text(json.dumps(table, indent=2) + "\n")
     what = ("the earlier layout (experiments/proppant_silo.toml: the GP over all four parameters, one constant "
-            "factor)" if layout == "silo" else "the shipped layout (experiments/proppant_column.toml: rho exact, "
-            "the paired runs' ratio model over (mu0, mur) times a constant; the cheap simulator's fine twin "
-            "gives the pairs and the measurement)")
+            "factor, one emcee ensemble; the simulator has the surrogate's own form)" if layout == "silo" else
+            "the shipped layout (experiments/proppant_column.toml: rho exact, the paired runs' ratio model over "
+            "(mu0, mur) times a constant, its [fit] settings with "
+            f"{table['settings']['ensembles']} emcee ensembles; the simulator is studies/sbc/simulator.py, not the "
+            "surrogate's form, and its fine twin gives the pairs and the measurement)")
     lines = [f"# Simulation-based calibration of the pipeline ({table['n_replications']} replications)", "",
              f"Layout: {what}.", "",
-             f"Generated by `python -m studies.sbc summarise --layout {layout}` from `{path.name}`. A count outside the central "
-             f"{100 * BINOMIAL_ACCEPT:g} % binomial interval fails (below: too narrow, above: too wide); a rank "
-             f"histogram with chi-square p < {SBC_P_MIN} fails.", "",
-             "| parameter | " + " | ".join(f"{100 * p:g} % covered (accept)" for p in LEVELS) + " | rank χ² p |",
+             f"Generated by `python -m studies.sbc summarise --layout {layout}` from `{path.name}`. The rule "
+             f"(studies/sbc/sbc.py `verdict`): {table['n_checks']} checks, each at {table['rank_p_min']:.2g} "
+             f"(FAMILY_ALPHA {FAMILY_ALPHA:g} split over them), so a calibrated pipeline fails at most "
+             f"{100 * FAMILY_ALPHA:g} % of such studies: a covered count outside the central "
+             f"{100 * table['binomial_accept']:.2f} % binomial interval fails (below: too narrow, above: too wide), "
+             f"and so does a rank histogram ({table['rank_bins']} bins) with chi-square p below "
+             f"{table['rank_p_min']:.2g}.", "",
+             "| quantity | " + " | ".join(f"{100 * p:g} % covered (accept)" for p in LEVELS) + " | rank χ² p |",
              "|---|" + "---|" * (len(LEVELS) + 1)]
-    for name, row in table["parameters"].items():
-        cells = [f"{c['covered']} / {table['n_replications']} ({c['accept'][0]}–{c['accept'][1]}) {c['side']}"
-                 for c in row["coverage"].values()]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {row['rank_chi2_p']:.3f} |")
+    lines += _rows_md(table, "parameters") + _rows_md(table, "quantities", lambda q: f"{q} (data-informed)")
     lines += ["", f"Verdict: {'calibrated' if table['ok'] else 'NOT calibrated'} "
                   f"(chains converged in {100 * table['converged_fraction']:.0f} % of the replications)."]
+    if agree:
+        lines += ["", f"The power study's importance sampler (studies/sbc/power.py, {table['settings']['is_draws']} "
+                      f"prior draws) on the same {agree['n']} posteriors: its posterior CDF at the truth differs "
+                      f"from emcee's by at most " + ", ".join(f"{agree[q]['max_abs_diff']:.3f} ({q})" for q in QUANTITIES)
+                      + f" (RMS " + ", ".join(f"{agree[q]['rms_diff']:.3f}" for q in QUANTITIES)
+                      + f"); its effective sample size was at least {agree['is_ess_min']:.0f}."]
     (HERE / f"{stem}.md").write_text("\n".join(lines) + "\n")
     figure(table, stem)
     return table
 
 
 def figure(table: dict, stem: str = "sbc") -> list[Path]:
+    from scipy.stats import binom
+
     from bayescal.reporting.plots import _mpl, _save
 
     plt = _mpl()
-    names = list(table["parameters"])
-    fig, axes = plt.subplots(1, len(names), figsize=(2.2 * len(names), 2.4), sharey=True)
+    rows = {**table["parameters"], **table.get("quantities", {})}
+    fig, axes = plt.subplots(1, len(rows), figsize=(2.2 * len(rows), 2.4), sharey=True)
     n = table["n_replications"]
-    for ax, name in zip(np.atleast_1d(axes), names):
-        counts = table["parameters"][name]["rank_histogram"]
-        bins = len(counts)
-        ax.bar(range(bins), counts, width=0.9, color="#1f4e9c")
-        from scipy.stats import binom
-
-        lo, hi = binom.ppf(0.005, n, 1 / bins), binom.isf(0.005, n, 1 / bins)
-        ax.axhspan(lo, hi, color="grey", alpha=0.2, lw=0)
-        ax.set_title(name)
+    a = table["rank_p_min"] / 2
+    for ax, (name, row) in zip(np.atleast_1d(axes), rows.items()):
+        counts, expected = np.asarray(row["rank_histogram"]), np.asarray(row["rank_expected"])
+        ax.bar(range(len(counts)), counts, width=0.9, color="#1f4e9c" if name not in QUANTITIES else "#b5531c")
+        p = expected / n
+        ax.fill_between(np.arange(len(counts) + 1) - 0.5, np.r_[binom.ppf(a, n, p), binom.ppf(a, n, p[-1])],
+                        np.r_[binom.isf(a, n, p), binom.isf(a, n, p[-1])], step="post", color="grey", alpha=0.2, lw=0)
+        ax.set_title(name, fontsize=8)
         ax.set_xlabel("rank bin")
     np.atleast_1d(axes)[0].set_ylabel("replications")
-    fig.suptitle(f"SBC rank histograms, {n} replications (band: 99 % for a uniform bin)", fontsize=8)
+    fig.suptitle(f"SBC rank histograms, {n} replications (band: a uniform bin's central "
+                 f"{100 * (1 - 2 * a):.2f} %)", fontsize=8)
     fig.tight_layout()
     return _save(fig, HERE, f"{stem}_ranks")
 
@@ -334,13 +475,23 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m studies.sbc", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the replications not yet done (resumable)")
-    r.add_argument("--reps", type=int, default=200)
+    r.add_argument("--reps", type=int, default=100)
     r.add_argument("--workers", type=int, default=1)
     s = sub.add_parser("summarise", help="table, verdict and rank histograms from the layout's replications")
     for q in (r, s):
         q.add_argument("--layout", choices=LAYOUTS, default="silo",
                        help="silo: the earlier experiment (default); column: the shipped one")
+    pw = sub.add_parser("power", help="the power table: the SBC on deliberately wrong pipelines (studies/sbc/power.py)")
+    pw.add_argument("action", choices=("run", "summarise"))
+    pw.add_argument("--studies", type=int, default=None, help="repeated studies (default: power.STUDIES)")
+    pw.add_argument("--reps", type=int, default=None, help="replications per study (default: power.REPS)")
     a = ap.parse_args(argv)
+    if a.command == "power":
+        from studies.sbc import power
+
+        if (a.studies is not None and a.studies < 1) or (a.reps is not None and a.reps < power.MIN_REPS):
+            ap.error(f"--studies must be >= 1 and --reps >= {power.MIN_REPS}")
+        return power.main(a.action, a.studies, a.reps)
     if a.command == "run":
         if a.reps < 1 or a.workers < 1:
             ap.error("--reps and --workers must be >= 1")
