@@ -1,4 +1,4 @@
-"""``bayescal`` command line: design / export / fit / plot / analyse / report.
+"""``bayescal`` command line: design / export / fit / plot / analyse / report / plan.
 
     bayescal design CONFIG [--n N] [--out CAMPAIGN] [--replicates R] [--workers W] [--threads-per-run T]
                            [--scheduler ADDRESS]
@@ -13,6 +13,8 @@
     bayescal analyse posterior.nc --out DIR [--n-base N] [--seed S]
     bayescal report CAMPAIGN_OR_CONFIG --out report.html [--posterior posterior.nc] [--validation DIR]
                     [--analysis DIR]
+    bayescal plan POSTERIOR.nc CANDIDATES.toml [--draws N] [--inner M] [--seed S] [--quantity EXPR]
+                  [--json OUT]
 
 Errors a user can cause (a bad argument included) print one line, ``bayescal: error: ...``, and exit with
 status 2, before any work starts; an output path is checked for writability before any compute. The exit
@@ -437,6 +439,45 @@ def cmd_report(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plan(a: argparse.Namespace) -> int:
+    from bayescal.planning.plan import plan_experiments
+
+    doc = plan_experiments(a.posterior, a.candidates, n_outer=a.draws, n_inner=a.inner, seed=a.seed,
+                           quantity=a.quantity, progress=_progress(a), log=_log)
+    print(doc["table"])
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
+        _log(f"wrote {a.json}")
+    return 0
+
+
+def _add_plan_parser(sub) -> None:
+    """The `plan` subcommand's arguments (bayescal.planning)."""
+    from bayescal.planning.plan import DEFAULT_INNER, DEFAULT_OUTER
+
+    pn = sub.add_parser("plan", help="rank candidate experiments by the information each is expected to give "
+                                     "(EIG, nats) about the posterior's parameters",
+                        description="For each candidate of CANDIDATES.toml (its experiment file, campaign and "
+                                    "measurement uncertainty; docs/planning.md): the expected information gain "
+                                    "about the parameters by nested Monte Carlo over the posterior's draws, with "
+                                    "its Monte Carlo standard error, the expected posterior sd of every parameter "
+                                    "after it and the DEM runs its surrogate rests on. A candidate without a "
+                                    "campaign of >= 16 runs is reported with what it needs.")
+    pn.add_argument("posterior", metavar="POSTERIOR.nc")
+    pn.add_argument("candidates", metavar="CANDIDATES.toml")
+    pn.add_argument("--draws", type=_int_at_least(2), default=DEFAULT_OUTER, metavar="N",
+                    help="outer posterior draws (simulated measurements) per candidate (default: %(default)s)")
+    pn.add_argument("--inner", type=_int_at_least(20), default=DEFAULT_INNER, metavar="M",
+                    help="inner posterior draws, disjoint from the outer ones (default: %(default)s)")
+    pn.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the draws (default: %(default)s)")
+    pn.add_argument("--quantity", metavar="EXPR", help="also the EIG about this derived quantity of the parameters, "
+                                                       "e.g. rho or 'rho * (1 - mu0)' (Gaussian form)")
+    pn.add_argument("--json", type=OUT_FILE, metavar="OUT", help="write the ranking as one JSON document to OUT")
+    pn.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pn.set_defaults(func=cmd_plan)
+
+
 def _verbosity(p: argparse.ArgumentParser, default: int | str) -> None:
     """-q / -v on the main parser (``default`` 0) and on each subcommand (``default`` SUPPRESS, so that
     ``bayescal -q design ...`` and ``bayescal design ... -q`` both work)."""
@@ -454,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"bayescal {__version__}")
     _verbosity(p, 0)
     sub = p.add_subparsers(dest="command", required=True,
-                           metavar="{design,validate,export,fit,export-sets,plot,analyse,report}")
+                           metavar="{design,validate,export,fit,export-sets,plot,analyse,report,plan}")
 
     d = sub.add_parser("design", help="run (or resume / extend) a Latin-hypercube design of simulator runs",
                        description="Run a design campaign; rerunning the same command resumes it, a larger --n "
@@ -590,6 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--seed", type=_int_at_least(0), help="as `bayescal fit`")
     rp.add_argument("--ensembles", type=_int_at_least(1), metavar="E", help="as `bayescal fit`")
     rp.set_defaults(func=cmd_report)
+    _add_plan_parser(sub)
     for sp in sub.choices.values():
         _verbosity(sp, argparse.SUPPRESS)
     return p
