@@ -1,8 +1,8 @@
 """The package layout shows the pipeline: inside `bayescal`, imports point down the stages only, and there is
 no import cycle between its modules. Function-level (lazy) imports count the same as top-level ones.
 
-Stages, bottom first: errors -> experiment -> campaign -> emulator -> inference -> diagnostics -> reporting
--> testing (cheap simulators for tests) -> cli. A module may import its own stage and the stages below it.
+Stages, bottom first: errors -> experiment -> campaign -> emulator -> inference -> joint (several experiments)
+-> planning (the next experiment) -> diagnostics -> reporting -> testing (cheap simulators for tests) -> cli. A module may import its own stage and the stages below it.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bayescal"
-STAGES = ["errors", "experiment", "campaign", "emulator", "inference", "diagnostics", "reporting", "testing", "cli"]
+STAGES = ["errors", "experiment", "campaign", "emulator", "inference", "joint", "planning", "diagnostics", "reporting",
+          "testing", "cli"]
 TOP = {"__init__", "__main__"}  # the package's front door may import anything
 
 
