@@ -3,7 +3,9 @@
 * Emptying silo (the paper's experiment): rate = minus the slope of an ordinary least-squares line
   through the mass left in the silo, over the samples whose discharged fraction of the initial mass lies
   in a window (default 20-80 %, away from the start-up transient and the final heap), or over a time
-  window. Standard error of the slope from the residuals (textbook OLS, n - 2 degrees of freedom).
+  window. Standard error of the slope from the residuals (textbook OLS, n - 2 degrees of freedom). A time
+  window includes its edges: a sample within WINDOW_TOLERANCE_S of an edge is in it (a record at 0.15 s must not
+  fall out because its time reads 0.15000000000000002).
 * Steady (recirculating) silo: the cumulative outflow grows linearly after a transient. Its residuals are
   strongly correlated, so the OLS error would be far too small; the standard error comes from batch means
   instead (the window cut into `n_batches` equal parts, rate in each, std / sqrt(n_batches)).
@@ -15,6 +17,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+WINDOW_TOLERANCE_S = 1e-9  # a time window's edges are this much wider: float round-off, far below any record period
 
 
 @dataclass(frozen=True)
@@ -47,7 +51,7 @@ def emptying_rate(times_s, mass_in_silo_kg, fraction_window=(0.2, 0.8), time_win
     t = np.asarray(times_s, dtype=float)
     m = np.asarray(mass_in_silo_kg, dtype=float)
     if time_window_s is not None:
-        sel = (t >= time_window_s[0]) & (t <= time_window_s[1])
+        sel = (t >= time_window_s[0] - WINDOW_TOLERANCE_S) & (t <= time_window_s[1] + WINDOW_TOLERANCE_S)
         what = f"time window {time_window_s[0]}-{time_window_s[1]} s"
     else:
         m0 = m[0]

@@ -3,7 +3,8 @@ validates a config and prints it resolved.
 
 Exit codes: 0 success, 1 a run that ended with status "failed" (the reason is printed), 2 bad input
 (a config error, a missing or unreadable file, an output folder it cannot write, bad arguments), reported
-as one `dem: error: ...` line, always before any compute.
+as one `dem: error: ...` line, always before any compute, 130 interrupted (Ctrl-C or SIGTERM: one line;
+a checkpoint is kept for the rerun to resume from).
 
 The result (the rate, the output folder, the resolved config) goes to stdout; notes go through
 :mod:`logging` (logger ``dem``) to stderr: ``dem run -q`` shows only warnings and errors and no progress
@@ -16,6 +17,7 @@ import argparse
 import json
 import logging
 import math
+import signal
 import sys
 import tomllib
 import typing
@@ -36,7 +38,7 @@ from dem.config import (
     with_overrides,
 )
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 LOGGER = logging.getLogger("dem")
 LEVELS = {-1: logging.WARNING, 0: logging.INFO, 1: logging.DEBUG}  # -q, default, -v
 
@@ -130,17 +132,30 @@ def _cmd_run(args: argparse.Namespace) -> int:
         checkpoint = args.out / "checkpoint.pkl"
         if checkpoint.exists():
             LOGGER.info(f"resuming from {checkpoint}")
-    result = run_silo(
-        cfg,
-        out_dir=args.out,
-        threads=args.threads,
-        seed=cfg.run.seed,
-        vtk_every=args.vtk_every,
-        progress=not (args.no_progress or args.verbosity < 0),
-        checkpoint=checkpoint,
-        checkpoint_every_s=args.checkpoint_every or 0.01,
-        resume_across_versions=args.resume_across_versions,
-    )
+    before = signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM stops a run as Ctrl-C does
+    try:
+        result = run_silo(
+            cfg,
+            out_dir=args.out,
+            threads=args.threads,
+            seed=cfg.run.seed,
+            vtk_every=args.vtk_every,
+            progress=not (args.no_progress or args.verbosity < 0),
+            checkpoint=checkpoint,
+            checkpoint_every_s=args.checkpoint_every or 0.01,
+            resume_across_versions=args.resume_across_versions,
+        )
+    except KeyboardInterrupt:
+        if checkpoint is None:
+            kept = " (no checkpoint: with --checkpoint-every S a rerun resumes)"
+        elif checkpoint.exists():
+            kept = f"; {checkpoint} is kept: rerun the same command to resume from it"
+        else:
+            kept = " before the first checkpoint"
+        print(f"dem: interrupted{kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, before)
     if result.status != "ok":
         print(f"dem: run failed: {result.reason} (see {args.out / 'summary.json'})", file=sys.stderr)
         return EXIT_FAILED

@@ -231,14 +231,13 @@ def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | No
     chunk = max(1, round(chunk_s / dt))  # records follow the step counter, not the chunk boundaries
     report = None
     if resume is not None:
-        records, above, t_open, steps = resume["records"], resume["above"], resume["t_open"], resume["steps"]
+        records, above, steps = resume["records"], resume["above"], resume["steps"]
     else:
         records = np.zeros((n_max // record_every + 2, engine.N_RECORD_COLUMNS))
         above = float(sim.mass[(sim.active == engine.ACTIVE) & (sim.pos[:, 2] > 0)].sum())
         # the first record is the closed silo at the moment of opening (time 0, nothing below or out)
         records[0, R_ABOVE] = above
         sim.n_records = 1
-        t_open = sim.counters[engine.C_STEPS] * dt
         sim.counters[engine.C_RECORD_ORIGIN] = sim.counters[engine.C_STEPS]  # records every 1/record_hz from here
         if d.mode == "recirculating":
             alive = sim.active == engine.ACTIVE
@@ -256,10 +255,12 @@ def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | No
         if d.mode == "empty" and records[last, R_ABOVE] <= 1e-3 * above and records[last, R_BELOW] == 0.0:
             break
         if on_chunk is not None and steps < n_max:
-            on_chunk({"records": records, "above": above, "t_open": t_open, "steps": steps})
+            on_chunk({"records": records, "above": above, "steps": steps})
     n_rec = sim.n_records
     rec = records[:n_rec].copy()
-    rec[1:, R_TIME] -= t_open  # times since opening
+    # times since opening from the step index (record k is k * record_every steps after it), not a difference
+    # of two summed times: at 200 Hz the record of 0.15 s reads 0.15, not 0.15000000000000002
+    rec[:, R_TIME] = np.arange(n_rec) * record_every * dt
     info = {"mode": d.mode, "record_every_steps": record_every, "discharge_time_s": steps * dt,
             "initial_mass_in_silo_kg": above, "ok": bool(report is None or report.ok),
             "reason": report.reason if report is not None and not report.ok else ""}
