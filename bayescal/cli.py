@@ -160,6 +160,11 @@ SIMULATOR_HELP = ("simulator for the design runs, overriding the experiment's [s
                   "model for tests (docs/simulators.md); a campaign keeps the simulator it was made with")
 
 
+STORED_HELP = ("run the simulator a stored record (the posterior's experiment, the campaign store) names even when "
+               "it runs a program or imports code outside bayescal; refused without it, showing what it would run "
+               "(docs/trust.md)")
+
+
 def _is_config(target: str) -> bool:
     return target.lower().endswith(".toml")
 
@@ -225,7 +230,7 @@ def _design_exit(store) -> int:
 
 def cmd_design(a: argparse.Namespace) -> int:
     from bayescal.experiment.config import load_experiment
-    from bayescal.campaign.runner import available_cores, check_parallel, resolve_simulator, run_campaign
+    from bayescal.campaign.runner import available_cores, check_before_running, resolve_simulator, run_campaign
     from bayescal.campaign.store import CampaignStore, utc_now
 
     if a.status:
@@ -238,8 +243,7 @@ def cmd_design(a: argparse.Namespace) -> int:
                             f"summarise a campaign)")
     exp = load_experiment(a.target)
     out = a.out or exp.store_path()
-    if a.scheduler is None:  # (a Dask cluster's cores are checked once connected, before any run is sent)
-        check_parallel(a.workers, a.threads_per_run, available_cores())
+    check_before_running(a.workers, a.threads_per_run, a.scheduler)
     if a.refine:
         return _refine(a, exp, out)
     n = a.n if a.n is not None else exp.design.n
@@ -289,8 +293,8 @@ def _print_status(store, as_json: bool, last_command: bool = False) -> None:
 
 def _refine(a: argparse.Namespace, exp, out: Path) -> int:
     from bayescal.inference.refine import default_out_dir, refine_campaign
-    from bayescal.campaign.runner import resolve_simulator
     from bayescal.campaign.store import CampaignStore, utc_now
+    from bayescal.campaign.trust import stored_simulator
 
     if a.n is None:
         raise BayescalError("--refine needs --n M: the number of points each round adds")
@@ -304,8 +308,12 @@ def _refine(a: argparse.Namespace, exp, out: Path) -> int:
         store.check_experiment(exp)
         spec = a.simulator or store.meta().get("simulator", "dem")
         store.check_simulator(spec)
+        # the options (a command) are those of the config given; a simulator the store names is vetted
+        sim = stored_simulator(spec, exp, source=str(out), spec_from_record=spec not in (a.simulator,
+                               exp.simulator.name), options_from_record=False, allowed=a.use_stored_simulator,
+                               hint="name the simulator yourself with --simulator SPEC", log=_log)
         table = refine_campaign(store, exp, a.refine, a.n, rounds=a.rounds, target_ratio=a.target_ratio,
-                                out_dir=out_dir, simulator=resolve_simulator(spec, exp), workers=a.workers,
+                                out_dir=out_dir, simulator=sim, workers=a.workers,
                                 threads_per_run=a.threads_per_run, scheduler=a.scheduler,
                                 progress=_progress(a), log=_log)
         store.append_history({"command": "bayescal " + " ".join(a.argv), "finished_at": utc_now(),
@@ -321,7 +329,9 @@ def cmd_validate(a: argparse.Namespace) -> int:
     res = run_validation(a.posterior, a.k, a.out, k_outside=a.k_outside, replicates=a.replicates,
                          references=not a.no_references,
                          workers=a.workers, threads_per_run=a.threads_per_run, scheduler=a.scheduler,
-                         simulator=a.simulator, progress=_progress(a), log=_log, figures=validation_plot)
+                         simulator=a.simulator, experiment=a.experiment,
+                         use_stored_simulator=a.use_stored_simulator, progress=_progress(a), log=_log,
+                         figures=validation_plot)
     print(Path(res["files"][-1]).read_text())
     for f in res["files"]:
         print(f)
@@ -519,6 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--retry-failed", action="store_true", help="run failed runs again")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.add_argument("--simulator", metavar="SPEC", help=SIMULATOR_HELP)
+    d.add_argument("--use-stored-simulator", action="store_true", help=STORED_HELP)
     d.add_argument("--refine", metavar="posterior.nc",
                    help="sequential refinement: add --n M points per round where the surrogate is least sure inside "
                         "this posterior's 95 %% region, refit, repeat (see --rounds, --target-ratio)")
@@ -552,6 +563,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--threads-per-run", type=_int_at_least(1), metavar="T", help="threads given to each run")
     v.add_argument("--scheduler", metavar="ADDRESS", help="send runs to this Dask distributed scheduler")
     v.add_argument("--simulator", metavar="SPEC", help="default: the simulator of the posterior's campaign")
+    v.add_argument("--experiment", metavar="CONFIG.toml", help="the experiment file the posterior was fitted on: "
+                   "its simulator (command, options) runs; without it a posterior's stored simulator that runs a "
+                   "program or imports code outside bayescal is refused (docs/trust.md)")
+    v.add_argument("--use-stored-simulator", action="store_true", help=STORED_HELP)
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
     v.set_defaults(func=cmd_validate)
 
@@ -569,8 +584,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", type=OUT_FILE, default="posterior.nc", metavar="posterior.nc",
                    help="netCDF output (default: %(default)s)")
     f.add_argument("--walkers", type=_int_at_least(2), help="emcee walkers: even, >= 2 x parameters + 2")
-    f.add_argument("--block-steps", type=_int_at_least(1))
-    f.add_argument("--max-steps", type=_int_at_least(1))
+    f.add_argument("--block-steps", type=_int_at_least(50))
+    f.add_argument("--max-steps", type=_int_at_least(50))
     f.add_argument("--seed", type=_int_at_least(0))
     f.add_argument("--ensembles", type=_int_at_least(1), metavar="E",
                    help="independent emcee ensembles; convergence is judged across them (default: [fit] ensembles, 4)")
@@ -626,8 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--analysis", metavar="DIR", help="folder with analysis.json (default: run the analysis)")
     rp.add_argument("--no-analysis", action="store_true", help="do not run the sensitivity analysis here")
     rp.add_argument("--walkers", type=_int_at_least(2), help="fit without --posterior: as `bayescal fit`")
-    rp.add_argument("--block-steps", type=_int_at_least(1), help="as `bayescal fit`")
-    rp.add_argument("--max-steps", type=_int_at_least(1), help="as `bayescal fit`")
+    rp.add_argument("--block-steps", type=_int_at_least(50), help="as `bayescal fit`")
+    rp.add_argument("--max-steps", type=_int_at_least(50), help="as `bayescal fit`")
     rp.add_argument("--seed", type=_int_at_least(0), help="as `bayescal fit`")
     rp.add_argument("--ensembles", type=_int_at_least(1), metavar="E", help="as `bayescal fit`")
     rp.set_defaults(func=cmd_report)

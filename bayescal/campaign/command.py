@@ -35,7 +35,7 @@ import subprocess
 import tempfile
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Annotated, Any
 
 from bayescal.errors import BayescalError, SimulatorError
@@ -105,6 +105,20 @@ def fill(text: str, values: dict[str, Any], where: str) -> str:
                              "written {{ or }}") from None
 
 
+def escapes_run_folder(path: str, plain: bool) -> str | None:
+    """Why ``path`` would not name a file inside the run folder (None: it does); ``plain``: a bare file name,
+    no folder part (a template's name)."""
+    if not path:
+        return "is empty"
+    if PurePath(path).is_absolute():
+        return "is an absolute path"
+    if ".." in path.replace("\\", "/").split("/"):
+        return "goes up with '..'"
+    if plain and ("/" in path or "\\" in path):
+        return "has a folder part ('/')"
+    return None
+
+
 def placeholders(text: str) -> set[str]:
     """The names of the ``{name}`` placeholders of a template (those :func:`fill` can parse)."""
     try:
@@ -163,6 +177,14 @@ class CommandSimulator:
             raise self._error(str(e)) from None
 
     def _check_names(self) -> None:
+        spec = self.spec
+        for key, path, plain in ([(f"simulator.options.templates.{n}", n, True) for n in spec.templates]
+                                 + [("simulator.options.output", spec.output, False),
+                                    ("simulator.options.summary_file", spec.summary_file, False)]):
+            why = None if path is None else escapes_run_folder(path, plain)
+            if why:
+                raise self._error(f"{key}: {path!r} {why}: every file a run writes or reads stays in its run folder; "
+                                  + ("give a plain file name" if plain else "give a path relative to the run folder"))
         for name in self.experiment.names:
             if name in RESERVED:
                 raise self._error(f"parameters.{name}: the name {name!r} is a placeholder every run fills; rename the parameter")

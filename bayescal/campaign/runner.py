@@ -38,10 +38,13 @@ import itertools
 import inspect
 import logging
 import os
+import signal
 import socket
 import sys
+import threading
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
@@ -55,6 +58,10 @@ LOGGER = logging.getLogger(__name__)
 ENTRY_POINT_GROUP = "bayescal.simulators"  # where plug-in packages register simulators by name
 CORES_RESOURCE = "cores"  # the Dask worker resource a run's threads are counted against
 WORKER_WAIT_S = 60.0  # how long a campaign waits for the first Dask worker to join the scheduler
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")  # Dask's TCP-based comms: an address is HOST:PORT behind one
+SCHEDULER_PROBE_S = 5.0  # how long the check before anything is created tries to reach the scheduler
+PARENT_POLL_S = 0.2  # how often a pool worker looks whether the process that started it is still there
+WORKER_STOP_S = 10.0  # how long an interruption waits for the pool workers to end their runs' processes
 
 
 @dataclass
@@ -233,6 +240,36 @@ def check_parallel(workers: int | None, threads: int | None, cores: int) -> None
         raise BayescalError(f"--workers {workers} exceeds the {cores} cores of this machine")
 
 
+def scheduler_endpoint(address: str) -> tuple[str, int]:
+    """(host, port) of a Dask scheduler address, ``HOST:PORT`` or ``SCHEME://HOST:PORT`` with a scheme of
+    :data:`SCHEDULER_SCHEMES`; a one-line error otherwise."""
+    scheme, sep, rest = address.partition("://")
+    host, _, port = (rest if sep else address).rpartition(":")
+    host = host.strip("[]")  # an IPv6 host is written [::1]:8786
+    if (sep and scheme not in SCHEDULER_SCHEMES) or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise BayescalError(f"--scheduler {address!r} is not a Dask scheduler address: give HOST:PORT or "
+                            f"tcp://HOST:PORT (schemes {', '.join(SCHEDULER_SCHEMES)}), as `dask scheduler` prints "
+                            f"it, e.g. tcp://10.0.0.5:8786")
+    return host, int(port)
+
+
+def check_before_running(workers: int | None, threads: int | None, scheduler: Any) -> None:
+    """What a campaign's command checks before it creates anything: the workers and threads per run this
+    machine's cores hold, or (a scheduler address) its form and that something listens there (one line each;
+    a Dask cluster's cores are checked once connected, before any run is sent)."""
+    if scheduler is None:
+        check_parallel(workers, threads, available_cores())
+        return
+    if not isinstance(scheduler, str):  # a Client or a cluster object: already connected
+        return
+    host, port = scheduler_endpoint(scheduler)
+    try:
+        socket.create_connection((host, port), timeout=SCHEDULER_PROBE_S).close()
+    except OSError as e:
+        raise BayescalError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e.strerror or e}); start it "
+                            f"(`dask scheduler`, docs/cluster.md) or give its address") from None
+
+
 def plan_parallel(workers: int | None, threads: int | None, cores: int, n_runs: int) -> tuple[int, int]:
     """Workers and threads per run with workers * threads <= cores (an explicit request above it is an
     error). Defaults: one single-threaded run per core; fewer runs than cores give each run more threads."""
@@ -278,15 +315,46 @@ class _Serial(_Backend):
         pass
 
 
+def _worker_init(parent_pid: int) -> None:
+    """A pool worker leaves SIGINT to its parent, which stops the workers with SIGTERM; SIGTERM ends the run in
+    flight through the simulator's own clean-up (a command's process group is killed) and then the worker
+    (:func:`_pooled`). A watcher thread sends it that SIGTERM once ``parent_pid`` is no longer its parent (the
+    parent died, kill -9 included), so no worker outlives the campaign's process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _end_worker)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="bayescal-parent-watch", daemon=True).start()
+
+
+def _end_worker(signum: int, frame: Any) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second one ends the worker at once
+    raise SystemExit(128 + signum)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)  # the main thread runs the simulator
+
+
+def _pooled(fn: Callable, *args: Any) -> Any:
+    """``fn(*args)`` in a pool worker; a worker told to end leaves once the run's clean-up has run, instead of
+    reporting to a pool that is going away."""
+    try:
+        return fn(*args)
+    except SystemExit as e:
+        os._exit(e.code if isinstance(e.code, int) else 1)
+
+
 class _Pool(_Backend):
     def __init__(self, workers: int):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                      initializer=_worker_init, initargs=(os.getpid(),))
 
     def submit(self, fn: Callable, *args: Any) -> Any:
-        return self.ex.submit(fn, *args)
+        return self.ex.submit(_pooled, fn, *args)
 
     def wait_first(self, futures: set) -> set:
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -296,15 +364,35 @@ class _Pool(_Backend):
     def cancel(self, futures: set) -> None:
         for f in futures:
             f.cancel()
-        # an interruption must not wait for runs in flight (a DEM run can take minutes): stop the workers
-        for proc in list(getattr(self.ex, "_processes", {}).values()):
+        # an interruption must not wait for runs in flight (a DEM run can take minutes): stop the workers, and
+        # wait for them to end their runs' processes (_worker_init) before the campaign's process exits
+        procs = list(getattr(self.ex, "_processes", {}).values())
+        for proc in procs:
             try:
                 proc.terminate()
             except Exception:  # pragma: no cover
                 pass
+        deadline = time.monotonic() + WORKER_STOP_S
+        for proc in procs:
+            proc.join(max(0.0, deadline - time.monotonic()))
 
     def close(self) -> None:
         self.ex.shutdown(wait=True, cancel_futures=True)
+
+
+DASK_LOGGERS = ("distributed", "tornado", "asyncio")  # Dask's own logging, and that of what it runs on
+
+
+def _quiet_dask() -> dict[logging.Logger, int]:
+    """Dask's loggers (:data:`DASK_LOGGERS` and their children with a level of their own) raised to CRITICAL:
+    a lost scheduler or worker is said in the campaign's one line, not in Dask's tracebacks. Returns the
+    levels to restore."""
+    names = [n for n in logging.Logger.manager.loggerDict if n.split(".")[0] in DASK_LOGGERS]
+    loggers = {logging.getLogger(n) for n in (*DASK_LOGGERS, *names)}
+    saved = {lg: lg.level for lg in loggers}
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    return saved
 
 
 class _Dask(_Backend):
@@ -313,6 +401,7 @@ class _Dask(_Backend):
             from distributed import Client
         except ImportError as e:  # pragma: no cover
             raise BayescalError(f"--scheduler needs dask.distributed: {e}") from None
+        self._levels = _quiet_dask()
         if isinstance(scheduler, Client):
             self.client, self._own = scheduler, False
         else:
@@ -320,6 +409,7 @@ class _Dask(_Backend):
             try:
                 self.client, self._own = Client(address, timeout="20s"), True
             except (OSError, TimeoutError) as e:
+                self._restore_logging()
                 raise BayescalError(f"--scheduler {address}: cannot connect to the Dask scheduler ({e})") from None
         self.address = self.client.scheduler.address
         try:
@@ -402,20 +492,29 @@ class _Dask(_Backend):
             self.client.cancel(list(futures))
 
     def close(self) -> None:
-        if not self._own:
-            return
-        if self._connected():
-            self.client.close()
-            return
-        # the client's reconnection attempt logs a traceback when closing cancels it: the one-line error
-        # raised for the lost scheduler already says what happened
-        log = logging.getLogger("distributed")
-        level = log.level
-        log.setLevel(logging.CRITICAL)
         try:
-            self.client.close(timeout=5)
+            if self._own:
+                self.client.close(timeout=5)
         finally:
-            log.setLevel(level)
+            self._restore_logging()
+
+    def _restore_logging(self) -> None:
+        for lg, level in self._levels.items():
+            lg.setLevel(level)
+
+
+@contextmanager
+def _sigterm_interrupts() -> Any:
+    """SIGTERM ends a campaign as Ctrl-C does (KeyboardInterrupt: the runs in flight and their processes are
+    stopped, the store released, exit 130), where Python can take signals: in the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 def run_campaign(store: CampaignStore, simulator: Callable, *, workers: int | None = None,
@@ -424,7 +523,7 @@ def run_campaign(store: CampaignStore, simulator: Callable, *, workers: int | No
     """Run every pending (and interrupted) run of ``store`` with ``simulator``, holding the campaign's
     lock; return counts."""
     log = log or LOGGER.info
-    with store.lock():
+    with store.lock(), _sigterm_interrupts():
         reset = store.reset_interrupted()
         if reset:
             log(f"resuming: {reset} interrupted run(s) put back to pending")

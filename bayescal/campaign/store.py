@@ -118,6 +118,15 @@ def decode_series(b: bytes | None) -> np.ndarray:
     return np.frombuffer(zlib.decompress(b), dtype="<f8").copy()
 
 
+def _db_error(path: Path, e: sqlite3.DatabaseError, what: str) -> StoreError:
+    """The one line for an SQLite error: a read-only store said as such (SQLite's SQLITE_READONLY*), else
+    ``what``."""
+    if getattr(e, "sqlite_errorname", "").startswith("SQLITE_READONLY"):
+        return StoreError(f"{path}: the campaign store is read-only ({e}); make the file and its folder writable, "
+                          f"or work on a copy in a folder you can write")
+    return StoreError(f"{path}: {what} ({e})")
+
+
 def _process_token(pid: int | None = None) -> str:
     """host:pid:start-time of a process (start time guards against a recycled pid)."""
     pid = os.getpid() if pid is None else pid
@@ -216,7 +225,7 @@ class CampaignStore:
             conn.execute("PRAGMA foreign_keys=ON")
             return conn
         except sqlite3.DatabaseError as e:
-            raise StoreError(f"{path}: not a campaign store or corrupted ({e})") from None
+            raise _db_error(path, e, "not a campaign store or corrupted") from None
 
     @classmethod
     def open(cls, path: str | Path, read_only: bool = True) -> "CampaignStore":
@@ -244,7 +253,7 @@ class CampaignStore:
                 raise StoreError(f"{path}: campaign schema {meta['schema_version']} is not the supported {SCHEMA_VERSION}")
         except sqlite3.DatabaseError as e:
             conn.close()
-            raise StoreError(f"{path}: not a campaign store or corrupted ({e})") from None
+            raise _db_error(path, e, "not a campaign store or corrupted") from None
         except StoreError:
             conn.close()
             raise
@@ -312,7 +321,7 @@ class CampaignStore:
         try:
             return self._conn.execute(sql, tuple(args)).fetchall()
         except sqlite3.DatabaseError as e:
-            raise StoreError(f"{self.path}: campaign store error ({e})") from None
+            raise _db_error(self.path, e, "campaign store error") from None
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
@@ -329,7 +338,7 @@ class CampaignStore:
                 self._conn.execute("ROLLBACK")
                 raise
         except sqlite3.DatabaseError as e:
-            raise StoreError(f"{self.path}: campaign store error ({e})") from None
+            raise _db_error(self.path, e, "campaign store error") from None
 
     def _tx(self, statements: list[tuple[str, tuple]]) -> list[int]:
         """Run statements in one IMMEDIATE transaction; return their row counts."""

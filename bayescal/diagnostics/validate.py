@@ -435,18 +435,44 @@ def markdown_table(result: dict, exp: Any) -> str:
     return "\n".join(lines)
 
 
+def _simulator(bundle: Any, posterior_path: str | Path, simulator: str | None, experiment: str | Path | None,
+               use_stored: bool, log: Callable[[str], None]) -> tuple[str, Callable]:
+    """(spec, simulator) of the validation runs: its options from the user's experiment file when given (the
+    one the posterior was fitted on), else from the posterior's stored record, vetted
+    (:func:`bayescal.campaign.trust.stored_simulator`)."""
+    from bayescal.campaign.trust import stored_simulator
+    from bayescal.experiment.config import load_experiment
+
+    exp = bundle.experiment
+    if experiment is not None:
+        exp = load_experiment(experiment)
+        if exp.config_hash() != bundle.experiment.config_hash():
+            raise BayescalError(f"--experiment {experiment}: not the experiment {posterior_path} was fitted on (config "
+                                f"hash {exp.config_hash()} != {bundle.experiment.config_hash()}); give the "
+                                f"experiment file of its campaign")
+    spec = simulator or bundle.simulator
+    from_record = simulator is None and (experiment is None or spec != exp.simulator.name)
+    return spec, stored_simulator(spec, exp, source=str(posterior_path), spec_from_record=from_record,
+                                  options_from_record=experiment is None, allowed=use_stored, log=log,
+                                  hint="name the simulator yourself with --simulator SPEC" if experiment else
+                                  "give the experiment file you trust with --experiment CONFIG.toml")
+
+
 _REQUEST_KEYS = ("surrogate_training_hash", "k", "k_outside", "replicates", "references")
 
 
 def run_validation(posterior_path: str | Path, k: int, out_dir: str | Path, *, k_outside: int = K_OUTSIDE,
                    replicates: int = 1, references: bool = True, workers: int | None = None,
                    threads_per_run: int | None = None, scheduler: Any = None, simulator: str | None = None,
+                   experiment: str | Path | None = None, use_stored_simulator: bool = False,
                    progress: bool = True, log: Callable[[str], None] | None = None,
                    figures: Callable[[dict, Any, Path], list[Path]] | None = None) -> dict:
     """Pick, run (or resume) and summarise; returns the result dict (also written to out_dir, with the
-    figures ``figures`` draws)."""
+    figures ``figures`` draws). The simulator is ``experiment``'s (the user's file, which must be the one the
+    posterior was fitted on), or the posterior's stored one: refused when it would run a program or code the
+    file names, unless ``use_stored_simulator`` (:func:`bayescal.campaign.trust.stored_simulator`)."""
     from bayescal.inference.netcdf import load_posterior
-    from bayescal.campaign.runner import resolve_simulator, run_campaign
+    from bayescal.campaign.runner import check_before_running, run_campaign
     from bayescal.campaign.store import CampaignStore
 
     log = log or logging.getLogger(__name__).info
@@ -456,19 +482,19 @@ def run_validation(posterior_path: str | Path, k: int, out_dir: str | Path, *, k
         raise BayescalError(f"--k-outside must be >= 0 (got {k_outside})")
     if replicates < 1:
         raise BayescalError(f"--replicates must be >= 1 (got {replicates})")
+    check_before_running(workers, threads_per_run, scheduler)
     bundle = load_posterior(posterior_path)
     exp = bundle.experiment
     model = posterior_model(bundle)
-    spec = simulator or bundle.simulator
+    spec, sim = _simulator(bundle, posterior_path, simulator, experiment, use_stored_simulator, log)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     store_path = out_dir / "validation.sqlite"
     request = {"posterior": str(Path(posterior_path).resolve()), "surrogate_training_hash": bundle.training_hash,
                "k": k, "k_outside": k_outside, "replicates": replicates, "references": references}
-    store = CampaignStore.create(store_path, exp, simulator=spec)
-    sim = resolve_simulator(spec, exp)
     if hasattr(sim, "check"):
         sim.check()
+    store = CampaignStore.create(store_path, exp, simulator=spec)
     # The request is read and the points added under the campaign's lock: two validations started at once
     # in one folder add the points once, and the second is refused while the first runs.
     with store.lock():

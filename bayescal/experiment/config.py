@@ -82,6 +82,7 @@ class DemTable:
 SimulatorName = Annotated[Text, schema.rule(re.compile(r"[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?").fullmatch,
                                             'a registered name such as "liggghts", or "package.module:callable"',
                                             "is not a simulator name")]
+MIN_FIT_STEPS = 50  # the fewest [fit] block_steps / max_steps (bayescal fit --block-steps / --max-steps alike)
 BUILTIN_DEM = "dem"  # the simulator that reads [dem] and dem_field (bayescal.campaign.runner.DemSimulator)
 
 
@@ -325,8 +326,8 @@ class FitSettings:
 
     walkers: Annotated[Integer, Field(ge=2, description=(
         "emcee walkers, even and at least 2 × parameters + 2; unset: max(32, 4 × parameters)"))] = 32
-    block_steps: Annotated[Integer, Field(ge=50, description="steps between convergence checks")] = 1000
-    max_steps: Annotated[Integer, Field(ge=50, description="most steps; at least `block_steps`")] = 20000
+    block_steps: Annotated[Integer, Field(ge=MIN_FIT_STEPS, description="steps between convergence checks")] = 1000
+    max_steps: Annotated[Integer, Field(ge=MIN_FIT_STEPS, description="most steps; at least `block_steps`")] = 20000
     autocorr_multiple: Annotated[Number, Field(ge=1, description=(
         "run until the chains are this many autocorrelation times long"))] = 50.0
     seed: Annotated[Integer, Field(ge=0, description="seed of the sampler")] = 1
@@ -853,7 +854,8 @@ def load_experiment(path: str | Path, resolve_dem: bool = True) -> Experiment:
     """Read and validate an experiment TOML; relative paths in it are relative to its folder."""
     path = Path(path)
     if not path.is_file():
-        raise ExperimentConfigError(f"{path}: experiment config not found")
+        raise ExperimentConfigError(f"{path}: " + ("a folder, not an experiment config (.toml) file" if path.is_dir()
+                                                   else "experiment config not found"))
     try:
         with open(path, "rb") as fh:
             doc = tomllib.load(fh)

@@ -82,9 +82,9 @@ def read_record(path: str | Path, time_unit: str | None = None, mass_unit: str |
     p = Path(path)
     name = label or str(path)
     if not p.is_file():
-        raise _ferr(where, name, f"file not found ({p})")
+        raise _ferr(where, name, f"{p} is a folder, not a CSV file" if p.is_dir() else f"file not found ({p})")
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheet exports) is dropped
     except (OSError, UnicodeDecodeError) as e:
         raise _ferr(where, name, f"cannot read: {e}") from None
     rows = [(i + 1, ln.strip()) for i, ln in enumerate(text.splitlines())]

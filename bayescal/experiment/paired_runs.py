@@ -193,7 +193,8 @@ def read_paired_runs(path: str, base_dir: Path | None, parameters: Any, over: li
             raise _e(loc, "relative path but no base directory to resolve it; give an absolute path")
         p = base_dir / p
     if not p.is_file():
-        raise _e(loc, f"file not found ({p}); give the CSV of paired runs, relative to the experiment file")
+        raise _e(loc, (f"{p} is a folder, not a file" if p.is_dir() else f"file not found ({p})")
+                 + "; give the CSV of paired runs, relative to the experiment file")
     try:
         raw = p.read_bytes()
         text = raw.decode("utf-8-sig")

@@ -258,6 +258,8 @@ def read_idata(path: str | Path):
 
     az = _import_arviz()
     path = Path(path)
+    if path.is_dir():
+        raise BayescalError(f"{path} is a folder, not a posterior file (the posterior.nc `bayescal fit` writes)")
     if not path.is_file():
         raise BayescalError(f"posterior file not found: {path}")
     try:

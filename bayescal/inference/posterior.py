@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from bayescal.experiment.config import Experiment
+from bayescal.experiment.config import MIN_FIT_STEPS, Experiment
 from bayescal.inference.conflict import (CHECK_PRIOR_DRAWS, CONFLICT_P, EDGE_FRACTION, EDGE_MASS,  # noqa: F401
                                          PRIOR_SD_RANGE, REACH_Z, ConflictCheck, closest_parameter_set, edge_mass,
                                          prior_data_check, search_box)
@@ -88,12 +88,14 @@ def fit_settings(experiment: Any, *, walkers: int | None = None, max_steps: int 
     fs = dataclasses.replace(fs, **over)
     if fs.walkers < 2 * experiment.ndim + 2 or fs.walkers % 2:
         raise BayescalError(f"--walkers must be even and >= {2 * experiment.ndim + 2} (got {fs.walkers})")
-    if fs.max_steps < 1 or fs.block_steps < 1:
-        raise BayescalError("--max-steps and --block-steps must be >= 1")
+    if fs.max_steps < MIN_FIT_STEPS or fs.block_steps < MIN_FIT_STEPS:
+        raise BayescalError(f"--max-steps and --block-steps must be >= {MIN_FIT_STEPS}, as [fit] max_steps and "
+                            f"block_steps")
     if fs.ensembles < 1:
         raise BayescalError(f"--ensembles must be >= 1 (got {fs.ensembles})")
-    if fs.block_steps > fs.max_steps:
-        fs = dataclasses.replace(fs, block_steps=fs.max_steps)
+    if fs.block_steps > fs.max_steps:  # as the experiment file refuses it: fit.max_steps >= fit.block_steps
+        raise BayescalError(f"--max-steps {fs.max_steps} is below the {fs.block_steps} steps between convergence "
+                            f"checks: give --max-steps >= {fs.block_steps} or a smaller --block-steps")
     return fs
 
 

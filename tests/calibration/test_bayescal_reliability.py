@@ -277,8 +277,8 @@ def test_default_refine_out_is_checked_too(tmp_path, write_experiment, capsys):
 
 # ---- 4. arguments validated at the boundary -----------------------------------------------------------
 @pytest.mark.parametrize("argv, what", [
-    (["fit", "{store}", "--max-steps", "0"], "--max-steps: must be >= 1"),
-    (["fit", "{store}", "--block-steps", "0"], "--block-steps: must be >= 1"),
+    (["fit", "{store}", "--max-steps", "0"], "--max-steps: must be >= 50"),
+    (["fit", "{store}", "--block-steps", "0"], "--block-steps: must be >= 50"),
     (["fit", "{store}", "--walkers", "1"], "--walkers: must be >= 2"),
     (["fit", "{store}", "--seed", "-1"], "--seed: must be >= 0"),
     (["fit", "{store}", "--seed", "x"], "--seed: expected an integer"),
@@ -291,7 +291,7 @@ def test_default_refine_out_is_checked_too(tmp_path, write_experiment, capsys):
     (["validate", "{store}", "--k", "0", "--out", "{tmp}/v"], "--k: must be >= 1"),
     (["validate", "{store}", "--k", "2", "--replicates", "0", "--out", "{tmp}/v"], "--replicates: must be >= 1"),
     (["analyse", "{store}", "--out", "{tmp}/a", "--n-base", "10"], "--n-base: must be >= 64"),
-    (["report", "{store}", "--out", "{tmp}/r.html", "--max-steps", "0"], "--max-steps: must be >= 1"),
+    (["report", "{store}", "--out", "{tmp}/r.html", "--max-steps", "0"], "--max-steps: must be >= 50"),
 ])
 def test_bad_arguments_are_one_line_exit_2(tmp_path, write_experiment, capsys, argv, what):
     subs = {"store": str(tmp_path / "c.sqlite"), "cfg": str(write_experiment()), "tmp": str(tmp_path)}
