@@ -83,20 +83,21 @@ def scratch(tmp_path, monkeypatch):
 # ---- item 2: run folders confined ---------------------------------------------------------------------
 @pytest.mark.parametrize("options,key", [
     ('templates = {"../escape.txt" = "in.fake"}', "simulator.options.templates.../escape.txt"),
-    ('templates = {"/tmp/bayescal-escape.txt" = "in.fake"}', "simulator.options.templates./tmp/bayescal-escape.txt"),
+    ('templates = {"{tmp}/abs-escape.txt" = "in.fake"}', "simulator.options.templates.{tmp}/abs-escape.txt"),
     ('templates = {"sub/in.txt" = "in.fake"}', "simulator.options.templates.sub/in.txt"),
     ('output = "/etc/hostname"', "simulator.options.output"),
     ('output = "out/../../mass.csv"', "simulator.options.output"),
     ('summary_file = "../summary.json"', "simulator.options.summary_file"),
 ])
 def test_a_file_outside_the_run_folder_is_refused_before_any_run(tmp_path, capsys, options, key):
+    options, key = options.replace("{tmp}", str(tmp_path)), key.replace("{tmp}", str(tmp_path))
     cfg = experiment(tmp_path, options)
     assert main(["-q", "design", str(cfg), "--workers", "1", "--no-progress"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith(f"bayescal: error: {cfg}: {key}: "), err
     assert "stays in its run folder" in err[0]
     assert not (tmp_path / "ran").exists() and not (tmp_path / "escape.txt").exists()
-    assert not Path("/tmp/bayescal-escape.txt").exists()
+    assert not (tmp_path / "abs-escape.txt").exists()
     assert not list(tmp_path.glob("*.sqlite"))  # nothing made
 
 
