@@ -1,5 +1,6 @@
-"""The `dem` command line: `dem run CONFIG.toml --out DIR` runs a silo discharge, `dem check CONFIG.toml`
-validates a config and prints it resolved.
+"""The `dem` command line: `dem run CONFIG.toml --out DIR` runs a silo discharge (or, for a config with a
+[heap] table, the angle-of-repose test of `dem.heap`), `dem check CONFIG.toml` validates a config and prints
+it resolved.
 
 Exit codes: 0 success, 1 a run that ended with status "failed" (the reason is printed), 2 bad input
 (a config error, a missing or unreadable file, an output folder it cannot write, bad arguments), reported
@@ -27,11 +28,13 @@ from pathlib import Path
 from dem import __version__
 from dem.config import (
     ConfigError,
+    HeapConfig,
     SiloConfig,
     check_threads,
     config_to_dict,
     config_to_toml,
     fill_z_range_m,
+    heap_fill_z_range_m,
     hopper_height_m,
     load_config,
     particle_count,
@@ -88,8 +91,8 @@ def _parser() -> argparse.ArgumentParser:
         "--checkpoint-every",
         type=_positive_seconds,
         metavar="S",
-        help="save the run's state to DIR/checkpoint.pkl every S seconds of simulated time; rerunning the "
-        "same command resumes from it (for long runs)",
+        help="save the run's state to DIR/checkpoint.npz every S seconds of simulated time; rerunning the "
+        "same command resumes from it (for long runs; an interrupted run keeps it)",
     )
     run.add_argument(
         "--resume-across-versions",
@@ -125,16 +128,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
         ensure_writable_dir(args.out)
     except OSError as exc:
         return _bad_input(f"--out {exc.filename}: cannot write the outputs there ({exc.strerror})")
+    from dem.checkpoint import FILE_NAME
     from dem.silo import run_silo  # imported here: it compiles the Numba kernels
 
     checkpoint = None
     if args.checkpoint_every is not None:
-        checkpoint = args.out / "checkpoint.pkl"
+        checkpoint = args.out / FILE_NAME
         if checkpoint.exists():
             LOGGER.info(f"resuming from {checkpoint}")
+    run = run_silo
+    if isinstance(cfg, HeapConfig):  # a [heap] table: the lifted-cylinder test
+        from dem.heap import run_heap as run
     before = signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM stops a run as Ctrl-C does
     try:
-        result = run_silo(
+        result = run(
             cfg,
             out_dir=args.out,
             threads=args.threads,
@@ -160,7 +167,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"dem: run failed: {result.reason} (see {args.out / 'summary.json'})", file=sys.stderr)
         return EXIT_FAILED
     summary = result.summary
-    print(f"rate = {summary['rate_kg_s']:.4g} ± {summary['rate_stderr_kg_s']:.2g} kg/s")
+    if isinstance(cfg, HeapConfig):
+        print(f"angle = {summary['angle_deg']:.2f} ± {summary['angle_stderr_deg']:.2g} deg")
+    else:
+        print(f"rate = {summary['rate_kg_s']:.4g} ± {summary['rate_stderr_kg_s']:.2g} kg/s")
     print(f"outputs in {args.out}")
     return EXIT_OK
 
@@ -175,8 +185,12 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _describe(cfg: SiloConfig) -> str:
+def _describe(cfg: SiloConfig | HeapConfig) -> str:
     """TOML comment lines with the quantities the config implies."""
+    if isinstance(cfg, HeapConfig):
+        z_min, z_max = heap_fill_z_range_m(cfg)
+        return (f"# config OK: heap test, {particle_count(cfg)} particles, fill region z = {z_min:.4g} .. "
+                f"{z_max:.4g} m in the cylinder\n")
     z_min, z_max = fill_z_range_m(cfg)
     return (
         f"# config OK: {particle_count(cfg)} particles, hopper height {hopper_height_m(cfg.geometry):.4g} m, "

@@ -95,6 +95,9 @@ class ContactConfig:
         "what the Coulomb limit μ|Fn| caps: the whole tangential force, spring + dashpot (EDEM, docs/physics.md), "
         "or the spring force alone, the dashpot added only while the contact sticks (LIGGGHTS 3.8 "
         "`tangential history`)"))] = "total"
+    wall_stiffness: Annotated[Literal["sphere_radius", "yade_facet"], Field(description=(
+        "linear model only: the wall spring's length in series with the grain's, the grain's radius (YADE's "
+        "Wall: kn = E R with one material), or twice it (YADE's facets: kn = 4/3 E R)"))] = "sphere_radius"
     epsd_damping_ratio: Annotated[Number, Field(ge=0, le=1, description=(
         "EPSD only: the rolling dashpot as a fraction of critical"))] = 0.0
     nonviscous_damping: Annotated[Number, Field(ge=0, lt=1, description=(
@@ -206,6 +209,58 @@ class SiloConfig:
     run: RunConfig = field(default_factory=RunConfig)
 
 
+@table
+class HeapTestConfig:
+    """The lifted-cylinder (angle-of-repose) test, base plate at z = 0 (`dem.heap`): the grains settle in a
+    cylinder standing on a rough base, the cylinder is lifted, the heap's angle is fitted to its free surface.
+    The base is a disc covered by glued grains of the fill's size distribution (docs/physics.md, "The heap's
+    base")."""
+
+    cylinder_diameter_m: Annotated[Number, Field(gt=0, description=(
+        "inner diameter of the lifted cylinder; at least 4 of the largest grain diameters"))] = 0.045
+    cylinder_height_m: Annotated[Number, Field(gt=0, description=(
+        "height of the cylinder wall; the insertion region must fit below its top"))] = 0.2
+    base_diameter_m: Annotated[Number, Field(gt=0, description=(
+        "diameter of the rough base disc; grains that roll off its rim fall and leave"))] = 0.2
+    base_cover_fraction: Annotated[Number, Field(ge=0, le=0.5, description=(
+        "share of the base's area covered by glued grains placed at random (seeded; random sequential "
+        "addition of discs jams near 0.547); 0 = a smooth plate"))] = 0.4
+    fill_packing_fraction: Annotated[Number, Field(gt=0, le=MAX_FILL_PACKING_FRACTION, description=(
+        "solid fraction of the insertion region inside the cylinder"))] = 0.25
+    settle_time_s: Annotated[Number, Field(gt=0, description=(
+        "fall and settle in the standing cylinder; the bed must then be at rest (the kinetic-energy guard)"))] = 0.4
+    lift_speed_m_s: Annotated[Number, Field(gt=0, description="speed at which the cylinder rises")] = 0.02
+    rest_max_time_s: Annotated[Number, Field(gt=0, description=(
+        "after the rim has cleared the heap, give up (the run fails) if the heap is not at rest by then"))] = 2.0
+    check_every_s: Annotated[Number, Field(gt=0, description=(
+        "how often the lift's end and the rest are checked"))] = 0.01
+    kinetic_energy_per_particle_j: Annotated[Number | None, Field(gt=0, description=(
+        "rest: the mean kinetic energy per moving grain must fall below this; unset: 1e-4 m g d"))] = None
+    fit_height_fraction: Annotated[FractionWindow, Field(description=(
+        "the flank: surface grains whose height above the base lies in this share of the heap's height "
+        "(excludes the top cap and the toe)"))] = (0.2, 0.8)
+    surface_bin_m: Annotated[Number | None, Field(gt=0, description=(
+        "radial width of the surface bins (the highest grain per radius-and-azimuth bin); unset: the mean "
+        "diameter"))] = None
+    azimuth_sectors: Annotated[Integer, Field(ge=3, le=360, description=(
+        "azimuthal bins; the angle's standard error is the spread of the sectors' slopes"))] = 12
+
+
+@table
+class HeapConfig:
+    """A heap run: the silo's material tables and [run], with [heap] in place of the silo's geometry."""
+
+    particles: ParticlesConfig = field(default_factory=lambda: ParticlesConfig(count=3000))
+    wall: WallMaterialConfig = field(default_factory=WallMaterialConfig)
+    particle_particle: InteractionConfig = field(default_factory=InteractionConfig)
+    particle_wall: InteractionConfig = field(
+        default_factory=lambda: InteractionConfig(restitution=0.6, static_friction=0.25)
+    )
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    heap: HeapTestConfig = field(default_factory=HeapTestConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+
 class ConfigError(ValueError):
     """A config value is unknown, missing or out of range; the message names the field and the fix."""
 
@@ -293,8 +348,13 @@ def contact_laws(cfg: SiloConfig) -> tuple[PairLaw, PairLaw]:
     pp, pw = cfg.particle_particle, cfg.particle_wall
     law_pp = pair_law(p.youngs_modulus_pa, p.poisson_ratio, p.youngs_modulus_pa, p.poisson_ratio,
                       pp.restitution, pp.static_friction, pp.rolling_friction, **common)
+    if c.wall_stiffness != "sphere_radius" and c.model != "linear_cundall_strack":
+        raise ConfigError(schema.not_allowed("contact.wall_stiffness", c.wall_stiffness, (
+            f"with contact.model = {schema.fmt(c.model)}: it sets the linear model's wall spring; "
+            f"use contact.model = \"linear_cundall_strack\" or leave it unset")))
     law_pw = pair_law(p.youngs_modulus_pa, p.poisson_ratio, w.youngs_modulus_pa, w.poisson_ratio,
-                      pw.restitution, pw.static_friction, pw.rolling_friction, against_wall=True, **common)
+                      pw.restitution, pw.static_friction, pw.rolling_friction, against_wall=True,
+                      wall_stiffness=c.wall_stiffness, **common)
     return law_pp, law_pw
 
 
@@ -360,15 +420,16 @@ def config_from_dict(d: typing.Mapping[str, typing.Any]) -> SiloConfig:
     """
     if not isinstance(d, typing.Mapping):
         raise ConfigError(f"a config must be a table of tables, got {schema.fmt(d)}")
+    root = HeapConfig if "heap" in d else SiloConfig  # a [heap] table makes it a heap run (dem.heap)
     # a table's missing keys take that section's defaults in SiloConfig() (particle_wall's are not
     # InteractionConfig's), so each table is laid over them before validation
-    defaults = config_to_dict(SiloConfig())
+    defaults = config_to_dict(root())
     document = {name: {**defaults[name], **values} if name in defaults and isinstance(values, typing.Mapping)
                 else values for name, values in d.items()}
     particles = d.get("particles")
     if isinstance(particles, typing.Mapping) and particles.get("total_mass_kg") is not None and "count" not in particles:
         document["particles"]["count"] = None
-    cfg = schema.validate(SiloConfig, document, ConfigError)
+    cfg = schema.validate(root, document, ConfigError)
     _check_rules(cfg)
     return cfg
 
@@ -429,12 +490,14 @@ def validate(cfg: SiloConfig) -> SiloConfig:
 def validated_contact_laws(cfg: SiloConfig) -> tuple[PairLaw, PairLaw]:
     """`validate` `cfg` and return its `contact_laws`, built once for the time-step check and the run
     (`dem.silo.build_simulation`)."""
-    schema.validate(SiloConfig, cfg, ConfigError)  # a config built or replaced in Python is checked like a file
+    schema.validate(type(cfg), cfg, ConfigError)  # a config built or replaced in Python is checked like a file
     return _check_rules(cfg)
 
 
 def _check_rules(cfg: SiloConfig) -> tuple[PairLaw, PairLaw]:
     """The rules that tie the fields of a schema-valid `cfg` together; returns its `contact_laws`."""
+    if isinstance(cfg, HeapConfig):
+        return _check_heap_rules(cfg)
     _check_count_or_mass(cfg)
     _check_geometry(cfg)
     _check_windows(cfg)
@@ -557,11 +620,12 @@ def _check_fill_capacity(cfg: SiloConfig) -> None:
         )
 
 
-def _check_time_step(cfg: SiloConfig, laws: tuple[PairLaw, PairLaw]) -> None:
+def _check_time_step(cfg: SiloConfig | HeapConfig, laws: tuple[PairLaw, PairLaw], z_top_m: float | None = None) -> None:
     """The time step the run would take (run.dt_s, or the default run.dt_fraction_of_rayleigh gives) is
     under the stability limit for the smallest grain the size distribution can draw (`run_time_step_limits`
-    with the config's contact `laws`)."""
-    _, z_top_m = fill_z_range_m(cfg)
+    with the config's contact `laws`), for a fill up to `z_top_m` (unset: the silo's `fill_z_range_m`)."""
+    if z_top_m is None:
+        _, z_top_m = fill_z_range_m(cfg)
     limits = run_time_step_limits(cfg, 0.5 * min_diameter_m(cfg.particles), z_top_m, laws)
     run = cfg.run
     if run.dt_s is not None and run.dt_s > limits.max_dt_s:
@@ -578,3 +642,47 @@ def _check_time_step(cfg: SiloConfig, laws: tuple[PairLaw, PairLaw]) -> None:
             f"it gives dt = {limits.default_dt_s:.4g} s, above {limits.describe()}: use "
             f"run.dt_fraction_of_rayleigh <= {limits.max_dt_s / limits.rayleigh_s:.3g}",
         )
+
+
+# --------------------------------------------------------------------------- the heap (dem.heap)
+
+
+def heap_base_top_m(cfg: HeapConfig) -> float:
+    """Top of the glued base layer: one largest grain diameter above the plate (0 for a smooth plate)."""
+    return max_diameter_m(cfg.particles) if cfg.heap.base_cover_fraction > 0 else 0.0
+
+
+def heap_fill_z_range_m(cfg: HeapConfig) -> tuple[float, float]:
+    """(z_min, z_max) of the insertion region in the cylinder: from one largest diameter above the base's top
+    to the height at which the grains fill `heap.fill_packing_fraction` of the region (radius: the
+    cylinder's less one largest diameter)."""
+    h = cfg.heap
+    d_max = max_diameter_m(cfg.particles)
+    z_min = heap_base_top_m(cfg) + d_max
+    area_m2 = silo_shape.disc_area_m2(0.5 * h.cylinder_diameter_m - d_max)
+    solids_m3 = particle_count(cfg) * mean_particle_volume_m3(cfg.particles)
+    return z_min, z_min + solids_m3 / (h.fill_packing_fraction * area_m2)
+
+
+def _check_heap_rules(cfg: HeapConfig) -> tuple[PairLaw, PairLaw]:
+    """The heap's rules: one of count / mass, a cylinder of >= 4 grain diameters standing inside the base
+    with room around it, a fill that fits under the cylinder's top, a stable time step."""
+    _check_count_or_mass(cfg)
+    h = cfg.heap
+    d_max = max_diameter_m(cfg.particles)
+    if h.cylinder_diameter_m < 4.0 * d_max:
+        raise _out_of_range("heap.cylinder_diameter_m", h.cylinder_diameter_m,
+                            f"must be >= 4 of the largest grain diameters ({4.0 * d_max:.4g} m)")
+    if not h.base_diameter_m >= h.cylinder_diameter_m + 4.0 * d_max:
+        raise _out_of_range("heap.base_diameter_m", h.base_diameter_m,
+                            f"must be >= heap.cylinder_diameter_m + 4 grain diameters "
+                            f"({h.cylinder_diameter_m + 4.0 * d_max:.4g} m): the heap spreads beyond the cylinder")
+    _, z_max = heap_fill_z_range_m(cfg)
+    if z_max > h.cylinder_height_m:
+        raise _out_of_range("heap.cylinder_height_m", h.cylinder_height_m,
+                            f"too short to hold the fill: {particle_count(cfg)} grains at heap.fill_packing_fraction = "
+                            f"{schema.fmt(h.fill_packing_fraction)} reach z = {z_max:.4g} m (raise it or the "
+                            "packing fraction, or widen the cylinder)")
+    laws = contact_laws(cfg)
+    _check_time_step(cfg, laws, z_max)
+    return laws

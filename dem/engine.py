@@ -24,7 +24,7 @@ from dem.jit import KERNEL, serial_and_parallel, with_kernels
 from dem.neighbors import (bin_spheres, carry_history_permuted_parallel, carry_history_permuted_serial,
                            count_neighbours_parallel, count_neighbours_serial, fill_neighbours_parallel,
                            fill_neighbours_serial, grid_shape, cell_index)
-from dem.walls import near_walls, wall_contact
+from dem.walls import move_walls, near_walls, wall_contact, wall_velocity_z
 
 # particle activity codes
 REMOVED, ACTIVE, EXITED = 0, 1, 2
@@ -248,7 +248,7 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
                 cr = ri - 0.5 * delta
                 vx = vel[i, 0] - cr * (omega[i, 1] * nz - omega[i, 2] * ny)
                 vy = vel[i, 1] - cr * (omega[i, 2] * nx - omega[i, 0] * nz)
-                vz = vel[i, 2] - cr * (omega[i, 0] * ny - omega[i, 1] * nx)
+                vz = vel[i, 2] - wall_velocity_z(walls[w]) - cr * (omega[i, 0] * ny - omega[i, 1] * nx)
                 fn, fn_el, ftx, fty, ftz, sx, sy, sz = contact_force(
                     delta, nx, ny, nz, vx, vy, vz, wall_hist[k, 0], wall_hist[k, 1], wall_hist[k, 2],
                     ri, mi, law_wall, dt)
@@ -555,6 +555,7 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
         update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_near,  # noqa: F821 (bound per build)
                          wall_hist, law_pw, gravity, local_damping, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r,
                          domain_hi[2], diag)
+        move_walls(walls, dt)  # a lifted cylinder (dem.walls.LIFTED_CYLINDER); fixed walls stay
         steps_done += 1
         counters[C_STEPS] += 1
         counters[C_PARTICLE_STEPS] += stats[:, S_ACTIVE].sum()  # spheres in the system this step

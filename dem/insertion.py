@@ -67,10 +67,11 @@ def _insert(radii, region_r, z_lo, z_hi, max_tries, seed):
 
 
 def insert_spheres(radii_m, region_radius_m: float, z_min_m: float, z_max_m: float, seed: int,
-                   tries_per_sphere: int = 2000) -> np.ndarray:
+                   tries_per_sphere: int = 2000, fix: str = "raise fill.z_max_m") -> np.ndarray:
     """Positions (N, 3) of non-overlapping spheres wholly inside r < region_radius_m, z_min_m..z_max_m.
 
-    Raises ValueError if not every sphere fits (the region is too small for the count).
+    Raises ValueError if not every sphere fits (the region is too small for the count), ending with `fix`
+    (the scenario's config key that makes room).
     """
     radii = np.ascontiguousarray(radii_m, dtype=np.float64)
     if radii.max() * 2 > min(2 * region_radius_m, z_max_m - z_min_m):
@@ -80,5 +81,5 @@ def insert_spheres(radii_m, region_radius_m: float, z_min_m: float, z_max_m: flo
     if placed < radii.shape[0]:
         raise ValueError(
             f"only {placed} of {radii.shape[0]} particles fit the fill region without overlap "
-            f"(r < {region_radius_m:.4g} m, {z_min_m:.4g} < z < {z_max_m:.4g} m): raise fill.z_max_m")
+            f"(r < {region_radius_m:.4g} m, {z_min_m:.4g} < z < {z_max_m:.4g} m): {fix}")
     return pos

@@ -12,8 +12,10 @@ checked numbers in ``docs/physics.md``):
 YADE's linear "ball" model (FrictMat + FrictPhys + Law2_ScGeom_FrictPhys_CundallStrack, Cundall & Strack
 1979; YADE documentation, "DEM formulation", Smilauer et al. 2021), docs/physics.md:
 
-* kn = 2 Ea Ra Eb Rb / (Ea Ra + Eb Rb): two springs of stiffness E R in series; against a wall YADE takes
-  both lengths equal to the sphere radius. ks likewise with E nu in place of E (ks = nu kn for one material).
+* kn = 2 Ea Ra Eb Rb / (Ea Ra + Eb Rb): two springs of stiffness E R in series (Ip2_FrictMat_FrictMat_FrictPhys).
+  Against a YADE Wall both lengths are the sphere's radius; against a facet (Ig2_Facet_Sphere_ScGeom) the
+  facet's is twice it, so kn = 4/3 E R with one material. ks likewise with E nu in place of E (ks = nu kn for
+  one material).
 * Undamped linear contact time t_c = pi sqrt(m* / kn).
 """
 
@@ -33,6 +35,10 @@ ROLLING_MODEL_CODES = {"none": ROLL_NONE, "cdt": ROLL_CDT, "epsd": ROLL_EPSD, "c
 # where the Coulomb limit applies: to the whole tangential force (spring + dashpot), or to the spring force
 # alone with the dashpot added only while the contact sticks (LIGGGHTS 3.8 `tangential history`)
 TANGENTIAL_CAP_CODES = {"total": 0.0, "spring": 1.0}
+# the linear model's wall spring length in sphere radii: a YADE Wall (and the published "ball" model) takes the
+# sphere's radius; YADE's sphere-facet geometry (Ig2_Facet_Sphere_ScGeom, refR1 = 2 R) takes a facet as a sphere
+# of twice the grain's radius
+WALL_SPRING_RADII = {"sphere_radius": 1.0, "yade_facet": 2.0}
 MODEL_HERTZ_MINDLIN, MODEL_LINEAR = 0, 1
 CONTACT_MODEL_CODES = {"hertz_mindlin": MODEL_HERTZ_MINDLIN, "linear_cundall_strack": MODEL_LINEAR}
 
@@ -59,15 +65,19 @@ def shear_modulus(youngs_modulus_pa: float, poisson_ratio: float) -> float:
     return youngs_modulus_pa / (2.0 * (1.0 + poisson_ratio))
 
 
-def series_stiffness_per_radius(k_i: float, k_j: float, against_wall: bool) -> float:
+def series_stiffness_per_radius(k_i: float, k_j: float, against_wall: bool,
+                                wall_stiffness: str = "sphere_radius") -> float:
     """YADE's two springs in series, kn = 2 ki Ri kj Rj / (ki Ri + kj Rj), divided by the radius the
     kernel multiplies it with: R* = Ri Rj / (Ri + Rj) between two spheres of one material (kn = 2 k R*),
-    the sphere's radius against a wall (both lengths equal to it: kn = 2 ki kj / (ki + kj) R).
+    the sphere's radius R against a wall (i the sphere, j the wall, Rj = a R with a from
+    `WALL_SPRING_RADII[wall_stiffness]`: kn = 2 a ki kj / (ki + a kj) R; a = 1, a YADE Wall:
+    2 ki kj / (ki + kj) R; a = 2, a YADE facet: 4/3 k R for one material).
 
     k = E for the normal spring, E nu for the shear spring (YADE's Ip2_FrictMat_FrictMat_FrictPhys).
     """
     if against_wall:
-        return 2.0 * k_i * k_j / (k_i + k_j)
+        a = WALL_SPRING_RADII[wall_stiffness]
+        return 2.0 * a * k_i * k_j / (k_i + a * k_j)
     if k_i != k_j:
         raise ValueError("the linear model's particle-particle stiffness assumes one particle material")
     return 2.0 * k_i
@@ -130,10 +140,11 @@ class PairLaw:
 
 def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_friction,
              rolling_model="cdt", rolling_damping_ratio=0.0, contact_model="hertz_mindlin",
-             against_wall=False, tangential_cap="total") -> PairLaw:
+             against_wall=False, tangential_cap="total", wall_stiffness="sphere_radius") -> PairLaw:
     """Constants of an interaction between material i (a sphere) and j (a sphere or, with against_wall, a
     wall). The linear model ignores the restitution (it has no dashpot; energy goes through friction and
-    the integrator's non-viscous damping)."""
+    the integrator's non-viscous damping); wall_stiffness is its wall spring length
+    (`series_stiffness_per_radius`)."""
     linear = contact_model == "linear_cundall_strack"
     return PairLaw(
         e_eff_pa=effective_youngs_modulus(e_i, nu_i, e_j, nu_j),
@@ -145,8 +156,9 @@ def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_frictio
         rolling_damping_ratio=rolling_damping_ratio,
         contact_model=contact_model,
         tangential_cap=tangential_cap,
-        kn_per_radius_pa=series_stiffness_per_radius(e_i, e_j, against_wall) if linear else 0.0,
-        ks_per_radius_pa=series_stiffness_per_radius(e_i * nu_i, e_j * nu_j, against_wall) if linear else 0.0,
+        kn_per_radius_pa=series_stiffness_per_radius(e_i, e_j, against_wall, wall_stiffness) if linear else 0.0,
+        ks_per_radius_pa=(series_stiffness_per_radius(e_i * nu_i, e_j * nu_j, against_wall, wall_stiffness)
+                          if linear else 0.0),
     )
 
 

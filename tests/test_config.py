@@ -13,6 +13,7 @@ import pytest
 
 from dem.config import (
     ConfigError,
+    HeapConfig,
     ParticlesConfig,
     SiloConfig,
     config_from_dict,
@@ -33,7 +34,7 @@ from dem.materials import time_step_limits
 
 # DEM run configs; calibration experiment configs (with an [experiment] table) are bayescal's
 EXPERIMENTS = [p for p in sorted((Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"))
-               if "experiment" not in tomllib.loads(p.read_text())]
+               if not {"experiment", "plan", "joint"} & set(tomllib.loads(p.read_text()))]  # DEM configs only
 
 
 def _error(d: dict) -> str:
@@ -380,7 +381,8 @@ def test_all_shipped_configs_are_found():
 
 @pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.name)
 def test_shipped_config_validates(path):
-    assert isinstance(load_config(path), SiloConfig)
+    """A shipped config is a silo, or with a [heap] table the lifted-cylinder test (dem.heap)."""
+    assert isinstance(load_config(path), HeapConfig if path.name.startswith("design-heap") else SiloConfig)
 
 
 def _experiment(name: str) -> SiloConfig:

@@ -283,7 +283,7 @@ class CorrectionSpec(Correction):
 class Discrepancy:
     """Optional model discrepancy (Kennedy & O'Hagan 2001 style), relative to the corrected rate: what the
     model cannot do at any parameter set, as a relative sd sigma_delta; the likelihood variance gains
-    (sigma_delta f mu)² (see `bayescal.inference.posterior`). Either fixed (`relative_sigma`) or uncertain
+    (sigma_delta f mu)² (see `bayescal.inference.likelihood`). Either fixed (`relative_sigma`) or uncertain
     (`prior = "half_normal"` with `scale`: sigma_delta ~ |N(0, scale²)|, marginalised in the likelihood, no
     extra posterior dimension). Without the table: none."""
 

@@ -14,16 +14,25 @@ import sys
 from pathlib import Path
 
 from bayescal.experiment.config import ExperimentFile
-from dem.config import SiloConfig
+from dem.config import HeapConfig, SiloConfig
 from dem.schema import reference_markdown, with_reference
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 PAGES = {DOCS / "dem-config.md": SiloConfig, DOCS / "experiment-config.md": ExperimentFile}
 
 
+def heap_section() -> str:
+    """The [heap] table of a heap config (dem.heap): its other tables are the silo's, documented above it."""
+    sections = reference_markdown(HeapConfig).split("### ")
+    return "### " + next(s for s in sections if s.startswith("`[heap]`"))
+
+
 def generated() -> dict[Path, str]:
-    """Each page's text with its reference tables regenerated from its schema."""
-    return {page: with_reference(page.read_text(), reference_markdown(root)) for page, root in PAGES.items()}
+    """Each page's text with its reference tables regenerated from its schema (the DEM page: the silo's tables,
+    then the heap test's own)."""
+    extra = {DOCS / "dem-config.md": heap_section()}
+    return {page: with_reference(page.read_text(), reference_markdown(root) + extra.get(page, ""))
+            for page, root in PAGES.items()}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,166 @@
+"""The lifted-cylinder heap test (dem.heap, issue 28): the angle fit, the rough base, the moving wall, the
+config rules and the `dem run` / `dem check` path on a tiny heap. The physics of the angle (friction,
+rolling friction, density) is in test_heap_slow.py (`pytest -m slow`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dem import walls
+from dem.cli import main
+from dem.config import ConfigError, HeapConfig, SiloConfig, config_from_dict, config_to_dict, load_config
+from dem.heap import fit_heap_angle, glued_base
+
+REPO = Path(__file__).resolve().parents[1]
+DESIGN_HEAP = REPO / "experiments" / "design-heap.toml"
+
+
+def tiny_heap_doc(**heap) -> dict:
+    """experiments/design-heap.toml cut down to 150 grains in an 8-diameter cylinder on a 60 mm base, lifted
+    fast: a heap a few grains high, for the code paths (its angle is the base's as much as the material's;
+    the physics is test_heap_slow.py's)."""
+    doc = tomllib.loads(DESIGN_HEAP.read_text())
+    doc["particles"]["count"] = 150
+    doc["heap"].update(cylinder_diameter_m=0.024, cylinder_height_m=0.1, base_diameter_m=0.06, settle_time_s=0.4,
+                       lift_speed_m_s=0.2, rest_max_time_s=1.0, fill_packing_fraction=0.2, **heap)
+    return doc
+
+
+def synthetic_cone(angle_deg: float, radius_m: float, heap_radius_m: float, seed: int, tilt_deg: float = 0.0):
+    """A cone of `angle_deg` (`tilt_deg` more on the x > 0 half: an asymmetric heap): a surface layer of
+    grains whose tops lie up to half a radius under the cone (its roughness), over interior grains at least
+    two radii deeper that the fit must ignore, the same number per unit of base area everywhere."""
+    rng = np.random.default_rng(seed)
+
+    def layer(n, depth_lo, depth_hi):
+        r = heap_radius_m * np.sqrt(rng.random(n))
+        phi = 2 * np.pi * rng.random(n)
+        x, y = r * np.cos(phi), r * np.sin(phi)
+        top = (heap_radius_m - r) * np.tan(np.radians(angle_deg + np.where(x > 0, tilt_deg, 0.0)))
+        z = top - radius_m - radius_m * rng.uniform(depth_lo, depth_hi, n)
+        keep = z > 0
+        return np.column_stack([x, y, z])[keep]
+
+    pos = np.vstack([layer(3000, 0.0, 0.5), layer(3000, 2.5, 6.0)])
+    return pos, np.full(pos.shape[0], radius_m)
+
+
+@pytest.mark.parametrize("angle_deg", [15.0, 27.0, 38.0])
+def test_fit_recovers_the_angle_of_a_cone(angle_deg):
+    """Within 0.5 degree: the surface grains' tops lie up to half a radius under the cone at random, and the
+    highest of each bin is the shallowest, so the fitted points sit a little under the cone by an amount that
+    varies from bin to bin (measured: within 0.17 degree at four seeds of each angle)."""
+    pos, rad = synthetic_cone(angle_deg, 0.0015, 0.06, seed=3)
+    fit = fit_heap_angle(pos, rad, 0.0, bin_m=0.003, sectors=12, height_fraction=(0.2, 0.8))
+    assert fit["angle_deg"] == pytest.approx(angle_deg, abs=0.5)
+    assert 0 < fit["angle_stderr_deg"] < 0.5
+    # the height: the highest kept bin, whose inner edge is 2 bins (6 mm) off the axis (the narrower ones dropped)
+    assert fit["heap_height_m"] == pytest.approx((0.06 - 0.006) * math.tan(math.radians(angle_deg)), rel=0.05)
+
+
+def test_fit_stderr_counts_the_heap_asymmetry():
+    """A heap 10 degrees steeper on one side: its angle is the mean around it (30 degrees, half its sectors at
+    25 and half at 35, within the 0.5 degree above), and the sectors' spread makes the standard error (about
+    5 / sqrt(12) = 1.5 degrees here, under 0.5 for the round cone of the test above)."""
+    pos, rad = synthetic_cone(25.0, 0.0015, 0.06, seed=4, tilt_deg=10.0)
+    fit = fit_heap_angle(pos, rad, 0.0, bin_m=0.003, sectors=12, height_fraction=(0.2, 0.8))
+    assert fit["angle_stderr_deg"] > 1.2
+    assert fit["angle_deg"] == pytest.approx(30.0, abs=0.5)
+
+
+def test_fit_of_a_flat_layer_has_no_flank():
+    pos = np.column_stack([np.linspace(0, 0.05, 3), np.zeros(3), np.zeros(3)])
+    fit = fit_heap_angle(pos, np.full(3, 0.0015), 0.0, bin_m=0.003, sectors=12, height_fraction=(0.2, 0.8))
+    assert math.isnan(fit["angle_deg"])
+
+
+def test_glued_base_covers_without_touching():
+    """The glued grains: the asked cover (to the rounding of the count), none touching another (two infinite
+    masses in contact would divide by zero) nor standing under the cylinder's wall."""
+    rng = np.random.default_rng(0)
+    radii = 0.0015 * (1 + 0.05 * rng.standard_normal(1100))
+    r_base, r_cyl = 0.08, 0.0225
+    pos = glued_base(radii, r_base, r_cyl, seed=1)
+    d = np.linalg.norm(pos[:, None, :2] - pos[None, :, :2], axis=2) - (radii[:, None] + radii[None, :])
+    np.fill_diagonal(d, np.inf)
+    assert d.min() > 0
+    assert np.all(np.abs(np.hypot(pos[:, 0], pos[:, 1]) - r_cyl) >= radii)
+    assert np.all(np.hypot(pos[:, 0], pos[:, 1]) + radii <= r_base + 1e-12)
+    assert np.allclose(pos[:, 2], radii)
+    cover = np.sum(np.pi * radii ** 2) / (np.pi * r_base ** 2)
+    assert cover == pytest.approx(0.39, abs=0.02)
+
+
+def test_glued_base_refuses_a_cover_it_cannot_place():
+    with pytest.raises(ValueError, match="base_cover_fraction"):
+        glued_base(np.full(3000, 0.0015), 0.08, 0.0225, seed=1)  # 105 % of the disc
+
+
+def test_lifted_cylinder_contact_and_motion():
+    """Inside near the wall: overlap and an inward normal; below the rim: no contact once the sphere is
+    a radius under it; the wall moves vz dt per step and reports its velocity to the contact."""
+    cyl = walls.lifted_cylinder(0.02, 0.0, 0.1, vz=0.05)
+    delta, nx, ny, nz = walls.wall_contact(cyl, 0.019, 0.0, 0.05, 0.0015)
+    assert delta == pytest.approx(0.0005)
+    assert (nx, ny, nz) == pytest.approx((-1.0, 0.0, 0.0))
+    assert walls.wall_contact(cyl, 0.019, 0.0, -0.002, 0.0015)[0] < 0
+    assert walls.wall_velocity_z(cyl) == 0.05
+    assert walls.wall_velocity_z(walls.frustum(0.0, 0.0, 0.1, 0.0)) == 0.0
+    rows = np.vstack([cyl, walls.frustum(0.0, 0.0, 0.1, 0.0)])
+    walls.move_walls(rows, 0.01)
+    assert rows[0, walls.W_ZBOT] == pytest.approx(0.0005) and rows[0, walls.W_ZTOP] == pytest.approx(0.1005)
+    assert np.array_equal(rows[1], walls.frustum(0.0, 0.0, 0.1, 0.0))
+
+
+def test_a_heap_table_makes_a_heap_config():
+    assert isinstance(load_config(DESIGN_HEAP), HeapConfig)
+    doc = tiny_heap_doc()
+    assert isinstance(config_from_dict(doc), HeapConfig)
+    del doc["heap"]
+    assert isinstance(config_from_dict(doc), SiloConfig)
+    round_trip = config_to_dict(config_from_dict(tiny_heap_doc()))
+    assert isinstance(config_from_dict(round_trip), HeapConfig)
+
+
+@pytest.mark.parametrize("key, value, field", [
+    ("cylinder_diameter_m", 0.01, "heap.cylinder_diameter_m"),  # under 4 grain diameters
+    ("base_diameter_m", 0.03, "heap.base_diameter_m"),  # no room for the heap to spread
+    ("cylinder_height_m", 0.02, "heap.cylinder_height_m"),  # the fill does not fit under its top
+    ("base_cover_fraction", 0.7, "heap.base_cover_fraction"),  # beyond random addition's jamming
+    ("lift_speed_m_s", -0.1, "heap.lift_speed_m_s"),
+])
+def test_bad_heap_values_are_refused_naming_the_field(key, value, field):
+    doc = tiny_heap_doc()
+    doc["heap"][key] = value
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        config_from_dict(doc)
+
+
+def test_dem_run_on_a_tiny_heap(tmp_path, capsys):
+    """`dem check` and `dem run` on a config with a [heap] table: a summary with a finite angle, its standard
+    error, the phases and the heap's last frame for ParaView; the run at rest, no grain lost off a base
+    this much wider than the heap."""
+    from dem.config import config_to_toml
+
+    cfg_path = tmp_path / "heap.toml"
+    cfg_path.write_text(config_to_toml(config_from_dict(tiny_heap_doc())))
+    assert main(["check", str(cfg_path)]) == 0
+    assert "heap test" in capsys.readouterr().out
+    out = tmp_path / "out"
+    assert main(["run", str(cfg_path), "--out", str(out), "--threads", "1"]) == 0
+    assert "angle =" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario"] == "heap" and summary["status"] == "ok"
+    assert math.isfinite(summary["angle_deg"]) and summary["angle_stderr_deg"] > 0
+    assert set(summary["phases"]) == {"settle", "lift", "rest"}
+    assert summary["phases"]["lift"]["rim_height_m"] > summary["angle_fit"]["heap_height_m"]
+    assert summary["phases"]["rest"]["kinetic_energy_per_grain_j"] < summary["phases"]["rest"]["ke_guard_j"]
+    assert summary["n_lost"] == 0
+    assert (out / "particles.pvd").exists()
