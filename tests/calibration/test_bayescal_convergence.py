@@ -113,7 +113,8 @@ def test_ensembles_are_independent_reproducible_and_laid_out_as_chains(exp2):
     # ensemble 0 is the single-ensemble sampler with the fit's seed, bit for bit
     one = sample_posterior(model, **kw)
     assert np.array_equal(res.ensembles[0].chain, one.chain)
-    assert np.array_equal(combine_ensembles([one]).samples, one.samples)
+    # one ensemble combined: the same kept draws, as one chain in step order (walkers of a step together)
+    assert np.array_equal(combine_ensembles([one]).samples[0], one.samples.transpose(1, 0, 2).reshape(-1, 2))
     # layout: chain = ensemble, draw = kept step x walkers + walker; the same count in every chain
     S = res.samples
     E, W, T = 3, 16, res.n_draws

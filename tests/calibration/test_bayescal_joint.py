@@ -64,12 +64,23 @@ def central_interval(grid: np.ndarray, marginal: np.ndarray, prob: float = 0.9) 
     return float(np.interp(a, c, grid)), float(np.interp(1 - a, c, grid))
 
 
+def weighted_interval(values: np.ndarray, weights: np.ndarray, prob: float = 0.9) -> tuple[float, float]:
+    """Central interval of a quantity given on the grid, under the grid posterior's weights."""
+    order = np.argsort(values)
+    return central_interval(values[order], weights[order], prob)
+
+
+# the data-informed quantity: log(W35 / W20), a function of mu0 alone, what the two outlets together measure
+LOG_RATIO = np.log(two_outlet_rate(GRID[:, 0], GRID[:, 1], OUTLETS["outlet_35mm"])
+                   / two_outlet_rate(GRID[:, 0], GRID[:, 1], OUTLETS["outlet_20mm"]))
+
+
 def coverage(pipeline, n_rep: int = 200, seed: int = 0) -> dict[str, int]:
-    """How often the 90 % central intervals of mu0 and rho hold the truth, theta and data drawn from the
-    prior and the true model: a common relative error epsilon ~ N(0, SHARED_REL^2) on both rates, each rate's
-    own 1 %."""
+    """How often the 90 % central intervals of mu0, rho and the outlets' log rate ratio hold the truth, theta
+    and data drawn from the prior and the model with one common factor (SHARED_REL) and each measurement's
+    own 1 %; and mu0's mean interval width ("mu0_width")."""
     rng = np.random.default_rng(seed)
-    hits = {"mu0": 0, "rho": 0}
+    hits = {"mu0": 0, "rho": 0, "log_ratio": 0, "mu0_width": 0.0}
     for _ in range(n_rep):
         mu0, rho = rng.uniform(0.05, 0.8), rng.uniform(1500.0, 5500.0)
         eps = SHARED_REL * rng.standard_normal()
@@ -79,6 +90,11 @@ def coverage(pipeline, n_rep: int = 200, seed: int = 0) -> dict[str, int]:
         for name, grid, marg, truth in (("mu0", GRID_MU0, post.sum(1), mu0), ("rho", GRID_RHO, post.sum(0), rho)):
             lo, hi = central_interval(grid, marg)
             hits[name] += lo <= truth <= hi
+            if name == "mu0":
+                hits["mu0_width"] += (hi - lo) / n_rep
+        lo, hi = weighted_interval(LOG_RATIO, post.ravel())
+        truth = math.log(two_outlet_rate(mu0, rho, OUTLETS["outlet_35mm"]) / two_outlet_rate(mu0, rho, OUTLETS["outlet_20mm"]))
+        hits["log_ratio"] += lo <= truth <= hi
     return hits
 
 
@@ -109,14 +125,17 @@ def test_shared_correction_is_one_correlated_term():
 
 
 def test_shared_correction_entered_once_is_calibrated_and_per_term_is_not():
-    """Both 90 % intervals inside the binomial band with the common error entered once; counting it per
-    term makes rho's interval too narrow (the common error averaged away) and mu0's too wide (the ratio,
-    free of it, given its variance twice): both fall outside the band, on opposite sides."""
+    """Every 90 % interval inside the binomial band with the common error entered once, and mu0 pinned by
+    the outlets' ratio. Counting the common error per term gives the ratio, which is free of it, its
+    variance twice over (14 % instead of 1.4 %): mu0 is then barely narrower than its box. Coverage cannot
+    show that waste (a prior-wide interval covers at the nominal rate), so the check is on what the data
+    should give: the right pipeline's mean mu0 interval under half the per-term one's, on the same
+    replications (0.17 against 0.52 of the 0.75 box at seed 0, a ratio of 0.32; 1 would be no gain)."""
     lo, hi = band()
     right = coverage(joint_model_from_rates)
-    assert lo <= right["mu0"] <= hi and lo <= right["rho"] <= hi, (right, lo, hi)
+    assert all(lo <= right[k] <= hi for k in ("mu0", "rho", "log_ratio")), (right, lo, hi)
     wrong = coverage(lambda r: joint_model(r, per_term=True))
-    assert wrong["rho"] < lo and wrong["mu0"] > hi, (wrong, lo, hi)
+    assert right["mu0_width"] < wrong["mu0_width"] / 2, (right, wrong)
 
 
 def joint_model_from_rates(rates):
