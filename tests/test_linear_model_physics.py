@@ -116,3 +116,39 @@ def test_linear_sliding_sphere_rolls_at_five_sevenths():
     t_end = t[np.argmax(np.abs(slip) < 1e-3 * v0)]
     assert t_end == pytest.approx(t_roll, rel=0.05)
     assert vx[-1] == pytest.approx(5 / 7 * v0, rel=0.01)
+
+
+def test_yade_facet_wall_spring_is_four_thirds_e_r():
+    """contact.wall_stiffness = "yade_facet": YADE's sphere-facet geometry takes the facet as a sphere of twice
+    the grain's radius, so with one material kn = 2 E R E 2R / (E R + E 2R) = 4/3 E R (against a YADE Wall and
+    our default, E R); ks keeps ks / kn = nu. A head-on impact on a plane then lasts pi sqrt(m / (4/3 E R)),
+    sqrt(3/4) of the default's (1 %: dt 20 ns against ~60 us)."""
+    r = 0.5 * D_M
+    facet = pair_law(E_PA, NU, E_PA, NU, 0.5, 0.3, 0.0, contact_model="linear_cundall_strack", against_wall=True,
+                     wall_stiffness="yade_facet")
+    wall = pair_law(E_PA, NU, E_PA, NU, 0.5, 0.3, 0.0, contact_model="linear_cundall_strack", against_wall=True)
+    assert facet.kn_per_radius_pa * r == pytest.approx(4.0 / 3.0 * E_PA * r, rel=1e-12)
+    assert wall.kn_per_radius_pa * r == pytest.approx(E_PA * r, rel=1e-12)
+    assert facet.ks_per_radius_pa == pytest.approx(NU * facet.kn_per_radius_pa, rel=1e-12)
+    law_pp, _ = _laws()
+    sim = Simulation([[0.0, 0.0, r + 1e-7]], r, RHO, law_pp, facet, [walls.plane((0, 0, 0), (0, 0, 1))], 2e-8,
+                     gravity_m_s2=(0, 0, 0), velocities_m_s=[[0.0, 0.0, -0.5]], threads=1, **FAR)
+    steps, touched = 0, False
+    for _ in range(400_000):
+        sim.run(1)
+        if r - sim.pos[0, 2] > 0:
+            touched, steps = True, steps + 1
+        elif touched:
+            break
+    assert steps * 2e-8 == pytest.approx(linear_contact_time_s(MASS, 4.0 / 3.0 * E_PA * r), rel=0.01)
+
+
+def test_wall_stiffness_switch_is_the_linear_models_only():
+    from dem.config import ConfigError, SiloConfig, config_from_dict, config_to_dict
+
+    doc = config_to_dict(SiloConfig())
+    doc["contact"]["wall_stiffness"] = "yade_facet"
+    with pytest.raises(ConfigError, match="contact.wall_stiffness"):
+        config_from_dict(doc)
+    doc["contact"]["model"] = "linear_cundall_strack"
+    assert config_from_dict(doc).contact.wall_stiffness == "yade_facet"
