@@ -6,7 +6,8 @@ rewrites the text between ``<!-- result:start -->`` and ``<!-- result:end -->`` 
 from ``analysis.json`` (``bayescal analyse``), ``validation.json`` (``bayescal validate``) and the
 measured-density fit's ``fit.json`` (``bayescal fit --json``, its prior-data check) and the fidelity
 study's ``results.json`` (``python -m studies.fidelity analyse``: the paper's procedure end to end) and the
-shipped layout's simulation-based calibration (``studies/sbc/sbc_column.json``); a test checks
+shipped layout's simulation-based calibration (``studies/sbc/sbc_column.json``) and the next experiment's
+ranking (``bayescal plan ... --json results/proppant_column/plan/plan.json``, docs/planning.md); a test checks
 that the README holds exactly what this module writes, so the numbers there cannot drift from the files.
 Every verdict word comes from :mod:`bayescal.diagnostics.verdict` and :mod:`bayescal.diagnostics.validate`
 through those files, with the threshold it was judged against.
@@ -26,6 +27,7 @@ MEASURED_DENSITY = Path("results/proppant_column/measured_density/fit.json")
 MEASURED_DENSITY_EXPERIMENT = Path("experiments/proppant_column_measured_density.toml")
 FIDELITY = Path("studies/fidelity/results.json")
 SBC = Path("studies/sbc/sbc_column.json")
+PLAN = Path("results/proppant_column/plan/plan.json")
 FIELD_SYMBOL = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
 START, END = "<!-- result:start -->", "<!-- result:end -->"
 SYMBOL = {"mu0": "μ0", "mur": "μr", "rho": "ρ", "cr": "Cr"}
@@ -156,6 +158,26 @@ def _sbc_line(table: dict, path: Path) -> str:
             f"and the rank histograms judged the same way, too narrow and too wide both failing).")
 
 
+def _plan_line(plan: dict, path: Path) -> str:
+    """The candidates ranked by expected information gain, and what the unranked ones need."""
+    def sd(name: str, value: float) -> str:
+        return _num(value, "" if plan["units"].get(name, "-") == "-" else plan["units"][name])
+
+    ranked, waiting = [], []
+    for c in plan["ranking"]:
+        if c["status"] != "ready":
+            waiting.append(c["label"])
+            continue
+        moved = ", ".join(f"{SYMBOL.get(n, n)} {sd(n, c['sd_now'][n])} → {sd(n, c['sd_after'][n])}"
+                          for n in plan["parameters"] if c["sd_after"][n] < 0.8 * c["sd_now"][n])
+        ranked.append(f"{c['label']} (±{_num(c['sigma'], c['unit'])}: {c['eig_nats']:.2f} ± {c['mc_se_nats']:.2f} nats"
+                      f"{'; expected sd ' + moved if moved else ''}; its surrogate on {c['n_runs']} DEM runs"
+                      f"{'; read its note in the file' if c.get('note') else ''})")
+    return (f"- Which experiment next (`bayescal plan`, expected information gain over the posterior, `{path}`): "
+            + "; ".join(ranked) + (f". Not ranked until their pilot campaigns exist: {', '.join(waiting)}" if waiting else "")
+            + ".")
+
+
 def committed_paragraph(root: Path = Path(".")) -> str:
     """The paragraph from the committed files under ``root`` (the repository): the calibration's lines, then
     the fidelity study's, the measured-density check and the shipped layout's SBC."""
@@ -170,6 +192,7 @@ def committed_paragraph(root: Path = Path(".")) -> str:
     lines += _end_to_end_lines(fidelity.get("end_to_end") or {}, FIDELITY)
     lines.append(_measured_density_line(read(MEASURED_DENSITY)["prior_data_check"], MEASURED_DENSITY))
     lines.append(_sbc_line(read(SBC), SBC))
+    lines.append(_plan_line(read(PLAN), PLAN))
     return "\n".join(lines)
 
 
