@@ -117,9 +117,9 @@ def study_campaign(study: int, st: SBCSettings):
     return X, fit_surrogate(data["exp"], data, st, study)
 
 
-def replicate(study: int, rep: int, st: SBCSettings, X: np.ndarray, sur0) -> dict:
-    """One replication of one study: every pipeline's ranks and posterior CDF at the truth, per parameter and
-    data-informed quantity, from the importance sampler."""
+def replicate(study: int, rep: int, st: SBCSettings, X: np.ndarray, sur0, only: tuple | None = None) -> dict:
+    """One replication of one study: every pipeline's (or those named in ``only``) ranks and posterior CDF
+    at the truth, per parameter and data-informed quantity, from the importance sampler."""
     rng = np.random.default_rng([POWER_SEED, study, rep])
     data = simulate(st, rng, X=X)
     exp, truth = data["exp"], data["truth"]
@@ -128,6 +128,8 @@ def replicate(study: int, rep: int, st: SBCSettings, X: np.ndarray, sur0) -> dic
     out = {"study": study, "rep": rep, "y_kg_s": round(data["y"], 6), "truth": [round(float(v), 6) for v in truth],
            "rank": {}, "u": {}, "ess": {}}
     for name, model in pipelines(exp, sur, data["y"], st.sigma_meas_kg_s).items():
+        if only is not None and name not in only:
+            continue
         w = importance_weights(model, theta)
         values = np.column_stack([theta, quantities(model, theta)])
         at_truth = np.concatenate([truth, quantities(model, truth)[0]])
@@ -176,6 +178,23 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     return (float(beta.ppf(a, k, n - k + 1)) if k else 0.0, float(beta.isf(a, k + 1, n - k)) if k < n else 1.0)
 
 
+MU0_BINS = 4  # where along mu0 the truth's predicted rate leaves the posterior (equal-count bins of the truth)
+
+
+def by_truth(records: list[dict], pipeline: str, names: list[str], param: str = "mu0",
+             quantity: str = "rate_at_truth") -> list[dict]:
+    """The truth's posterior CDF of ``quantity`` in MU0_BINS equal-count bins of the truth's ``param``: the
+    mean u (0.5 if calibrated) and the shares in the upper and lower 5 % tails (0.05 each): where a pipeline
+    is off, and to which side (u near 1: the pipeline predicts the truth's rate above what the data say)."""
+    t = np.array([r["truth"][names.index(param)] for r in records])
+    u = np.array([r["u"][pipeline][names.index(quantity)] for r in records])
+    edges = np.quantile(t, np.linspace(0, 1, MU0_BINS + 1))
+    k = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, MU0_BINS - 1)
+    return [{"range": [float(edges[i]), float(edges[i + 1])], "n": int(np.sum(k == i)),
+             "u_mean": float(np.mean(u[k == i])), "upper_5": float(np.mean(u[k == i] > 0.95)),
+             "lower_5": float(np.mean(u[k == i] < 0.05))} for i in range(MU0_BINS)]
+
+
 def table(records: list[dict]) -> dict:
     """Per pipeline, how many studies the rule rejects, on the data-informed quantities (the power rule) and,
     for comparison, on the parameters alone (the earlier SBC's)."""
@@ -184,8 +203,8 @@ def table(records: list[dict]) -> dict:
     by_study: dict[int, list[dict]] = {}
     for r in records:
         by_study.setdefault(r["study"], []).append(r)
-    n_reps = min(len(v) for v in by_study.values())
-    studies = sorted(s for s, v in by_study.items() if len(v) == n_reps)  # complete ones only
+    n_reps = max(len(v) for v in by_study.values())
+    studies = sorted(s for s, v in by_study.items() if len(v) == n_reps)  # complete ones only (not one cut short)
     params = names[: len(names) - len(QUANTITIES)]
     out: dict = {"n_studies": len(studies), "reps_per_study": n_reps, "family_alpha": FAMILY_ALPHA,
                  "reject_target": REJECT_TARGET, "levels": list(LEVELS), "pipelines": {},
@@ -203,6 +222,7 @@ def table(records: list[dict]) -> dict:
         pooled = [r for s in studies for r in by_study[s]]
         row["pooled"] = verdict(as_sbc(pooled, p, names), list(QUANTITIES))["quantities"]
         row["ess_median"] = float(np.median([r["ess"][p] for r in pooled]))
+        row["by_mu0"] = by_truth(pooled, p, names)
         out["pipelines"][p] = row
     rej = {p: r["data_informed"]["fraction"] for p, r in out["pipelines"].items()}
     out["defects_rejected"] = all(v >= REJECT_TARGET for p, v in rej.items() if p != "correct")
@@ -229,11 +249,24 @@ def write_md(t: dict) -> str:
                  f"({100 * r[k]['ci95'][0]:.0f}–{100 * r[k]['ci95'][1]:.0f} %)" for k in ("data_informed", "parameters_only")]
         lines.append(f"| {p}: {r['what']} | " + " | ".join(cells)
                      + f" | {r['pooled']['rate_at_truth']['rank_chi2_p']:.2g} | {r['ess_median']:.0f} |")
-    ok = t["defects_rejected"] and t["correct_accepted"] >= 1 - t["family_alpha"] - 1e-12
     lines += ["", f"Verdict: every defect rejected in >= {100 * t['reject_target']:g} % of studies: "
                   f"**{'yes' if t['defects_rejected'] else 'no'}**; the correct pipeline accepted in "
                   f"{100 * t['correct_accepted']:.0f} % of studies (nominal >= {100 * (1 - t['family_alpha']):g} %)"
-                  f"{'' if ok else ' — see the rows above'}.", "",
+                  + ("." if t["correct_accepted"] >= 1 - t["family_alpha"] - 1e-12 else
+                     ": the correct pipeline is itself rejected more often than a calibrated one may be, so on this "
+                     "simulator the shipped pipeline is not calibrated; the table below says where (and the power of "
+                     "a defect whose rejections it shares is not the defect's alone)."), "",
+              "Where along mu0 the truth's predicted rate leaves the posterior (all studies pooled, the truth's "
+              f"mu0 in {MU0_BINS} equal-count bins): the share of replications whose truth lies in the posterior's "
+              "upper / lower 5 % tail of rate_at_truth (5 % / 5 % if calibrated; upper: the pipeline predicts the "
+              "truth's rate above what the measurement says).", "",
+              "| pipeline | " + " | ".join(f"mu0 {b['range'][0]:.2f}–{b['range'][1]:.2f}"
+                                          for b in next(iter(t["pipelines"].values()))["by_mu0"]) + " |",
+              "|---|" + "---|" * MU0_BINS]
+    for p, r in t["pipelines"].items():
+        lines.append(f"| {p} | " + " | ".join(f"{100 * b['upper_5']:.0f} % / {100 * b['lower_5']:.0f} %"
+                                             for b in r["by_mu0"]) + " |")
+    lines += ["",
               "What was reduced against the whole-pipeline SBC (sbc_column.md), and why: one core and <= 40 minutes "
               "for the whole table. " + t["settings"]["sampler"] + " instead of emcee's 4 ensembles (the same "
               "posterior; sbc_column.md compares the two samplers on its replications), and "
