@@ -2,20 +2,28 @@
 
 24 replications of the whole pipeline on the cheap simulator at the campaign's design size, in each layout
 (`sbc.LAYOUTS`): the check must pass on the pipeline's own posteriors and must fail on the same posteriors
-made 3x too narrow or 3x too wide about their medians (so it can fail either way). The 200-replication runs
-and their committed tables are `python -m studies.sbc run --layout L` / `summarise --layout L`.
+made 3x too narrow or 3x too wide about their medians (so it can fail either way); in the column layout the
+data-informed quantities (`sbc.QUANTITIES`) are ranked and must fail too. A small power study (one study,
+one defect) keeps the rule able to reject a realistic defect while it accepts the correct pipeline on the same
+data. The committed results (`python -m studies.sbc run --layout column` / `summarise --layout column`,
+`python -m studies.sbc power run` / `power summarise`) must be what their committed replications give.
+The replications run one after the other in this process (one core).
 """
 
 from __future__ import annotations
 
-from concurrent.futures import ProcessPoolExecutor
+import json
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
 
-from studies.sbc import sbc
+from studies.sbc import power, sbc, simulator
 
 N_REPS = 24
+# the fast power test: one study of this many replications, the defect of the power table it must reject
+POWER_TEST_REPS = 40
+POWER_TEST_DEFECT = "factor_biased"
 
 
 @pytest.fixture(scope="module", params=sbc.LAYOUTS)
@@ -23,36 +31,72 @@ def reps(request):
     # both layouts: the earlier one (GP over four parameters, one factor) and the shipped one (rho exact, the
     # ratio model of the paired runs, whose fine twin also makes the measurement)
     settings = sbc.SBCSettings.fast(request.param)
-    with ProcessPoolExecutor(2) as pool:
-        return list(pool.map(sbc.replicate, range(N_REPS), [settings] * N_REPS, [True] * N_REPS))
+    return [sbc.replicate(k, settings, keep_draws=True) for k in range(N_REPS)]
 
 
 def _scaled(reps, factor):
     return sbc.rescaled(reps, lambda r: {n: np.median(x) + factor * (x - np.median(x)) for n, x in r["draws"].items()})
 
 
+def _failing(table):
+    rows = {**table["parameters"], **table.get("quantities", {})}
+    return {n: {**{p: c["side"] for p, c in row["coverage"].items() if not c["ok"]},
+                **({} if row["rank_ok"] else {"rank_chi2_p": row["rank_chi2_p"]})}
+            for n, row in rows.items() if not (row["rank_ok"] and all(c["ok"] for c in row["coverage"].values()))}
+
+
+def _sides(table, group):
+    return {c["side"] for row in table.get(group, {}).values() for c in row["coverage"].values()}
+
+
 def test_the_pipeline_is_calibrated(reps):
     table = sbc.verdict(reps)
-    bad = {n: {p: c for p, c in row["coverage"].items() if not c["ok"]}
-           for n, row in table["parameters"].items() if not (row["rank_ok"] and all(c["ok"] for c in row["coverage"].values()))}
-    assert table["ok"], bad
+    assert table["ok"], _failing(table)
+    if reps[0].get("at_truth"):  # the column layout ranks the data-informed quantities too
+        assert set(table["quantities"]) == set(sbc.QUANTITIES)
+        assert table["n_checks"] == (4 + len(sbc.QUANTITIES)) * (len(sbc.LEVELS) + 1)
 
 
 def test_the_check_fails_on_a_posterior_too_narrow(reps):
     table = sbc.verdict(_scaled(reps, 1 / 3))
     assert not table["ok"]
-    assert any(c["side"] == "too narrow" for row in table["parameters"].values() for c in row["coverage"].values())
+    assert "too narrow" in _sides(table, "parameters") and "too wide" not in _sides(table, "parameters")
+    if "quantities" in table:  # the predicted rate at the truth sees it on its own
+        assert "too narrow" in {c["side"] for c in table["quantities"]["rate_at_truth"]["coverage"].values()}
 
 
 def test_the_check_fails_on_a_posterior_too_wide(reps):
     table = sbc.verdict(_scaled(reps, 3.0))
     assert not table["ok"]
-    assert any(c["side"] == "too wide" for row in table["parameters"].values() for c in row["coverage"].values())
+    assert "too wide" in _sides(table, "parameters") and "too narrow" not in _sides(table, "parameters")
+    if "quantities" in table:
+        assert "too wide" in {c["side"] for c in table["quantities"]["rate_at_truth"]["coverage"].values()}
 
 
 def test_binomial_band_is_two_sided():
-    lo, hi = sbc.binomial_bounds(200, 0.5)
+    lo, hi = sbc.binomial_bounds(200, 0.5, 0.99)
     assert 75 < lo < 100 < hi < 125  # 99 % of Binomial(200, 0.5): about 100 +- 18
+    lo2, hi2 = sbc.binomial_bounds(200, 0.5, 1 - sbc.FAMILY_ALPHA / 24)  # Bonferroni: a wider band
+    assert lo2 < lo and hi2 > hi and lo2 + hi2 == 200
+
+
+def test_the_rule_on_synthetic_ranks_rejects_either_miscalibration_and_accepts_uniform():
+    # the verdict alone, on ranks and coverage from a known posterior CDF at the truth: uniform u (calibrated)
+    # passes, u from a posterior 1.6x too narrow or 1.6x too wide fails, on the right side
+    from scipy.stats import norm
+
+    rng = np.random.default_rng(27)
+    n, L = 200, 99
+
+    def reps_from(z_scale):
+        u = norm.cdf(z_scale * rng.standard_normal(n))  # truth's z in the posterior, z_scale x its sd
+        return [{"rank_draws": L, "ranks": {"q": int(rng.binomial(L, v))}, "covered": {"q": sbc.covered_from_u(v)}}
+                for v in u]
+
+    assert sbc.verdict(reps_from(1.0))["ok"]
+    narrow, wide = sbc.verdict(reps_from(1.6)), sbc.verdict(reps_from(1 / 1.6))
+    assert not narrow["ok"] and "too narrow" in _sides(narrow, "parameters")
+    assert not wide["ok"] and "too wide" in _sides(wide, "parameters")
 
 
 def test_the_column_layout_uses_the_fine_twin_and_the_shipped_design():
@@ -60,10 +104,76 @@ def test_the_column_layout_uses_the_fine_twin_and_the_shipped_design():
     # its pairs are the twin's at the committed pair points, their ratio the made-up fine_over_design
     exp = sbc.experiment(sbc.SBCSettings.column())
     assert exp.exact_powers == {"rho": 1.0} and exp.design_dims == [0, 1, 3]
-    pairs = sbc.twin_pairs(exp, np.random.default_rng(0))
+    pairs = simulator.twin_pairs(exp, np.random.default_rng(0))
     theta = np.array(pairs.theta)
     ratio = np.array(pairs.fine_rate_kg_s) / np.array(pairs.design_rate_kg_s)
-    expected = sbc.fine_over_design(theta[:, 0], theta[:, 1])
+    expected = simulator.fine_over_design(theta[:, 0], theta[:, 1])
     np.testing.assert_allclose(ratio, expected, rtol=5 * 0.01)  # within the design runs' 1 % scatter
     assert theta.tolist() == [list(x) for x in exp.correction.paired.theta] and pairs.file is None
-    assert sbc.fine_over_design(0.05, 0.05) == pytest.approx(1.10) and sbc.fine_over_design(0.8, 0.05) < 1.001
+    assert simulator.fine_over_design(0.05, 0.05) == pytest.approx(1.11)
+    assert simulator.fine_over_design(0.8, 0.05) < 1.006 < simulator.fine_over_design(0.44, 0.05) < 1.02
+    # a replication's experiment carries the twin's pairs, not the committed file's
+    data = sbc.simulate(sbc.SBCSettings.column(), np.random.default_rng(1))
+    assert data["exp"].correction.paired.file is None and data["exp"].correction.paired.theta == pairs.theta
+    assert np.all(data["X"][:, exp.names.index("rho")] == data["X"][0, exp.names.index("rho")])
+
+
+def test_the_column_simulator_is_not_the_surrogates_form():
+    # W exactly proportional to rho (what the layout carries), but log W curved in mu0, the mur slope depending
+    # on mu0 (an interaction) and a ratio that moves with mur: none of these is what the GP or the ratio cap assume
+    w = simulator.design_rate_kg_s
+    assert w(0.3, 0.1, 4000, 0.5) / w(0.3, 0.1, 2000, 0.5) == pytest.approx(2.0, rel=1e-12)
+    logw = np.log(w(np.array([0.05, 0.3, 0.55]), 0.1, 2000, 0.5))
+    assert (logw[0] - logw[1]) > 3 * (logw[1] - logw[2]) > 0  # saturating: most of the change at low mu0
+    slope = lambda mu0: np.log(w(mu0, 0.2, 2000, 0.5) / w(mu0, 0.0, 2000, 0.5)) / 0.2
+    assert slope(0.05) < 1.5 * slope(0.8) < 0
+    assert simulator.fine_over_design(0.05, 0.25) - simulator.fine_over_design(0.05, 0.05) > 0.03
+
+
+def test_the_power_study_rejects_a_defect_and_accepts_the_correct_pipeline():
+    # one small study of the power table (studies/sbc/power.py): the correct pipeline and one defect (the
+    # constant factor 5 % too large) on the same data; the rule on the data-informed quantities must accept the
+    # first and reject the second. In the committed power study's replications, disjoint blocks of 25 reject
+    # this defect in every block, the correct pipeline in none
+    st = replace(power.settings(), is_draws=5000, gp_restarts=1)
+    X, sur0 = power.study_campaign(0, st)
+    recs = [power.replicate(0, k, st, X, sur0, only=("correct", POWER_TEST_DEFECT)) for k in range(POWER_TEST_REPS)]
+    assert set(recs[0]["u"]) == {"correct", POWER_TEST_DEFECT}
+    names = list(sbc.experiment(st).names) + list(sbc.QUANTITIES)
+    good = sbc.verdict(power.as_sbc(recs, "correct", names), list(sbc.QUANTITIES))
+    bad = sbc.verdict(power.as_sbc(recs, POWER_TEST_DEFECT, names), list(sbc.QUANTITIES))
+    assert good["ok"], _failing(good)
+    assert not bad["ok"]
+    # a factor 5 % too large predicts the truth's rate 5 % above the measured one the posterior's rates sit
+    # near: the truth ranks high
+    hist = np.array(bad["quantities"]["rate_at_truth"]["rank_histogram"])
+    assert hist[len(hist) // 2:].sum() > 2 * hist[: len(hist) // 2].sum()
+
+
+# ---- the committed results: they must be what their committed replications give --------------------------
+
+def test_the_committed_column_sbc_is_its_replications():
+    reps = sbc.load(sbc.results_path("column"))
+    committed = json.loads((sbc.HERE / "sbc_column.json").read_text())
+    assert reps and all("at_truth" in r and set(sbc.QUANTITIES) <= set(r["ranks"]) for r in reps), \
+        "replications_column.jsonl predates the data-informed quantities: regenerate it"
+    assert committed["settings"] == asdict(sbc.settings_for("column"))
+    table = sbc.verdict(reps)
+    assert committed["n_replications"] == len(reps) and committed["ok"] == table["ok"]
+    for group in ("parameters", "quantities"):
+        for name, row in table[group].items():
+            assert committed[group][name]["rank_histogram"] == row["rank_histogram"]
+            assert {p: c["covered"] for p, c in committed[group][name]["coverage"].items()} == \
+                   {p: c["covered"] for p, c in row["coverage"].items()}
+    assert committed["importance_sampler_vs_emcee"] == sbc.sampler_agreement(reps)
+
+
+def test_the_committed_power_table_is_its_replications():
+    records = power.load()
+    committed = json.loads((sbc.HERE / "power.json").read_text())
+    t = power.table(records)
+    assert committed["n_studies"] == t["n_studies"] and committed["reps_per_study"] == t["reps_per_study"]
+    for p, row in t["pipelines"].items():
+        for rule in ("data_informed", "parameters_only"):
+            assert committed["pipelines"][p][rule]["rejected"] == row[rule]["rejected"], (p, rule)
+    assert committed["defects_rejected"] == t["defects_rejected"]

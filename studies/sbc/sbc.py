@@ -232,7 +232,8 @@ def fit_surrogate(exp, data: dict, settings: SBCSettings, seed: int):
 
 def replicate(rep: int, settings: SBCSettings = SBCSettings(), keep_draws: bool = False) -> dict:
     """One SBC replication (seeded by ``rep``): the truth, its ranks and interval hits per parameter and, in
-    the column layout, per data-informed quantity (with ``keep_draws``, the posterior draws under "draws")."""
+    the column layout, per data-informed quantity (their values at the truth under "at_truth"); with
+    ``keep_draws``, the posterior draws of every ranked quantity under "draws"."""
     from bayescal.inference.posterior import PosteriorModel, credible_interval, sample_ensembles
 
     rng = np.random.default_rng([SEED, rep])
@@ -258,6 +259,7 @@ def replicate(rep: int, settings: SBCSettings = SBCSettings(), keep_draws: bool 
         out["covered"][name] = {str(p): bool(lo <= at_truth[j] <= hi)
                                 for p in LEVELS for lo, hi in [credible_interval(values[:, j], p)]}
     if settings.layout == "column":  # the importance sampler of the power study on the same posterior
+        out["at_truth"] = {q: float(v) for q, v in zip(QUANTITIES, at_truth[exp.ndim:])}
         theta = exp.sample_prior(settings.is_draws, rng)
         w = importance_weights(model, theta)
         _, u = weighted_ranks(quantities(model, theta), w, at_truth[exp.ndim:], settings.rank_draws, rng)
@@ -340,7 +342,7 @@ def rescaled(reps: list[dict], draws_fn) -> list[dict]:
         L = r["rank_draws"]
         new = {**r, "ranks": {}, "covered": {}}
         for name, x in d.items():
-            t = r["truth"][name]
+            t = r["truth"][name] if name in r["truth"] else r["at_truth"][name]  # a data-informed quantity's
             pick = np.linspace(0, len(x) - 1, L).round().astype(int)
             new["ranks"][name] = int(np.sum(x[pick] < t))
             new["covered"][name] = {str(p): bool(lo <= t <= hi) for p in LEVELS
@@ -467,35 +469,3 @@ def figure(table: dict, stem: str = "sbc") -> list[Path]:
                  f"{100 * (1 - 2 * a):.2f} %)", fontsize=8)
     fig.tight_layout()
     return _save(fig, HERE, f"{stem}_ranks")
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(prog="python -m studies.sbc", description=__doc__.split("\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run the replications not yet done (resumable)")
-    r.add_argument("--reps", type=int, default=100)
-    r.add_argument("--workers", type=int, default=1)
-    s = sub.add_parser("summarise", help="table, verdict and rank histograms from the layout's replications")
-    for q in (r, s):
-        q.add_argument("--layout", choices=LAYOUTS, default="silo",
-                       help="silo: the earlier experiment (default); column: the shipped one")
-    pw = sub.add_parser("power", help="the power table: the SBC on deliberately wrong pipelines (studies/sbc/power.py)")
-    pw.add_argument("action", choices=("run", "summarise"))
-    pw.add_argument("--studies", type=int, default=None, help="repeated studies (default: power.STUDIES)")
-    pw.add_argument("--reps", type=int, default=None, help="replications per study (default: power.REPS)")
-    a = ap.parse_args(argv)
-    if a.command == "power":
-        from studies.sbc import power
-
-        if (a.studies is not None and a.studies < 1) or (a.reps is not None and a.reps < power.MIN_REPS):
-            ap.error(f"--studies must be >= 1 and --reps >= {power.MIN_REPS}")
-        return power.main(a.action, a.studies, a.reps)
-    if a.command == "run":
-        if a.reps < 1 or a.workers < 1:
-            ap.error("--reps and --workers must be >= 1")
-        return run(a.reps, a.workers, a.layout)
-    t = summarise(a.layout)
-    print((HERE / f"sbc{_suffix(a.layout)}.md").read_text())
-    return 0 if t["ok"] else 1
