@@ -1,5 +1,6 @@
-"""The silo's conical hopper as an ASCII STL mesh, for the codes that take walls as meshes (LIGGGHTS' `fix
-mesh/surface`); the project's own DEM uses analytic walls (`dem.walls`) and needs none.
+"""The silo's conical hopper, and the heap test's lifted cylinder, as ASCII STL meshes, for the codes
+that take walls as meshes (LIGGGHTS' `fix mesh/surface`); the project's own DEM uses analytic walls
+(`dem.walls`) and needs none.
 
 The surface is the frustum of a cone about the z axis, z up, the outlet plane at z = 0 (docs/physics.md):
 from the outlet rim, radius D0/2 at z = 0, up to the cylinder, radius D/2 at the hopper height
@@ -10,6 +11,9 @@ between the two rims, written as two triangles. Vertices lie exactly on the rims
 true cone by at most (D/2) (1 - cos(pi/segments)) (17 micrometres at the top rim with 128 sectors). Triangles
 are wound so that their right-hand normal points away from the axis, and the facet normal lines carry that
 unit normal (the STL convention: the normal points out of the solid, here out of the silo's inside).
+
+The heap test (`dem.heap`) needs one more, its lifted cylinder (`cylinder_triangles`: the frustum with equal
+radii, optionally stacked in rings along z), for LIGGGHTS' `fix move/mesh` in studies/agreement_heap.
 
 Standard library only, like `dem.geometry`: `bench/liggghts/make_cone_stl.py` imports it from the system
 python3 that runs beside LIGGGHTS, and `bayescal.campaign.liggghts` writes the mesh of every LIGGGHTS run.
@@ -40,6 +44,21 @@ def frustum_triangles(r_bottom_m: float, r_top_m: float, height_m: float, segmen
         # counter-clockwise seen from outside the cone: low0 -> low1 -> up1, then low0 -> up1 -> up0
         triangles.append((low0, low1, up1))
         triangles.append((low0, up1, up0))
+    return triangles
+
+
+def cylinder_triangles(radius_m: float, z_bottom_m: float, z_top_m: float, segments: int,
+                       rings: int = 1) -> list[Triangle]:
+    """The side of a cylinder about the z axis from z_bottom_m to z_top_m: `rings` frustum bands of equal
+    radius stacked along z (each `segments` sectors, two triangles a sector, normals away from the axis)."""
+    if rings < 1 or not z_top_m > z_bottom_m:
+        raise ValueError("a cylinder needs rings >= 1 and z_top_m > z_bottom_m")
+    height = (z_top_m - z_bottom_m) / rings
+    triangles = []
+    for k in range(rings):
+        z0 = z_bottom_m + k * height
+        triangles.extend(tuple((x, y, z + z0) for x, y, z in tri)
+                         for tri in frustum_triangles(radius_m, radius_m, height, segments))
     return triangles
 
 

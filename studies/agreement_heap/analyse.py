@@ -1,0 +1,127 @@
+"""Analysis of the heap agreement study (issue 28 item 2): `python -m studies.agreement_heap analyse`.
+
+Per series and set, from the done runs in runs/: each run's angle refitted from its heap_final.csv.gz by the
+one fit both codes share (`dem.heap.heap_angle` with the run's config: bins, sectors, flank window), then
+LIGGGHTS' mean angle and ours, each with its seed scatter (sd over seeds and the standard error sd / sqrt(n)),
+the difference ours - LIGGGHTS with its standard error (the two means' s.e. combined; none with fewer than
+2 seeds of either code), the paired difference (both codes start from the same grains at a seed) and the
+verdict: within the study's threshold (|difference| <= study.threshold_deg, 1 degree) or not. Also each
+run's wall time and particle-steps/s (the machine was shared: not benchmarks). Writes results.json and
+results.md; everything comes from the run folders.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from studies.agreement_heap.study import CODES, read_summary, run_angle
+
+HERE = Path(__file__).resolve().parent
+
+
+def _stats(values: list[float]) -> dict:
+    v = np.asarray(values, dtype=float)
+    sd = float(v.std(ddof=1)) if v.size > 1 else None
+    return {"values": [float(x) for x in v], "n": int(v.size), "mean": float(v.mean()), "sd": sd,
+            "se": sd / math.sqrt(v.size) if sd is not None else None}
+
+
+def compare(liggghts_deg: list[float], ours_deg: list[float], threshold_deg: float) -> dict:
+    """One row of the table from the two codes' per-seed angles."""
+    lig, our = _stats(liggghts_deg), _stats(ours_deg)
+    diff = our["mean"] - lig["mean"]
+    se = math.hypot(our["se"], lig["se"]) if our["se"] is not None and lig["se"] is not None else None
+    return {"liggghts": lig, "ours": our, "diff_deg": diff, "diff_se_deg": se,
+            "within_threshold": abs(diff) <= threshold_deg}
+
+
+def table(doc: dict, runs: list) -> dict:
+    threshold = float(doc["study"]["threshold_deg"])
+    out: dict = {"threshold_deg": threshold, "series": {}, "runs": [], "not_done": []}
+    for series, spec in doc["series"].items():
+        rows = []
+        for set_name in spec["sets"]:
+            angles: dict = {code: {} for code in CODES}
+            for run in runs:
+                if run.series != series or run.set_name != set_name:
+                    continue
+                summary = read_summary(run)
+                if summary is None or summary["status"] != "ok":
+                    out["not_done"].append({"run": run.name, "status": "pending" if summary is None else
+                                            f"failed: {summary['reason']}"})
+                    continue
+                fit = run_angle(doc, run)
+                angles[run.code][run.seed] = fit["angle_deg"]
+                out["runs"].append({
+                    "run": run.name, "series": series, "set": set_name, "code": run.code, "seed": run.seed,
+                    "angle_deg": fit["angle_deg"], "angle_stderr_deg": fit["angle_stderr_deg"],
+                    "heap_height_m": fit["heap_height_m"], "n_flank": fit["n_flank"],
+                    "wall_s": summary["wall_s"], "particle_steps_per_s": summary["particle_steps_per_s"],
+                    "n_lost": summary.get("n_lost"), "date_utc": summary.get("date_utc")})
+            if not (angles["liggghts"] and angles["ours"]):
+                continue
+            row = {"set": set_name, "label": doc["sets"][set_name].get("label", set_name),
+                   **compare(list(angles["liggghts"].values()), list(angles["ours"].values()), threshold)}
+            paired = sorted(set(angles["liggghts"]) & set(angles["ours"]))
+            row["paired_diff_deg"] = {str(s): angles["ours"][s] - angles["liggghts"][s] for s in paired}
+            rows.append(row)
+        out["series"][series] = rows
+    return out
+
+
+def _pm(stats: dict) -> str:
+    if stats["sd"] is None:
+        return f"{stats['mean']:.2f}"
+    return f"{stats['mean']:.2f} (sd {stats['sd']:.2f})"
+
+
+def markdown(res: dict, doc: dict) -> str:
+    thr = res["threshold_deg"]
+    lines = ["# Heap agreement study results", "",
+             "Computed by `python -m studies.agreement_heap analyse` from the run folders in `runs/`. Angle: "
+             "`dem.heap.heap_angle` (our fit: highest grain per radius-azimuth bin, Theil-Sen per sector over "
+             "the flank window, mean over sectors) of each run's resting grains, the same function for both "
+             "codes. Per set: mean over seeds (sd = seed scatter); difference = ours - LIGGGHTS with its "
+             f"standard error; verdict: |difference| <= {thr:g} deg. Ours ran with LIGGGHTS 3.8's contact "
+             "conventions (`contact.rolling_model = \"cdt_liggghts\"`, `contact.tangential_cap = \"spring\"`); "
+             "both codes start each seed from the same grains (our build_simulation).", ""]
+    for series, rows in res["series"].items():
+        spec = doc["series"][series]
+        over = ", ".join(f"{k} = {v}" for k, v in spec.get("overrides", {}).items())
+        lines += [f"## {series} ({over})", ""]
+        if not rows:
+            lines += ["No set has done runs of both codes yet.", ""]
+            continue
+        lines += ["| set | LIGGGHTS (deg) | n | ours (deg) | n | ours - LIGGGHTS (deg) | paired by seed (deg) | "
+                  f"within {thr:g} deg |", "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            se = f" ± {r['diff_se_deg']:.2f}" if r["diff_se_deg"] is not None else ""
+            paired = ", ".join(f"s{s}: {d:+.2f}" for s, d in r["paired_diff_deg"].items()) or "-"
+            lines.append(f"| {r['label']} | {_pm(r['liggghts'])} | {r['liggghts']['n']} | {_pm(r['ours'])} | "
+                         f"{r['ours']['n']} | {r['diff_deg']:+.2f}{se} | {paired} | "
+                         f"{'yes' if r['within_threshold'] else '**no**'} |")
+        lines.append("")
+    lines += ["## Runs", "", "Wall time of the whole process and particle-steps/s (glued grains counted, as both "
+              "codes step them) on a shared 2-core machine with other jobs running: upper bounds, not benchmarks.",
+              "", "| run | angle (deg) | fit s.e. (deg) | heap height (mm) | wall (s) | particle-steps/s | lost |",
+              "|---|---|---|---|---|---|---|"]
+    for r in res["runs"]:
+        lines.append(f"| {r['run']} | {r['angle_deg']:.2f} | {r['angle_stderr_deg']:.2f} | "
+                     f"{1e3 * r['heap_height_m']:.1f} | {r['wall_s']:.0f} | {r['particle_steps_per_s']:.3g} | "
+                     f"{r['n_lost']} |")
+    lines.append("")
+    if res["not_done"]:
+        lines += ["Not done:", ""] + [f"- {x['run']}: {x['status']}" for x in res["not_done"]] + [""]
+    return "\n".join(lines)
+
+
+def analyse(doc: dict, runs: list) -> int:
+    res = table(doc, runs)
+    (HERE / "results.json").write_text(json.dumps(res, indent=1) + "\n")
+    (HERE / "results.md").write_text(markdown(res, doc))
+    print((HERE / "results.md").read_text())
+    return 0
