@@ -128,3 +128,28 @@ def test_the_readmes_sentence_after_the_results_is_what_the_verdicts_say():
     holds = (mu0["class"] == "confounded" and mu0["most_correlated_with"] == "rho"
              and fixed["given"] == "mu0" and fixed["share_of_variance_from_given"] >= MOSTLY_SHARE)
     assert says and holds
+
+
+@pytest.mark.parametrize("only_given", ["mu0", None])
+def test_the_density_line_says_determined_only_given_either_way(only_given):
+    # issue 27 item 5: a parameter whose width is mostly another's prior box is reported as determined only
+    # given it, with its sd there and where it lies at two values of the other; otherwise as its class, with
+    # the width at fixed partner on a line of its own
+    import copy
+
+    from bayescal.reporting import summary
+
+    analysis = copy.deepcopy(json.loads((REPO / summary.ANALYSIS).read_text()))
+    validation = json.loads((REPO / summary.VALIDATION).read_text())
+    rho = analysis["verdict"]["parameters"]["rho"]
+    rho["only_given"] = only_given
+    text = summary.paragraph(analysis, validation)
+    line = next(s for s in text.splitlines() if s.startswith("- density ρ is"))
+    at = rho["at_fixed_partner"]["at_given_values"]
+    if only_given:
+        assert line.startswith("- density ρ is **determined only given μ0**: at fixed μ0 its sd is ")
+        assert all(f"at μ0 {a['given_value']:g}" in line for a in at) and "marginally 90 % interval" in line
+        assert "- At fixed μ0" not in text
+    else:
+        assert line.startswith(f"- density ρ is **{rho['class']}**: 90 % interval") and "only given" not in text
+        assert "- At fixed μ0, ρ's sd is" in text

@@ -43,7 +43,8 @@ import numpy as np
 
 from bayescal import __version__
 from bayescal.errors import BayescalError
-from bayescal.diagnostics.verdict import CONFOUNDED, DETERMINED, INERT, WEAK, Thresholds, classify, on_ridge
+from bayescal.diagnostics.verdict import (CONFOUNDED, DETERMINED, INERT, WEAK, Thresholds, classify,
+                                         determined_only_given, on_ridge, reported_as)
 
 
 def _rate_fn(surrogate: Any, correction: Any) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
@@ -88,6 +89,46 @@ def _sig(v: float) -> str:
 def _share(v: float, threshold: float) -> str:
     """A share in per cent, with a decimal where rounding would hide which side of the threshold it is on."""
     return f"{100 * v:.1f} %" if round(100 * v) == round(100 * threshold) else f"{100 * v:.0f} %"
+
+
+def _at_given_text(sp: dict[str, Any], given: str, unit: str) -> str:
+    """``name`` at the two values of ``given`` (:func:`bayescal.diagnostics.ridge.interval_at_given`)."""
+    return ", ".join(f"{_fmt(a['median'], unit)} (90 % {_fmt(a['posterior_90'][0])} to "
+                     f"{_fmt(a['posterior_90'][1], unit)}) at {given} {a['given_value']:g}"
+                     for a in sp.get("at_given_values") or [])
+
+
+def _only_given_sentence(n: str, v: dict[str, Any], per: dict[str, dict[str, Any]], unit: str,
+                         th: Thresholds) -> str:
+    """The qualified verdict, with the numbers and thresholds of
+    :func:`bayescal.diagnostics.verdict.determined_only_given`."""
+    pn, sp = v["only_given"], v["at_fixed_partner"]
+    share = sp["share_of_variance_from_given"]
+    return (f"{n} is determined only given {pn}: at fixed {pn} its sd is ±{_fmt(sp['conditional_sd'], unit)}, "
+            f"{sp['conditional_sd_ratio']:.2f} of the prior sd (below {th.determined_sd_ratio:g}); "
+            f"{_share(share, th.mostly_share)} of its posterior variance (at least {100 * th.mostly_share:.0f} %) "
+            f"comes from where {pn} lies, and {pn} is not determined itself (posterior sd "
+            f"{per[pn]['marginal_sd_ratio']:.2f} of the prior's, not below {th.determined_sd_ratio:g}), so that "
+            f"spread is {pn}'s prior box: {_at_given_text(sp, pn, unit)}. Its marginal sd ratio "
+            f"({v['marginal_sd_ratio']:.2f}, class {v['class']}) depends on {pn}'s box and its own.")
+
+
+def _not_only_given(n: str, v: dict[str, Any], per: dict[str, dict[str, Any]], th: Thresholds) -> str:
+    """For a determined parameter not qualified: which condition of determined_only_given fails."""
+    pn, sp = v.get("most_correlated_with"), v.get("at_fixed_partner") or {}
+    if v.get("only_given") or pn not in per or not sp:
+        return ""
+    cr, share = sp.get("conditional_sd_ratio"), sp.get("share_of_variance_from_given")
+    if isinstance(share, (int, float)) and math.isfinite(share) and share < th.mostly_share:
+        why = (f"only {_share(share, th.mostly_share)} of its posterior variance comes from where {pn} lies, "
+               f"below {100 * th.mostly_share:.0f} %")
+    elif per[pn]["marginal_sd_ratio"] < th.determined_sd_ratio:
+        why = f"{pn} is determined too (posterior sd {per[pn]['marginal_sd_ratio']:.2f} of the prior's)"
+    elif isinstance(cr, (int, float)) and math.isfinite(cr) and cr >= th.determined_sd_ratio:
+        why = f"at fixed {pn} its sd is {cr:.2f} of the prior sd, not below {th.determined_sd_ratio:g}"
+    else:
+        return ""
+    return f"; determined on its own, not only given {pn}: {why}"
 
 
 def _sobol_scaled(res: Any, factor: float, sigma: float, box: str, box_lows: Any, box_highs: Any,
@@ -164,7 +205,21 @@ class Assessment:
                                           v["conditional_sd_ratio"], th),
                    "on_a_ridge": bool(on_ridge(v["correlation"], v["conditional_sd_ratio"], th))}
                for n, v in self.parameters.items()}
-        return Assessment(self.names, per, self.effects, self.axes, self.correlations, self.at_fixed_partner, th)
+        return Assessment(self.names, _qualify(per, th), self.effects, self.axes, self.correlations,
+                          self.at_fixed_partner, th)
+
+
+def _qualify(per: dict[str, dict[str, Any]], th: Thresholds) -> dict[str, dict[str, Any]]:
+    """Each parameter's ``only_given`` (the partner it is determined only given, or None;
+    :func:`bayescal.diagnostics.verdict.determined_only_given`) and ``reported_as`` (the class, or "determined
+    only given NAME"), from its sd at fixed partner and the partner's own sd ratio."""
+    for v in per.values():
+        sp, pn = v.get("at_fixed_partner") or {}, v.get("most_correlated_with")
+        ok = pn in per and determined_only_given(sp.get("conditional_sd_ratio"), sp.get("share_of_variance_from_given"),
+                                                 per[pn]["marginal_sd_ratio"], th)
+        v["only_given"] = pn if ok else None
+        v["reported_as"] = reported_as(v["class"], v["only_given"])
+    return per
 
 
 def assess(rate_fn: Callable[[np.ndarray], np.ndarray], draws: Any, lows: Any, highs: Any, names: list[str],
@@ -176,7 +231,7 @@ def assess(rate_fn: Callable[[np.ndarray], np.ndarray], draws: Any, lows: Any, h
     (:func:`bayescal.diagnostics.sensitivity.parameter_effects`, unless ``effects`` is given), marginal and conditional sd
     against the prior's (``prior_draws``, else uniform over the box), its most correlated partner and its sd at
     fixed partner, and the class by :func:`bayescal.diagnostics.verdict.classify`."""
-    from bayescal.diagnostics.ridge import conditional_spread, correlations, principal_axes
+    from bayescal.diagnostics.ridge import conditional_spread, correlations, interval_at_given, principal_axes
     from bayescal.diagnostics.sensitivity import parameter_effects
 
     th = thresholds or Thresholds()
@@ -202,6 +257,7 @@ def assess(rate_fn: Callable[[np.ndarray], np.ndarray], draws: Any, lows: Any, h
         r = None if partner is None else float(P[i, partner])
         if partner is not None:
             spreads[n] = conditional_spread(flat, names, n, names[partner], prior_sd=prior_sd).as_dict()
+            spreads[n]["at_given_values"] = interval_at_given(flat, names, n, names[partner])
         e = eff[n]
         q05, q50, q95 = (float(v) for v in np.quantile(flat[:, i], [0.05, 0.5, 0.95]))
         per[n] = {"class": classify(ratio, e["effect_sigma"], r, cond, th), "effect_sigma": e["effect_sigma"],
@@ -211,7 +267,7 @@ def assess(rate_fn: Callable[[np.ndarray], np.ndarray], draws: Any, lows: Any, h
                   "posterior_median": q50, "posterior_90": [q05, q95],
                   "most_correlated_with": None if partner is None else names[partner], "correlation": r,
                   "at_fixed_partner": spreads.get(n)}
-    return Assessment(names=names, parameters=per, effects=effects, axes=axes, correlations=corr,
+    return Assessment(names=names, parameters=_qualify(per, th), effects=effects, axes=axes, correlations=corr,
                       at_fixed_partner=spreads, thresholds=th)
 
 
@@ -238,9 +294,11 @@ def _verdict(names: list[str], units: list[str], lows: np.ndarray, highs: np.nda
         ratio_is = f"posterior sd is {v['marginal_sd_ratio']:.2f} of the prior's"
         ci = f"90 % interval {_fmt(v['posterior_90'][0])} to {_fmt(v['posterior_90'][1], u)}"
         r, pn, cond = v["correlation"], v["most_correlated_with"], v["conditional_sd_ratio"]
+        if v.get("only_given"):
+            sentences.append(_only_given_sentence(n, v, per, u, th))
         if v["class"] == DETERMINED:
             sentences.append(f"{n} is determined: {ratio_is}, below {th.determined_sd_ratio:g} ({ci}); "
-                             f"{eff_txt}.")
+                             f"{eff_txt}{_not_only_given(n, v, per, th)}.")
         elif v["class"] == INERT:
             sentences.append(f"{n} is inert: {eff_txt}, below {th.inert_effect_sigma:g} σ_meas, so the measurement "
                              f"cannot tell its values apart ({ratio_txt}, not below {th.determined_sd_ratio:g}).")
@@ -547,7 +605,7 @@ def analysis_markdown(result: dict[str, Any], out_dir: str | Path | None = None)
         p, u = per[n], units[i]
         f = p.get("at_fixed_partner") or {}
         uu = "" if u in ("", "-", "1") else f" {u}"
-        L.append(f"| {n} | {p['class']} | {_md_sig(p['effect_sigma'])} | {_md_sig(p['effect_sigma_90'][0])} – "
+        L.append(f"| {n} | {p.get('reported_as', p['class'])} | {_md_sig(p['effect_sigma'])} | {_md_sig(p['effect_sigma_90'][0])} – "
                  f"{_md_sig(p['effect_sigma_90'][1])} | {_md_fix(p['marginal_sd_ratio'])} | "
                  f"{_md_fix(p['conditional_sd_ratio'])} | {p['most_correlated_with'] or '–'} | "
                  f"{'–' if p['correlation'] is None else format(p['correlation'], '+.2f')} | "

@@ -14,6 +14,8 @@ views of it:
   fixed values of the other (binned draws, local linear fit in each bin) against its marginal sd, e.g.
   "rho is determined given mu0 to +-X; its marginal +-Y is mostly the mu0 prior box projected through the
   ridge";
+* :func:`interval_at_given`: its median and 90 % interval among the draws nearest two values of the other
+  (the partner's 20 and 80 % quantiles), so "determined only given mu0" comes with where it lies at each;
 * :func:`profile_curve`: the curve "the y that gives the measured rate, as a function of x" with the other
   parameters held fixed (e.g. at the posterior median), and its band: the y where the measured-minus-model
   residual is within ``k`` combined standard deviations, ``|y_meas - m| <= k sqrt(sigma_meas^2 + s_model^2)``.
@@ -255,6 +257,39 @@ def conditional_spread(draws: Any, names: list[str], name: str, given: str, *, n
                              share_from_given=float(share), correlation=r,
                              mean_range=(min(means), max(means)) if means else (float("nan"), float("nan")),
                              n_bins=len(w), n_draws=int(n), prior_sd=None if prior_sd is None else float(prior_sd))
+
+
+GIVEN_QUANTILES = (0.2, 0.8)  # the two values of the partner at which interval_at_given reads a parameter
+
+
+def _round2(v: float) -> float:
+    """``v`` to two significant digits (the value as it is printed, and selected by)."""
+    return float(f"{v:.2g}") if v != 0 and math.isfinite(v) else float(v)
+
+
+def interval_at_given(draws: Any, names: list[str], name: str, given: str, *,
+                      quantiles: tuple[float, ...] = GIVEN_QUANTILES,
+                      n_near: int | None = None) -> list[dict[str, Any]]:
+    """``name``'s posterior at fixed values of ``given``, from the draws (n, d): for each of ``quantiles`` of
+    ``given``'s draws, rounded to two significant digits, the ``n_near`` draws whose ``given`` lies nearest
+    (default one twentieth of the draws, :func:`conditional_spread`'s bin) and ``name``'s median and central 90 %
+    among them, with the range of ``given`` they span. Where the width of ``name`` is mostly ``given``'s
+    spread, the two intervals say where it lies once ``given`` is known (e.g. ρ at μ0 0.2 and at μ0 0.65)."""
+    names = list(names)
+    X = _draws(draws, len(names))
+    if name not in names or given not in names or name == given:
+        raise BayescalError(f"interval at given: need two different known parameters, got {name!r}, {given!r}")
+    x, g = X[:, names.index(name)], X[:, names.index(given)]
+    k = int(min(g.size, max(10, g.size // 20 if n_near is None else int(n_near))))
+    out = []
+    for q in quantiles:
+        value = _round2(float(np.quantile(g, q)))
+        near = np.argsort(np.abs(g - value), kind="stable")[:k]
+        lo, med, hi = (float(v) for v in np.quantile(x[near], [0.05, 0.5, 0.95]))
+        out.append({"given_quantile": float(q), "given_value": value,
+                    "given_range": [float(g[near].min()), float(g[near].max())], "n_draws": k,
+                    "median": med, "posterior_90": [lo, hi]})
+    return out
 
 
 # ---- profile curves ------------------------------------------------------------------------------

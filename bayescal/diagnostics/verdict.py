@@ -25,6 +25,16 @@ The words, tested in this order:
 * ``not determined``: not determined, and no effect number at hand (the report without an analysis), so
   inert and confounded cannot be told apart.
 
+On top of the word, one qualification (:func:`determined_only_given`): a parameter whose width is mostly
+another parameter's prior box projected through the ridge is **determined only given** that other. Its
+marginal sd ratio then measures the two boxes, not the data: ρ on the shipped posterior passes "determined"
+(0.22) against its 1500–5500 box and would fail it (0.59) against 1500–3000 with every draw still inside.
+The qualification is judged on numbers that do not depend on its own box: its sd at fixed value of its most
+correlated partner (:func:`bayescal.diagnostics.ridge.conditional_spread`) below
+:attr:`Thresholds.determined_sd_ratio` of its prior sd, at least :attr:`Thresholds.mostly_share` of its
+posterior variance from where the partner lies, and the partner itself not determined (its posterior sd
+ratio at or above :attr:`Thresholds.determined_sd_ratio`, so its spread is its prior box, not the data).
+
 :class:`Thresholds` holds the numbers; :meth:`Thresholds.as_dict` is what an analysis writes into
 ``verdict.thresholds`` and :meth:`Thresholds.from_dict` what a report reads back, so both judge by the same
 rules; :func:`classify` applies them; :meth:`Thresholds.rules_text` says them in words.
@@ -43,6 +53,7 @@ RIDGE_CONDITIONAL_RATIO = 0.5  # conditional sd (others fixed) / prior sd below 
 MOSTLY_SHARE = 0.5  # share of a variance from this on is called "mostly"
 
 DETERMINED, INERT, CONFOUNDED, WEAK, NOT_DETERMINED = "determined", "inert", "confounded", "weak", "not determined"
+ONLY_GIVEN = "determined only given"  # the qualification of determined_only_given: "determined only given mu0"
 CLASSES = (DETERMINED, CONFOUNDED, WEAK, INERT, NOT_DETERMINED)
 
 _KEYS = {"determined_sd_ratio": "determined_sd_ratio_below", "inert_effect_sigma": "inert_effect_sigma_below",
@@ -89,7 +100,11 @@ class Thresholds:
                 f"otherwise confounded when it trades off along a ridge (|posterior correlation| with another "
                 f"parameter at least {self.trade_off_corr:g}, or its conditional sd given the others below "
                 f"{self.ridge_conditional_ratio:g} of the prior sd), else weak. A share of a variance from "
-                f"{self.mostly_share:g} on is called most of it.")
+                f"{self.mostly_share:g} on is called most of it. A parameter is determined only given another "
+                f"when its sd at fixed value of that other is below {self.determined_sd_ratio:g} of its prior sd, "
+                f"at least {self.mostly_share:g} of its posterior variance comes from where the other lies, and "
+                f"the other is not determined itself (its width is its prior box): its own verdict then depends "
+                f"on the other's box.")
 
 
 def _finite(v: Any) -> float | None:
@@ -119,3 +134,21 @@ def classify(sd_ratio: Any, effect_sigma: Any = None, corr: Any = None, conditio
     if eff < th.inert_effect_sigma:
         return INERT
     return CONFOUNDED if on_ridge(corr, conditional_ratio, th) else WEAK
+
+
+def determined_only_given(conditional_sd_ratio: Any, share_from_given: Any, given_sd_ratio: Any,
+                          th: Thresholds = Thresholds()) -> bool:
+    """True when a parameter is determined only given its partner (see the module docstring):
+    ``conditional_sd_ratio`` its sd at fixed partner over its prior sd (``ConditionalSpread``), below
+    ``th.determined_sd_ratio``; ``share_from_given`` the share of its posterior variance from where the partner
+    lies, at least ``th.mostly_share``; ``given_sd_ratio`` the partner's own posterior / prior sd, at least
+    ``th.determined_sd_ratio`` (the partner's spread is its box). Any number missing: False."""
+    c, s, g = _finite(conditional_sd_ratio), _finite(share_from_given), _finite(given_sd_ratio)
+    if c is None or s is None or g is None:
+        return False
+    return c < th.determined_sd_ratio and s >= th.mostly_share and g >= th.determined_sd_ratio
+
+
+def reported_as(cls: str, only_given: str | None) -> str:
+    """The verdict as reported: the class, or "determined only given NAME" where the qualification holds."""
+    return f"{ONLY_GIVEN} {only_given}" if only_given else cls

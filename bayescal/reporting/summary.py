@@ -55,13 +55,15 @@ def paragraph(analysis: dict, validation: dict, analysis_path: Path = ANALYSIS,
         lo, hi = v["posterior_90"]
         head = (f"{NAME.get(name, name)} {sym} is **{v['class']}**: 90 % interval {_num(lo)}–{_num(hi, unit)}, "
                 f"posterior sd {v['marginal_sd_ratio']:.2f} of the prior's (determined below {DETERMINED_SD_RATIO:g})")
+        if v.get("only_given"):
+            head = _only_given_head(name, v, verdict, unit)
         effect = (f"; over its box, with the others at posterior draws, it moves the corrected rate by "
                   f"{v['effect_sigma']:.2g} σ_meas (inert below {INERT_EFFECT_SIGMA:g})")
         ridge = (f", traded off against {SYMBOL.get(v['most_correlated_with'], v['most_correlated_with'])} along a "
                  f"ridge (correlation {v['correlation']:+.2f})" if v["class"] == "confounded" else "")
         out.append(f"- {head}{effect}{ridge}.")
     fixed = analysis.get("at_fixed_partner", {}).get("rho")
-    if fixed:
+    if fixed and not verdict.get("rho", {}).get("only_given"):  # else said in ρ's own line
         share = fixed["share_of_variance_from_given"]
         out.append(f"- At fixed {SYMBOL.get(fixed['given'], fixed['given'])}, ρ's sd is "
                    f"{_num(fixed['conditional_sd'], units['rho'])} against {_num(fixed['marginal_sd'], units['rho'])} "
@@ -80,6 +82,25 @@ def paragraph(analysis: dict, validation: dict, analysis_path: Path = ANALYSIS,
                    f"{ref['dem_rate_kg_s']:.3f} kg/s through this model and correction: "
                    f"{'inside' if ref['inside_band'] else 'outside'} the measured band.")
     return "\n".join(out)
+
+
+def _only_given_head(name: str, v: dict, verdict: dict, unit: str) -> str:
+    """A parameter determined only given another (bayescal.diagnostics.verdict.determined_only_given): its sd at
+    fixed partner, the share of its variance from the partner's box, where it lies at two values of the partner,
+    then its marginal numbers."""
+    sym, sp = SYMBOL.get(name, name), v["at_fixed_partner"]
+    pn = v["only_given"]
+    psym = SYMBOL.get(pn, pn)
+    lo, hi = v["posterior_90"]
+    at = ", ".join(f"{_num(a['median'], unit)} (90 % {_num(a['posterior_90'][0])}–{_num(a['posterior_90'][1])}) "
+                   f"at {psym} {a['given_value']:g}" for a in sp["at_given_values"])
+    return (f"{NAME.get(name, name)} {sym} is **determined only given {psym}**: at fixed {psym} its sd is "
+            f"{_num(sp['conditional_sd'], unit)}, {sp['conditional_sd_ratio']:.2f} of the prior's (determined below "
+            f"{DETERMINED_SD_RATIO:g}), and {100 * sp['share_of_variance_from_given']:.0f} % of its posterior variance "
+            f"(mostly from {100 * MOSTLY_SHARE:.0f} % on) is the {psym} prior box projected through the ridge ({psym} "
+            f"itself not determined, sd {verdict[pn]['marginal_sd_ratio']:.2f} of its prior's): {at}; marginally "
+            f"90 % interval {_num(lo)}–{_num(hi, unit)}, posterior sd {v['marginal_sd_ratio']:.2f} of the prior's, "
+            f"a ratio that another box for {psym} or {sym} would change")
 
 
 def _ratio_correction_text(c: dict) -> str:

@@ -11,12 +11,13 @@ import math
 import numpy as np
 import pytest
 
-from bayescal.diagnostics.analysis import assess
+from bayescal.diagnostics.analysis import _not_only_given, _only_given_sentence, assess
 from bayescal.errors import BayescalError
 from bayescal.diagnostics.ridge import conditional_spread
 from bayescal.diagnostics.sensitivity import parameter_effects, posterior_box
 from bayescal.testing import beverloo_ridge_rate
-from bayescal.diagnostics.verdict import CONFOUNDED, DETERMINED, INERT, NOT_DETERMINED, WEAK, Thresholds, classify
+from bayescal.diagnostics.verdict import (CONFOUNDED, DETERMINED, INERT, NOT_DETERMINED, WEAK, Thresholds, classify,
+                                         determined_only_given)
 
 MEASURED = 0.47
 
@@ -182,6 +183,98 @@ def test_density_is_determined_with_a_tight_measurement_and_a_narrow_friction_bo
     # mu0 still moves the rate by ~0.47 * 0.016 / 0.002 = 3.7 sigma over its narrow box: confounded, not inert
     assert mu0["effect_sigma"] == pytest.approx(MEASURED * 0.016 / 0.002, rel=0.1)
     assert A.classes()["mu0"] == CONFOUNDED
+    # about half of rho's (small) width is still the mu0 box: at sigma 0.002 the measurement's own width at fixed
+    # mu0, rho sigma / 0.47 ~ 9 kg/m3, and the box's, rho 0.8 (0.02 / sqrt 12) ~ 10 kg/m3, are alike
+    assert rho["at_fixed_partner"]["share_of_variance_from_given"] == pytest.approx(0.5, abs=0.1)
+    # with a looser measurement (sigma 0.005, ~22 kg/m3 at fixed mu0) rho's width is the measurement's, not
+    # mu0's box: determined on its own, not only given mu0
+    L, _ = _assess(names, [0.29, 1500.0], [0.31, 5500.0], 0.005, n_prior=1_000_000)
+    lrho = L.parameters["rho"]
+    assert lrho["at_fixed_partner"]["share_of_variance_from_given"] < 0.3 and lrho["only_given"] is None, lrho
+    assert lrho["reported_as"] == DETERMINED
+    assert "determined on its own, not only given mu0: only" in _not_only_given("rho", lrho, L.parameters, Thresholds())
     # the same density, its friction box widened to 0.05-2: the ridge carries rho across most of its box
     B, _ = _assess(names, [0.05, 1500.0], [2.0, 5500.0], 0.002, n_prior=2_000_000)
     assert B.parameters["rho"]["marginal_sd_ratio"] > 0.5 and B.classes()["rho"] == CONFOUNDED, B.parameters["rho"]
+    # ... and is determined only given mu0 (its sd at fixed mu0 is the measurement's)
+    assert B.parameters["rho"]["reported_as"] == "determined only given mu0", B.parameters["rho"]
+
+
+def test_density_is_determined_only_given_friction_whatever_its_own_box(ridge_case):
+    # issue 27 item 5: rho passes "determined" against its 1500-5500 box because most of its width is the mu0
+    # box projected through the ridge; against a box that just holds the ridge (1500-3500) the marginal
+    # verdict flips to confounded. The qualified verdict reads numbers that do not depend on rho's box.
+    names, A, _ = ridge_case
+    rho, mu0 = A.parameters["rho"], A.parameters["mu0"]
+    assert rho["class"] == DETERMINED and rho["only_given"] == "mu0"
+    assert rho["reported_as"] == "determined only given mu0"
+    assert mu0["only_given"] is None and mu0["reported_as"] == CONFOUNDED  # its partner rho is determined
+    N, _ = _assess(names, [0.05, 1500.0, 0.0], [0.8, 3500.0, 1.0], 0.02)
+    nrho = N.parameters["rho"]
+    assert nrho["class"] == CONFOUNDED and nrho["marginal_sd_ratio"] > 0.5, nrho
+    assert nrho["reported_as"] == "determined only given mu0", nrho
+    sd_wide, sd_narrow = (x["at_fixed_partner"]["conditional_sd"] for x in (rho, nrho))
+    assert sd_narrow == pytest.approx(sd_wide, rel=0.1)  # the sd at fixed mu0 is the likelihood's, not the box's
+    # where rho lies at two values of mu0: on the ridge rho*(mu0) = 1722 e^{0.8 (mu0 - 0.05)}, apart
+    lo, hi = rho["at_fixed_partner"]["at_given_values"]
+    for at in (lo, hi):
+        assert at["median"] == pytest.approx(1722.0 * math.exp(0.8 * (at["given_value"] - 0.05)), rel=0.03), at
+        assert at["given_range"][0] <= at["given_value"] <= at["given_range"][1]
+    assert lo["given_value"] < hi["given_value"] and lo["posterior_90"][1] < hi["posterior_90"][0]
+    text = _only_given_sentence("rho", rho, A.parameters, "kg/m3", A.thresholds)
+    assert text.startswith("rho is determined only given mu0: at fixed mu0 its sd is ±") and "below 0.5" in text
+    assert f"at mu0 {lo['given_value']:g}" in text and f"at mu0 {hi['given_value']:g}" in text
+    # each condition, crossed, takes the qualification away (and the marginal word stays what it was)
+    sp = rho["at_fixed_partner"]
+    for th in (Thresholds(mostly_share=1.01 * sp["share_of_variance_from_given"]),
+               Thresholds(determined_sd_ratio=0.99 * sp["conditional_sd_ratio"]),
+               Thresholds(determined_sd_ratio=1.01 * mu0["marginal_sd_ratio"])):
+        assert A.reclassify(th).parameters["rho"]["only_given"] is None, th
+    assert A.reclassify(Thresholds(mostly_share=0.99 * sp["share_of_variance_from_given"])).parameters["rho"][
+        "reported_as"] == "determined only given mu0"
+    assert determined_only_given(0.1, 0.8, 0.9) and not determined_only_given(None, 0.8, 0.9)
+    assert "determined only given another" in Thresholds().rules_text()
+
+
+def _fake_idata(draws, prior, names, lows, highs):
+    """The parts of a posterior file that bayescal.reporting.report.determination reads."""
+    import json
+    from types import SimpleNamespace
+
+    class G(dict):  # a group: its variables by name, and attrs
+        pass
+
+    post, pri = G({n: SimpleNamespace(values=draws[:, j]) for j, n in enumerate(names)}), \
+        G({n: SimpleNamespace(values=prior[:, j]) for j, n in enumerate(names)})
+    post.attrs = {"parameter_names": json.dumps(names), "bounds_low": json.dumps(list(lows)),
+                  "bounds_high": json.dumps(list(highs))}
+    pri.attrs = {}
+    return SimpleNamespace(posterior=post, prior=pri)
+
+
+@pytest.mark.parametrize("on_the_ridge", [True, False])
+def test_the_report_says_determined_only_given_either_way(on_the_ridge):
+    # the report's own determination (from the posterior file) judges by the same rule: rho on the friction
+    # ridge is determined only given mu0; rho known whatever mu0 is determined on its own
+    from bayescal.reporting.report import determination, statement_blocks
+
+    names, lows, highs = ["mu0", "rho"], [0.05, 1500.0], [0.8, 5500.0]
+    rng = np.random.default_rng(7)
+    mu0 = rng.uniform(0.05, 0.8, 20_000)
+    rho = (1722.0 * np.exp(0.8 * (mu0 - 0.05)) if on_the_ridge else 2300.0) + 60.0 * rng.standard_normal(mu0.size)
+    prior = np.column_stack([rng.uniform(0.05, 0.8, 20_000), rng.uniform(1500.0, 5500.0, 20_000)])
+    det = determination(_fake_idata(np.column_stack([mu0, rho]), prior, names, lows, highs),
+                        effects={"mu0": {"effect_sigma": 10.0}, "rho": {"effect_sigma": 40.0}})
+    p = {q.name: q for q in det.params}["rho"]
+    assert p.verdict == DETERMINED
+    _, sentences = statement_blocks(det)
+    if on_the_ridge:
+        assert p.only_given == "mu0" and p.reported_as == "determined only given mu0"
+        lo, hi = p.at_partner["at_given_values"]
+        assert lo["median"] < hi["median"]
+        assert "determined only given mu0" in sentences[1] and f"at mu0 {hi['given_value']:g}" in sentences[1]
+        assert sentences[-1].startswith("In short: the measured rate determines rho only given mu0; mu0 is")
+    else:
+        assert p.only_given is None and p.reported_as == DETERMINED
+        assert "only given" not in " ".join(sentences) and sentences[-1].startswith("In short: the measured rate "
+                                                                                     "determines rho")

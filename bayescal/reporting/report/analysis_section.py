@@ -191,7 +191,8 @@ def _verdict_blocks(c: _Ctx, v: Any) -> list[Block]:
     b: list[Block] = []
     per = v.get("parameters")
     if isinstance(per, dict) and all(isinstance(x, dict) for x in per.values()):
-        rows = [[_label_or_lit(c, n), Lit(str(x.get("class", "–"))), fmt(x.get("effect_sigma"), 2),
+        rows = [[_label_or_lit(c, n), Lit(str(x.get("reported_as", x.get("class", "–")))),
+                 fmt(x.get("effect_sigma"), 2),
                  fmt(x.get("marginal_sd_ratio"), 2), fmt(x.get("conditional_sd_ratio"), 2),
                  _label_or_lit(c, x["most_correlated_with"]) if x.get("most_correlated_with") else "–",
                  f"{x['correlation']:+.2f}" if isinstance(x.get("correlation"), (int, float)) else "–",

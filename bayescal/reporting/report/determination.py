@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from bayescal.diagnostics.verdict import CONFOUNDED, DETERMINED, INERT, NOT_DETERMINED, WEAK, Thresholds
+from bayescal.diagnostics.verdict import (CONFOUNDED, DETERMINED, INERT, NOT_DETERMINED, WEAK, Thresholds,
+                                         determined_only_given, reported_as)
 from bayescal.diagnostics.verdict import classify as _classify
 from bayescal.errors import BayescalError
 from bayescal.reporting.report.document import (Block, Bullets, Inline, Para, _plain, fmt, label_inline, pct,
@@ -43,12 +44,18 @@ class ParamVerdict:
     effect_sigma: float | None = None  # effect over its box at the posterior, sigma_meas (from the analysis)
     effect_sigma_90: list | None = None
     at_partner: dict | None = None  # bayescal.diagnostics.ridge.ConditionalSpread.as_dict() given the partner
+    only_given: str | None = None  # the partner it is determined only given (verdict.determined_only_given)
+
+    @property
+    def reported_as(self) -> str:
+        return reported_as(self.verdict, self.only_given)
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("name", "unit", "prior_sd", "post_mean", "post_sd", "median", "lo90",
                                               "hi90", "ratio", "width_share", "verdict", "conditional_ratio",
                                               "partner", "partner_corr", "total_index", "effect_sigma",
-                                              "effect_sigma_90", "at_partner")} | {"label": self.label.plain}
+                                              "effect_sigma_90", "at_partner", "only_given")} \
+            | {"label": self.label.plain}
 
 
 def classify(ratio: float, effect_sigma: float | None = None, corr: float | None = None,
@@ -89,7 +96,7 @@ def determination(idata: Any, sobol: dict[str, dict] | None = None, thresholds: 
     """Per-parameter verdicts from the posterior and prior draws, with each parameter's effect in sigma_meas
     (``effects``: {name: {"effect_sigma": ...}}, :func:`effects_from` an analysis.json) and its Sobol total
     index when given. Without an effect a parameter that is not determined is "not determined"."""
-    from bayescal.diagnostics.ridge import conditional_spread
+    from bayescal.diagnostics.ridge import conditional_spread, interval_at_given
 
     th = thresholds or Thresholds()
     a = idata.posterior.attrs
@@ -135,6 +142,7 @@ def determination(idata: Any, sobol: dict[str, dict] | None = None, thresholds: 
             pv.partner, pv.partner_corr = names[k], float(corr[j, k])
             try:
                 pv.at_partner = conditional_spread(flat, names, n, names[k], prior_sd=float(prior_sd[j])).as_dict()
+                pv.at_partner["at_given_values"] = interval_at_given(flat, names, n, names[k])
             except BayescalError:
                 pv.at_partner = None
         e = effects.get(n) or {}
@@ -144,6 +152,12 @@ def determination(idata: Any, sobol: dict[str, dict] | None = None, thresholds: 
         st = sobol.get(n, {}).get("ST")
         pv.total_index = None if st is None else float(st)
         out.append(pv)
+    by = {p.name: p for p in out}
+    for pv in out:  # determined only given its partner: the partner's own sd ratio is needed, hence a second pass
+        sp = pv.at_partner or {}
+        if pv.partner in by and determined_only_given(sp.get("conditional_sd_ratio"),
+                                                      sp.get("share_of_variance_from_given"), by[pv.partner].ratio, th):
+            pv.only_given = pv.partner
     w, V = np.linalg.eigh(C)
     w = np.clip(w, 0.0, None)
     return Determination(params=out, corr=corr, direction_sd=np.sqrt(w), directions=V, names=names, thresholds=th,
@@ -152,7 +166,8 @@ def determination(idata: Any, sobol: dict[str, dict] | None = None, thresholds: 
 
 
 def _badge(verdict: str) -> Inline:
-    cls = {DETERMINED: "determined", CONFOUNDED: "partly", WEAK: "partly"}.get(verdict, "open")
+    cls = {DETERMINED: "determined", CONFOUNDED: "partly", WEAK: "partly"}.get(
+        verdict, "partly" if verdict.startswith(reported_as(DETERMINED, "")) else "open")
     return Inline(f'<span class="verdict {cls}">{html.escape(verdict)}</span>', f"**{verdict}**", verdict)
 
 
@@ -212,6 +227,25 @@ def _partner_text(p: ParamVerdict, by: dict[str, ParamVerdict], th: Thresholds) 
     return out
 
 
+def _only_given_text(p: ParamVerdict, by: dict[str, ParamVerdict], th: Thresholds) -> list:
+    """Why a parameter is determined only given its partner (verdict.determined_only_given), and where it lies
+    at two values of the partner."""
+    sp, q = p.at_partner, by[p.only_given]
+    u = unit_text(p.unit)
+    u = "" if u == "–" else f" {u}"
+    out: list = ["at fixed ", q.label, f" its sd is ±{fmt(sp['conditional_sd'])}{u} "
+                 f"({fmt(sp['conditional_sd_ratio'], 2)} of the prior sd, below {th.determined_sd_ratio:g}), and "
+                 f"{_share(sp['share_of_variance_from_given'], th.mostly_share)} of its posterior variance (at least "
+                 f"{pct(th.mostly_share)}) comes from where ", q.label, " lies, itself not determined (posterior sd "
+                 f"{fmt(q.ratio, 2)} of the prior sd, not below {th.determined_sd_ratio:g}): that spread is ", q.label,
+                 "'s prior box. Where it lies once ", q.label, " is known: "]
+    for k, a in enumerate(sp.get("at_given_values") or []):
+        out += (["; "] if k else []) + [f"{fmt(a['median'])}{u} (90 % {fmt(a['posterior_90'][0])} to "
+                                        f"{fmt(a['posterior_90'][1])}{u}) at ", q.label, f" {a['given_value']:g}"]
+    out.append(". Marginally, ")
+    return out
+
+
 def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
     """The plain-language statement (blocks) and its sentences as plain text; every verdict with the numbers
     and thresholds it rests on (:mod:`bayescal.diagnostics.verdict`)."""
@@ -219,7 +253,10 @@ def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
     by = {p.name: p for p in det.params}
     items: list[list] = []
     for p in det.params:
-        s: list = [p.label, " ", _badge(p.verdict), ": "]
+        s: list = [p.label, " ", _badge(reported_as(p.verdict, by[p.only_given].label.plain if p.only_given else None)),
+                   ": "]
+        if p.only_given:
+            s += _only_given_text(p, by, th)
         ratio = f"posterior sd {fmt(p.ratio, 2)} of the prior sd"
         iv = f"90 % interval {_interval(p)}, {pct(p.width_share)} of its prior range"
         if p.verdict == DETERMINED:
@@ -261,15 +298,19 @@ def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
                 and abs(p.partner_corr) >= th.trade_off_corr:
             s += [" It trades off against ", by[p.partner].label,
                   f" (posterior correlation {p.partner_corr:+.2f}, |r| at least {th.trade_off_corr:g})."]
-        s += _partner_text(p, by, th)
+        if not p.only_given:
+            s += _partner_text(p, by, th)
         items.append(s)
-    det_ps = [p for p in det.params if p.verdict == DETERMINED]
+    det_ps = [p for p in det.params if p.verdict == DETERMINED and not p.only_given]
+    given_ps = [p for p in det.params if p.only_given]
     summary: list = ["In short: the measured rate determines "]
-    summary += _join_labels(det_ps) if det_ps else ["none of the parameters on its own"]
+    summary += _join_labels(det_ps) if det_ps or given_ps else ["none of the parameters on its own"]
+    for k, p in enumerate(given_ps):
+        summary += (["; "] if det_ps or k else []) + [p.label, " only given ", by[p.only_given].label]
     for cls, what in ((CONFOUNDED, "confounded (traded off along a ridge, not inert)"),
                       (WEAK, "weak (an effect at the measurement's scale, too small to be narrowed)"),
                       (INERT, "inert"), (NOT_DETERMINED, "not determined")):
-        ps = [p for p in det.params if p.verdict == cls]
+        ps = [p for p in det.params if p.verdict == cls and not p.only_given]
         if ps:
             summary += ["; "] + _join_labels(ps) + [f" {'is' if len(ps) == 1 else 'are'} {what}"]
     summary.append(".")
