@@ -103,6 +103,44 @@ def correction_at(correction: Any, theta: np.ndarray) -> tuple[np.ndarray, np.nd
     return np.full(n, float(correction.factor)), np.full(n, float(correction.sigma))
 
 
+def exact_scaled(rates: np.ndarray | float, run_theta: np.ndarray, theta: np.ndarray, names: list[str],
+                 exact_powers: dict[str, float]) -> np.ndarray:
+    """A run's rate at ``run_theta`` carried to ``theta`` along the parameters the rate follows exactly as
+    x^a (``exact_powers``, the experiment's ``exact_exponent``; the surrogate's exact part):
+    rate prod_j (theta_j / run_theta_j)^a_j. Rows of ``run_theta`` / ``theta`` (n, d) in ``names``' order."""
+    run_theta, theta = np.atleast_2d(run_theta).astype(float), np.atleast_2d(theta).astype(float)
+    out = np.asarray(rates, dtype=float).copy()
+    for n, a in exact_powers.items():
+        j = list(names).index(n)
+        out = out * (theta[:, j] / run_theta[:, j]) ** float(a)
+    return out
+
+
+def design_reach(experiment: Any, correction: Any, run_theta: np.ndarray, rates: np.ndarray) -> dict[str, Any]:
+    """What the likelihood compares the measurement with, at the design runs: each run's rate carried along the
+    exactly known parameters (:func:`exact_scaled`) to the ends of their boxes, each end corrected as the
+    likelihood does (:func:`corrected_rate` with :func:`correction_at` there), so ``[low, high]`` is the span of
+    corrected model rates the runs reach without the GP extrapolating over the other parameters. Without exact
+    parameters both ends are the run itself, corrected. ``correction``: the experiment's constant
+    ``[correction]`` or its ratio model (:func:`bayescal.emulator.correction.correction_for`)."""
+    names, powers = list(experiment.names), experiment.exact_powers
+    run_theta = np.atleast_2d(np.asarray(run_theta, dtype=float))
+    rates = np.asarray(rates, dtype=float)
+    ends = []
+    for take_low in (True, False):  # the end of each exact box where x^a is smallest / largest
+        theta = run_theta.copy()
+        for n, a in powers.items():
+            j = names.index(n)
+            lo_end = (float(a) >= 0) == take_low
+            theta[:, j] = experiment.lows[j] if lo_end else experiment.highs[j]
+        model, _ = corrected_rate(exact_scaled(rates, run_theta, theta, names, powers), 0.0,
+                                  *correction_at(correction, theta))
+        ends.append(model)
+    low, high = ends
+    return {"low": float(low.min()), "high": float(high.max()), "run_low": low, "run_high": high,
+            "raw_low": float(rates.min()), "raw_high": float(rates.max()), "exact": dict(powers)}
+
+
 class PosteriorModel:
     """Vectorised log prior / likelihood / posterior over rows of theta (n, d).
 

@@ -135,20 +135,15 @@ def _design_section(c: _Ctx) -> tuple[list[Block], dict]:
                       f"done runs only. `bayescal design` resumes the campaign (the report never runs the simulator).",
                       "warn"))
     if done:
-        rate = np.array([r.rate_kg_s for r in done])
         y, sg = exp.measurement.rate_kg_s, exp.measurement.sigma_eff_kg_s
-        if rate.min() <= y <= rate.max():
-            b.append(Para(f"The simulated rates span {fmt(rate.min())} to {fmt(rate.max())} kg/s; the measured "
-                          f"{fmt(y)} kg/s lies inside that span, so the posterior is an interpolation of the design."))
-        else:
-            b.append(Note(f"The simulated rates span {fmt(rate.min())} to {fmt(rate.max())} kg/s and the measured "
-                          f"{fmt(y)} kg/s lies outside: the posterior rests on the surrogate's extrapolation. Widen "
-                          f"the parameter box and extend the design.", "warn"))
+        b.append(_design_reach_block(exp, done))
         f = design_figure(runs, exp, y, sg, c.fig_dir / "design_runs.png")
         if f:
             b.append(Figure(f, "Design runs: simulated discharge rate against each calibrated parameter (one panel "
                                "per parameter, all other parameters varying across the Latin hypercube). The red "
-                               "band is the measurement ± σ; replicated points are marked separately.", "design_runs"))
+                               "band is the measurement ± σ; replicated points are marked separately. The rates "
+                               "are the runs' own, uncorrected and at the design's value of any exactly carried "
+                               "parameter: the span above is what the likelihood compares.", "design_runs"))
     # replicate scatter
     b.append(Heading(3, "Replicate scatter"))
     groups = {k: [r.rate_kg_s for r in v] for k, v in reps.items() if len(v) > 1}
@@ -206,6 +201,30 @@ def _design_section(c: _Ctx) -> tuple[list[Block], dict]:
     info = {"points": n_points, "counts": counts, "replicated_points": n_rep_points,
             "wall_s_total": float(walls.sum()) if walls.size else None, "dem_versions": sorted(versions)}
     return b, info
+
+
+def _design_reach_block(exp: Any, done: list) -> Block:
+    """Does the design reach the measurement as the likelihood compares them? The runs' rates carried along the
+    exactly known parameters to the ends of their boxes and corrected
+    (:func:`bayescal.inference.likelihood.design_reach`), against the measured rate: inside that span the
+    posterior interpolates the design, outside it rests on the surrogate's extrapolation."""
+    from bayescal.emulator.correction import correction_for
+    from bayescal.inference.likelihood import design_reach
+
+    y = exp.measurement.rate_kg_s
+    X = np.array([[r.params[n] for n in exp.names] for r in done], dtype=float)
+    reach = design_reach(exp, correction_for(exp), X, np.array([r.rate_kg_s for r in done], dtype=float))
+    lo, hi = reach["low"], reach["high"]
+    carried = "; ".join(f"{n} over its box, rate ∝ {n}^{a:g}" for n, a in reach["exact"].items())
+    how = (f"each run's rate carried along {carried}, and corrected as the likelihood compares it" if carried
+           else "each run's rate corrected as the likelihood compares it")
+    span = (f"The design runs reach corrected rates of {fmt(lo)} to {fmt(hi)} kg/s ({how}; the runs' own rates "
+            f"span {fmt(reach['raw_low'])} to {fmt(reach['raw_high'])} kg/s)")
+    if lo <= y <= hi:
+        return Para(f"{span}. The measured {fmt(y)} kg/s lies inside that span, so the posterior is an "
+                    f"interpolation of the design.")
+    return Note(f"{span}, and the measured {fmt(y)} kg/s lies outside: the posterior rests on the surrogate's "
+                f"extrapolation. Widen the parameter box and extend the design.", "warn")
 
 
 def _surrogate_section(c: _Ctx, plot_files: dict[str, Path]) -> tuple[list[Block], dict]:
