@@ -40,6 +40,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from dem import atomic
+
 from bayescal import __version__
 from bayescal.errors import BayescalError, SchedulerLostError
 
@@ -457,7 +459,7 @@ def cmd_plan(a: argparse.Namespace) -> int:
     print(doc["table"])
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
+        atomic.write_text(a.json, json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
         _log(f"wrote {a.json}")
     return 0
 
@@ -671,6 +673,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:
         if type(e).__name__ == "ConfigError":  # dem.config.ConfigError: a bad DEM config
             print(f"bayescal: error: DEM config: {e}", file=sys.stderr)
+            return 2
+        if isinstance(e, atomic.WriteError):  # an output not written (full disk, I/O error): nothing half-written
+            print(f"bayescal: error: {e}", file=sys.stderr)
             return 2
         if isinstance(e, OSError):
             where = f"{e.filename}: " if e.filename else ""

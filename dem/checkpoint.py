@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -33,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from dem import engine
+from dem import atomic, engine
 from dem.config import ConfigError, SiloConfig, config_to_dict
 
 FORMAT = 3  # 3: npz arrays + JSON header (1 and 2 were pickles, never read: they could run code)
@@ -86,15 +85,8 @@ def write(path: str | Path, blob: dict) -> None:
     header = json.dumps(encode(blob, "state"), allow_nan=True).encode()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **{HEADER: np.frombuffer(header, dtype=np.uint8)}, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic.atomic_open(path, "wb") as fh:  # whole or absent; a failed write is a dem.atomic.WriteError
+        np.savez(fh, **{HEADER: np.frombuffer(header, dtype=np.uint8)}, **arrays)
 
 
 def read(path: str | Path, check: Callable[[dict], None] | None = None) -> dict:

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dem import __version__
+from dem.atomic import WriteError
 from dem.config import (
     ConfigError,
     HeapConfig,
@@ -59,6 +60,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _bad_input(str(exc))
     except tomllib.TOMLDecodeError as exc:
         return _bad_input(f"{args.config}: invalid TOML: {exc}")
+    except WriteError as exc:  # an output that could not be written (full disk, I/O error): nothing left half-written
+        return _bad_input(str(exc))
     except OSError as exc:  # FileNotFoundError, IsADirectoryError, PermissionError, ...
         return _bad_input(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
 

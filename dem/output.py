@@ -1,7 +1,8 @@
 """Run outputs: the mass-time record (CSV), the run summary (JSON) and particle snapshots for ParaView.
 
-Files are written whole or not at all (a temporary file in the same folder, then `os.replace`), so a run
-killed mid-write never leaves a truncated CSV or JSON behind.
+Files are written whole or not at all (`dem.atomic`: a temporary file in the same folder, then `os.replace`),
+so a run killed mid-write or a full disk never leaves a truncated CSV, JSON or VTK file behind; a failed write
+is a `dem.atomic.WriteError` naming the file and the cause.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from typing import Any
 
 import meshio
 import numpy as np
+
+from dem import atomic
 
 MASS_TIME_COLUMNS = ("time_s", "mass_in_silo_kg", "discharged_kg")
 
@@ -54,7 +57,7 @@ def write_mass_time_csv(path: str | Path, times_s, mass_in_silo_kg, discharged_k
     if len(lengths) != 1:
         raise ValueError(f"mass-time columns differ in length: {[len(c) for c in columns]}")
     rows = [",".join(repr(float(v)) for v in row) for row in zip(*columns)]
-    return _atomic_write_text(Path(path), "\n".join([",".join(MASS_TIME_COLUMNS), *rows]) + "\n")
+    return _write_text(Path(path), "\n".join([",".join(MASS_TIME_COLUMNS), *rows]) + "\n")
 
 
 def write_summary_json(path: str | Path, summary: Mapping[str, Any]) -> Path:
@@ -64,7 +67,7 @@ def write_summary_json(path: str | Path, summary: Mapping[str, Any]) -> Path:
     non-finite floats (NaN, inf) become null, so a failed run never shows a made-up number.
     """
     text = json.dumps(_jsonable(summary), indent=2, allow_nan=False)
-    return _atomic_write_text(Path(path), text + "\n")
+    return _write_text(Path(path), text + "\n")
 
 
 def _jsonable(obj: Any) -> Any:
@@ -86,20 +89,10 @@ def _jsonable(obj: Any) -> Any:
     raise TypeError(f"cannot write a {type(obj).__name__} to JSON: {obj!r}")
 
 
-def _atomic_write_text(path: Path, text: str) -> Path:
-    """Write `text` to `path` through a temporary file in the same folder and `os.replace`."""
+def _write_text(path: Path, text: str) -> Path:
+    """Write `text` to `path` whole or not at all (`dem.atomic`), making its folder first."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic.write_text(path, text)
 
 
 class VtkSeriesWriter:
@@ -139,7 +132,8 @@ class VtkSeriesWriter:
             point_data={"velocity": velocities, "radius": radius, "diameter": 2.0 * radius, "id": ident},
         )
         name = f"particles_{int(step):09d}.vtu"
-        meshio.write(self.out_dir / name, mesh, file_format="vtu")
+        with atomic.atomic_path(self.out_dir / name) as tmp:
+            meshio.write(tmp, mesh, file_format="vtu")
         self._frames.append((float(time_s), name))
         return self.out_dir / name
 
@@ -151,7 +145,7 @@ class VtkSeriesWriter:
             ET.SubElement(collection, "DataSet", timestep=repr(time_s), group="", part="0", file=name)
         ET.indent(root)
         text = '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
-        return _atomic_write_text(self.out_dir / self.PVD_NAME, text)
+        return _write_text(self.out_dir / self.PVD_NAME, text)
 
     def __enter__(self) -> VtkSeriesWriter:
         return self

@@ -54,6 +54,8 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 
+from dem import atomic
+
 from bayescal import __version__
 from bayescal.campaign.design import extend_design, replicate_count, replicate_seed
 from bayescal.errors import BayescalError, StoreError
@@ -118,12 +120,24 @@ def decode_series(b: bytes | None) -> np.ndarray:
     return np.frombuffer(zlib.decompress(b), dtype="<f8").copy()
 
 
+# SQLite's result codes for a failure of the disk under the store, said as the OS error they stand for
+_DISK_ERRORS = {"SQLITE_FULL": "No space left on device (ENOSPC)", "SQLITE_IOERR": "Input/output error (EIO)"}
+
+
 def _db_error(path: Path, e: sqlite3.DatabaseError, what: str) -> StoreError:
-    """The one line for an SQLite error: a read-only store said as such (SQLite's SQLITE_READONLY*), else
-    ``what``."""
-    if getattr(e, "sqlite_errorname", "").startswith("SQLITE_READONLY"):
+    """The one line for an SQLite error: a read-only store said as such (SQLite's SQLITE_READONLY*), a full
+    disk or an I/O error as the OS error (SQLITE_FULL, SQLITE_IOERR*: the disk, not the store, is at fault),
+    else ``what``."""
+    code = getattr(e, "sqlite_errorname", "") or ""
+    if code.startswith("SQLITE_READONLY"):
         return StoreError(f"{path}: the campaign store is read-only ({e}); make the file and its folder writable, "
                           f"or work on a copy in a folder you can write")
+    disk = next((msg for prefix, msg in _DISK_ERRORS.items() if code.startswith(prefix)), None)
+    if disk:
+        probe = atomic.disk_error(path.parent)  # the OS's own word: a full disk, a read-only or failing one
+        disk = probe.strerror if probe is not None else disk
+        return StoreError(f"cannot write the campaign store {path}: {disk} (SQLite {code}: {e}); what was "
+                          f"committed is kept: free space or fix the disk, then rerun the same command")
     return StoreError(f"{path}: {what} ({e})")
 
 
@@ -282,18 +296,25 @@ class CampaignStore:
         published one there first (then theirs is kept: the caller opens and checks it)."""
         tmp = path.with_name(f"{path.name}.creating-{os.getpid()}-{secrets.token_hex(4)}")
         try:
-            conn = cls._connect(tmp)
-            conn.executescript(_SCHEMA)
-            conn.execute("BEGIN IMMEDIATE")
-            rows = {"schema_version": SCHEMA_VERSION, "config_hash": experiment.config_hash(),
-                    "experiment": json.dumps(experiment.to_dict()),
-                    "simulator": simulator, "created_at": utc_now(), "created_by": f"bayescal {__version__}",
-                    "experiment_source": experiment.source or ""}
-            conn.executemany("INSERT INTO meta(key, value) VALUES (?, ?)", rows.items())
-            conn.execute("COMMIT")
-            # everything into the file itself: the published name must not depend on this file's -wal
-            conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-            conn.close()
+            try:
+                conn = sqlite3.connect(str(tmp), timeout=60.0, isolation_level=None)
+                try:
+                    conn.execute("PRAGMA journal_mode=WAL")
+                    conn.execute("PRAGMA synchronous=FULL")
+                    conn.executescript(_SCHEMA)
+                    conn.execute("BEGIN IMMEDIATE")
+                    rows = {"schema_version": SCHEMA_VERSION, "config_hash": experiment.config_hash(),
+                            "experiment": json.dumps(experiment.to_dict()), "simulator": simulator,
+                            "created_at": utc_now(), "created_by": f"bayescal {__version__}",
+                            "experiment_source": experiment.source or ""}
+                    conn.executemany("INSERT INTO meta(key, value) VALUES (?, ?)", rows.items())
+                    conn.execute("COMMIT")
+                    # everything into the file itself: the published name must not depend on this file's -wal
+                    conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+                finally:
+                    conn.close()
+            except sqlite3.DatabaseError as e:  # a new file cannot be corrupted: the disk or folder is at fault
+                raise _db_error(path, e, "cannot create the campaign store") from None
             try:
                 os.link(tmp, path)  # atomic, and never replaces: the store appears complete or not at all
             except FileExistsError:
@@ -335,7 +356,13 @@ class CampaignStore:
                 yield self._conn
                 self._conn.execute("COMMIT")
             except BaseException:
-                self._conn.execute("ROLLBACK")
+                # SQLite has already rolled back after some errors (a full disk at COMMIT, SQLITE_FULL); a
+                # ROLLBACK then fails ("no transaction is active") and would hide the error that matters
+                if self._conn.in_transaction:
+                    try:
+                        self._conn.execute("ROLLBACK")
+                    except sqlite3.DatabaseError:
+                        pass
                 raise
         except sqlite3.DatabaseError as e:
             raise _db_error(self.path, e, "campaign store error") from None
@@ -624,7 +651,7 @@ class CampaignStore:
         cols = ["run_id", "point_index", "replicate", *exp.names, "seed", "status", "rate_kg_s",
                 "rate_stderr_kg_s", "wall_s", "dem_version", "package_version", "config_hash", "attempts",
                 "started_at", "finished_at", "host", "reason"]
-        with open(path, "w", newline="") as fh:
+        with atomic.atomic_open(path, "w", newline="") as fh:  # whole or not at all
             w = csv.writer(fh)
             w.writerow(cols)
             for r in rows:
@@ -680,13 +707,20 @@ class CampaignStore:
 
 
 def write_netcdf(ds: Any, path: str | Path) -> None:
+    """Write ``ds`` to ``path`` whole or not at all (:mod:`dem.atomic`). The file is made in memory: HDF5 never
+    writes to the disk itself, so a full disk is one line (a :class:`dem.atomic.WriteError`), not an HDF5
+    traceback and a crash at the file's second close (issue 29)."""
+    import io
+
     try:
         import h5netcdf  # noqa: F401
-
-        engine = "h5netcdf"
     except ImportError:  # pragma: no cover
-        engine = "scipy"
-    ds.to_netcdf(path, engine=engine)
+        data = ds.to_netcdf(engine="scipy")  # netCDF3 bytes
+    else:
+        buf = io.BytesIO()
+        ds.to_netcdf(buf, engine="h5netcdf")
+        data = buf.getvalue()
+    atomic.write_bytes(path, data)
 
 
 def open_target(target: str | Path):

@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from dem import atomic
+
 from bayescal import __version__
 from bayescal.errors import BayescalError
 from bayescal.diagnostics.verdict import (CONFOUNDED, DETERMINED, INERT, WEAK, Thresholds, classify,
@@ -539,12 +541,8 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     result["timing_s"]["total"] = time.perf_counter() - t0
     jpath, mpath = out_dir / "analysis.json", out_dir / "analysis.md"
     result["files"] = [str(p) for p in [jpath, mpath, *files]]
-    tmp = jpath.with_name(jpath.name + ".tmp")
-    tmp.write_text(json.dumps(_clean(result), indent=2, default=_json_default) + "\n")
-    tmp.replace(jpath)
-    tmp = mpath.with_name(mpath.name + ".tmp")
-    tmp.write_text(analysis_markdown(result, out_dir))
-    tmp.replace(mpath)
+    atomic.write_text(jpath, json.dumps(_clean(result), indent=2, default=_json_default) + "\n")
+    atomic.write_text(mpath, analysis_markdown(result, out_dir))
     return result
 
 

@@ -57,6 +57,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dem import atomic
+
 from bayescal.errors import BayescalError
 
 BAND_SIGMAS = 2.0  # verdict (b): a point reproduces the measurement when |f W - y| <= BAND_SIGMAS sigma_tot
@@ -351,7 +353,7 @@ def write_outputs(result: dict, bundle: Any, out_dir: Path,
     files = []
     cols = ["point", "label", "kind", *exp.names, "surrogate_mean_kg_s", "surrogate_sd_kg_s", "dem_rate_kg_s",
             "dem_stderr_kg_s", "dem_scatter_kg_s", "z", "n_runs", "n_failed", "in_hpd", "inside_band"]
-    with open(out_dir / "validation.csv", "w", newline="") as fh:
+    with atomic.atomic_open(out_dir / "validation.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for r in result["rows"]:
@@ -360,9 +362,9 @@ def write_outputs(result: dict, bundle: Any, out_dir: Path,
     files.append(out_dir / "validation.csv")
     files += list(figures(result, exp, out_dir)) if figures else []
     result["figures"] = [str(p) for p in files if p.suffix == ".png"]
-    (out_dir / "validation.json").write_text(json.dumps(result, indent=2) + "\n")
+    atomic.write_text(out_dir / "validation.json", json.dumps(result, indent=2) + "\n")
     files.append(out_dir / "validation.json")
-    (out_dir / "validation.md").write_text(markdown_table(result, exp) + "\n")
+    atomic.write_text(out_dir / "validation.md", markdown_table(result, exp) + "\n")
     files.append(out_dir / "validation.md")
     return files
 

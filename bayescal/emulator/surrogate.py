@@ -384,10 +384,17 @@ class RateSurrogate:
                 "amplitude": self.amp_, "length_scales": self.length_scales_.tolist(), "noise_level": self.noise_,
                 "y_mean": self.ymean_, "y_std": self.ystd_, "fit_warnings": list(self.fit_warnings_)}
 
-    def save(self, path: str | Path) -> None:
+    def to_json(self) -> str:
+        """The surrogate file's text (:meth:`save`, :meth:`load`)."""
         import json
 
-        Path(path).write_text(json.dumps(self.to_dict()) + "\n")
+        return json.dumps(self.to_dict()) + "\n"
+
+    def save(self, path: str | Path) -> None:
+        """Write the surrogate file whole or not at all (:mod:`dem.atomic`)."""
+        from dem import atomic
+
+        atomic.write_text(path, self.to_json())
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "RateSurrogate":

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from bayescal.experiment.config import ExperimentFile
+from dem import atomic
 from dem.config import HeapConfig, SiloConfig
 from dem.schema import reference_markdown, with_reference
 
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{page}: reference tables differ from the schema; run python -m bayescal.experiment.reference")
         return 1 if stale else 0
     for page, text in generated().items():
-        page.write_text(text)
+        atomic.write_text(page, text)
     return 0
 
 

@@ -244,13 +244,37 @@ def summary_table(idata: Any, names: list[str]) -> Any:
     return table
 
 
-def write_idata(idata: Any, path: str | Path) -> None:
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
+def idata_bytes(idata: Any) -> bytes:
+    """The netCDF file ArviZ's ``InferenceData.to_netcdf`` writes (h5netcdf, each group zlib-compressed, the
+    top-level attributes in the root group), made in memory: HDF5 never writes to the disk, so a full disk
+    fails in :mod:`dem.atomic` (one line, nothing left) and not inside libhdf5 (a traceback, a half-closed file
+    that crashed the interpreter on its second close)."""
+    import io
+
+    import xarray as xr
+
+    buf = io.BytesIO()
+    mode = "w"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        idata.to_netcdf(str(tmp), engine="h5netcdf")
-    tmp.replace(path)
+        if idata.attrs:
+            xr.Dataset(attrs=idata.attrs).to_netcdf(buf, mode=mode, engine="h5netcdf", group="/")
+            mode = "a"
+        for group in idata.groups():
+            data = getattr(idata, group)
+            encoding = {name: {"zlib": True} for name, v in data.variables.items()
+                        if v.dtype.kind in "biufcS"}  # ArviZ's compressible dtypes
+            data.to_netcdf(buf, mode=mode, engine="h5netcdf", group=f"//{group}", encoding=encoding)
+            mode = "a"
+    return buf.getvalue()
+
+
+def write_idata(idata: Any, path: str | Path) -> None:
+    """Write ``idata`` to ``path`` whole or not at all (:mod:`dem.atomic`; a failure is a one-line
+    :class:`dem.atomic.WriteError`)."""
+    from dem import atomic
+
+    atomic.write_bytes(path, idata_bytes(idata))
 
 
 def read_idata(path: str | Path):

@@ -17,6 +17,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dem import atomic
+
 from bayescal.experiment.config import MIN_FIT_STEPS, Experiment
 from bayescal.inference.conflict import (CHECK_PRIOR_DRAWS, CONFLICT_P, EDGE_FRACTION, EDGE_MASS,  # noqa: F401
                                          PRIOR_SD_RANGE, REACH_Z, ConflictCheck, closest_parameter_set, edge_mass,
@@ -25,7 +27,7 @@ from bayescal.inference.likelihood import (DISCREPANCY_NODES, PosteriorModel, co
                                            correction_at, total_variance)
 from bayescal.inference.netcdf import (PosteriorBundle, _import_arviz, correction_attrs,  # noqa: F401
                                        describe_observable_surrogate, load_posterior, read_idata, summary_table,
-                                       surrogate_maps, to_inference_data, write_idata)
+                                       idata_bytes, surrogate_maps, to_inference_data, write_idata)
 from bayescal.inference.sampling import (PosteriorResult, credible_interval, initial_walkers,  # noqa: F401
                                          sample_ensembles, sample_posterior)
 
@@ -147,10 +149,10 @@ def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progres
         log(line)
     idata.posterior.attrs.update(check.as_attrs())
     out = Path(out)
-    write_idata(idata, out)
-    sur.save(out.with_suffix(".surrogate.json"))
-    for name, v in extra.items():
-        p = observable_surrogate_path(out, name)
-        v["surrogate"].save(p)
-        log(f"wrote the {name} surrogate to {p}")
+    # the posterior and its surrogates together: all renamed into place once all are written, or none
+    files = {out: idata_bytes(idata), out.with_suffix(".surrogate.json"): sur.to_json()}
+    files.update({observable_surrogate_path(out, name): v["surrogate"].to_json() for name, v in extra.items()})
+    atomic.write_files(files)
+    for name in extra:
+        log(f"wrote the {name} surrogate to {observable_surrogate_path(out, name)}")
     return idata, res

@@ -30,6 +30,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dem import atomic
+
 from bayescal.errors import BayescalError
 
 HPD_MASS = 0.95
@@ -123,9 +125,9 @@ def refine_campaign(store: Any, experiment: Any, posterior_path: str | Path, m: 
             bundle = load_posterior(path)
             table.append({"round": k, **refinement_metrics(bundle, store.counts()["done"])})
             log(_line(table[-1], goal))
-    (out / "refinement.json").write_text(json.dumps({"target_ratio": target_ratio,
-                                                     "points_per_round": m, "rounds": table}, indent=2) + "\n")
-    (out / "refinement.md").write_text(markdown_table(table, goal) + "\n")
+    atomic.write_text(out / "refinement.json", json.dumps({"target_ratio": target_ratio, "points_per_round": m,
+                                                           "rounds": table}, indent=2) + "\n")
+    atomic.write_text(out / "refinement.md", markdown_table(table, goal) + "\n")
     return table
 
 

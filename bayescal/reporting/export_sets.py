@@ -44,6 +44,7 @@ but in neither DEM file; a warning line says so.
 from __future__ import annotations
 
 import csv
+import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +52,9 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dem import atomic
+
+from bayescal.campaign import conventions as cc
 from bayescal.errors import BayescalError
 
 DEFAULT_MEMBERS = 4  # members besides the median when neither --n-members nor a validation gives K
@@ -212,9 +216,11 @@ def _rate_line(s: ParameterSet) -> str:
     return line + "; not run with the DEM"
 
 
-def liggghts_snippet(sets: list[ParameterSet], source: str) -> str:
-    """``fix property/global`` blocks, one per set (see module doc)."""
+def liggghts_snippet(sets: list[ParameterSet], source: str, calibrated: dict | None = None) -> str:
+    """``fix property/global`` blocks, one per set (see module doc); ``calibrated``: the contact conventions of
+    the calibration (:mod:`bayescal.campaign.conventions`), said in the header beside LIGGGHTS 3.8's."""
     contact = sets[0].dem.contact if sets else None
+    diff = cc.differences(calibrated, cc.LIGGGHTS_38)
     lines = [f"# Calibrated parameter sets of {source} (bayescal export-sets), as LIGGGHTS 3.8 input lines, SI units.",
              "# One block per set; every block defines the same fix IDs m1..m5: paste the block you want into your",
              "# deck after create_box (a later block in one deck replaces an earlier one).",
@@ -222,7 +228,13 @@ def liggghts_snippet(sets: list[ParameterSet], source: str) -> str:
              "# 11 12 21 22, the wall-wall entry (never used) repeats particle-wall.",
              f"# DEM model: contact {getattr(contact, 'model', '?')}, rolling friction "
              f"{getattr(contact, 'rolling_model', '?')} (bench/liggghts/in.silo: pair_style gran model hertz "
-             "tangential history rolling_friction cdt)"]
+             "tangential history rolling_friction cdt)",
+             f"# Contact conventions of the calibration: {cc.describe(calibrated)}.",
+             f"# LIGGGHTS 3.8's: {cc.describe({**cc.LIGGGHTS_38, 'code': 'this deck'})}: "
+             + ("the same." if calibrated and not diff else
+                "unknown whether the same." if not calibrated else
+                "DIFFERENT (" + ", ".join(f"{k}" for k, _, _ in diff) + f"): the rate here may differ by ~2 % "
+                f"from the calibrated one ({cc.MEASURED}); docs/export-sets.md, 'Contact conventions'.")]
     for s in sets:
         fixes = [[p.liggghts] + [_g(s.value(table, p)) for table, _ in MATERIALS] for p in MATERIAL_PROPERTIES]
         pp, pw = (t for t, _, _ in INTERACTIONS)
@@ -255,11 +267,12 @@ def edem_rows(sets: list[ParameterSet]) -> list[dict[str, Any]]:
     return rows
 
 
-def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows([{k: "" if v is None else v for k, v in r.items()} for r in rows])
+def _csv_text(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows([{k: "" if v is None else v for k, v in r.items()} for r in rows])
+    return buf.getvalue()
 
 
 def sets_table(sets: list[ParameterSet], names: list[str]) -> str:
@@ -307,12 +320,20 @@ def export_sets(posterior_path: str | Path, out_dir: str | Path, *, n_members: i
     sets = parameter_sets(bundle, k, val)
     if val is not None and k_val is not None and k > k_val:
         log(f"note: members {k_val + 1}..{k} were not run by `bayescal validate` (it ran --k {k_val})")
+    calibrated = calibrated_conventions(bundle)
+    targets = cc.TARGETS if dem_files else {}
+    for name, target in targets.items():
+        line = cc.mismatch_warning(name, calibrated, target)
+        if line:
+            log(line)
+    if dem_files and calibrated is None:
+        log(f"note: the campaign's simulator {bundle.simulator!r} records no contact conventions: compare its contact "
+            f"laws with LIGGGHTS' and EDEM's yourself (docs/export-sets.md, 'Contact conventions')")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     names = exp.names
     files = [out_dir / "sets.csv", out_dir / "sets.json"]
     files += [out_dir / "liggghts.in", out_dir / "edem_materials.csv"] if dem_files else []
-    _write_csv(files[0], [s.row(names) for s in sets])
     doc = {"posterior": str(posterior_path), "surrogate_training_hash": bundle.training_hash,
            "validation": None if validation is None else str(validation),
            "parameters": [{"name": p.name, "dem_field": p.dem_field, "unit": p.unit, "low": p.low, "high": p.high}
@@ -326,10 +347,24 @@ def export_sets(posterior_path: str | Path, out_dir: str | Path, *, n_members: i
                     "validate` picks them; "
                     "dem_rate_kg_s: the corrected DEM rate `bayescal validate` measured at that set"),
            "simulator": exp.simulator.name,
+           "contact_conventions": {
+               "calibrated": calibrated,
+               "targets": {name: {**t, "differs": [k for k, _, _ in cc.differences(calibrated, t)]}
+                           for name, t in targets.items()},
+               "note": ("the forms of the contact laws the calibration's runs computed, and those of the code each "
+                        f"DEM file is for; a set moved between them may change its rate by ~2 % ({cc.MEASURED}); "
+                        "docs/export-sets.md, 'Contact conventions'")},
            "sets": [{**s.row(names), **({"dem_values": {f: s.dem_value(f) for f in sorted(covered_fields())}}
                                         if dem_files else {})} for s in sets]}
-    files[1].write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    texts = [_csv_text([s.row(names) for s in sets]), json.dumps(doc, indent=2, allow_nan=False) + "\n"]
     if dem_files:
-        files[2].write_text(liggghts_snippet(sets, str(posterior_path)))
-        _write_csv(files[3], edem_rows(sets))
-    return {"sets": sets, "files": files, "table": sets_table(sets, names)}
+        texts += [liggghts_snippet(sets, str(posterior_path), calibrated), _csv_text(edem_rows(sets))]
+    atomic.write_files(dict(zip(files, texts)))  # the files of one export together: all written, or none
+    return {"sets": sets, "files": files, "table": sets_table(sets, names), "contact_conventions": calibrated}
+
+
+def calibrated_conventions(bundle: Any) -> dict | None:
+    """The contact conventions the posterior's campaign ran with: recorded in its attributes by `bayescal fit`,
+    else (a posterior written before they were) what its simulator and stored DEM model imply; None: unknown."""
+    recorded = cc.from_record(bundle.idata.posterior.attrs.get("contact_conventions"))
+    return recorded if recorded is not None else cc.conventions_for(bundle.simulator, bundle.experiment)

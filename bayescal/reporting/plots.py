@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from dem import atomic
+
 MARKERS = ["*", "D", "s", "^", "v", "P", "X", "o"]
 REF_COLORS = ["#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
 POST_COLOR = "#1f4e9c"
@@ -79,15 +81,20 @@ class _Ctx:
 
 
 def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
-    paths = []
-    for ext in ("png", "pdf"):
-        p = out_dir / f"{stem}.{ext}"
-        # no creation date in the PDF: the same figure gives the same file
-        fig.savefig(p, bbox_inches="tight", metadata={"CreationDate": None} if ext == "pdf" else None)
-        paths.append(p)
+    """``stem``.png and .pdf in ``out_dir``, each whole or not at all (:mod:`dem.atomic`); the figure is closed."""
     import matplotlib.pyplot as plt
 
-    plt.close(fig)
+    paths = []
+    try:
+        for ext in ("png", "pdf"):
+            p = out_dir / f"{stem}.{ext}"
+            with atomic.atomic_path(p) as tmp:
+                # no creation date in the PDF: the same figure gives the same file
+                fig.savefig(tmp, format=ext, bbox_inches="tight",
+                            metadata={"CreationDate": None} if ext == "pdf" else None)
+            paths.append(p)
+    finally:
+        plt.close(fig)
     return paths
 
 

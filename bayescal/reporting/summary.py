@@ -19,6 +19,8 @@ import json
 import sys
 from pathlib import Path
 
+from dem import atomic
+
 from bayescal.diagnostics.verdict import DETERMINED_SD_RATIO, INERT_EFFECT_SIGMA, MOSTLY_SHARE
 
 ANALYSIS = Path("results/proppant_column/analysis/analysis.json")
@@ -226,7 +228,7 @@ def rewrite(markdown_path: Path) -> bool:
     head, rest = text.split(START, 1)
     new = f"{head}{START}\n{body}\n{END}{rest.split(END, 1)[1]}"
     if new != text:
-        markdown_path.write_text(new)
+        atomic.write_text(markdown_path, new)
     return new != text
 
 

@@ -61,6 +61,7 @@ def table(doc: dict, runs: list) -> dict:
                     "angle_deg": fit["angle_deg"], "angle_stderr_deg": fit["angle_stderr_deg"],
                     "heap_height_m": fit["heap_height_m"], "n_flank": fit["n_flank"],
                     "wall_s": summary["wall_s"], "particle_steps_per_s": summary["particle_steps_per_s"],
+                    "cpu_s": summary.get("cpu_s"), "particle_steps_per_cpu_s": summary.get("particle_steps_per_cpu_s"),
                     "n_lost": summary.get("n_lost"), "date_utc": summary.get("date_utc")})
             if not (angles["liggghts"] and angles["ours"]):
                 continue
@@ -105,14 +106,20 @@ def markdown(res: dict, doc: dict) -> str:
                          f"{r['ours']['n']} | {r['diff_deg']:+.2f}{se} | {paired} | "
                          f"{'yes' if r['within_threshold'] else '**no**'} |")
         lines.append("")
-    lines += ["## Runs", "", "Wall time of the whole process and particle-steps/s (glued grains counted, as both "
-              "codes step them) on a shared 2-core machine with other jobs running: upper bounds, not benchmarks.",
-              "", "| run | angle (deg) | fit s.e. (deg) | heap height (mm) | wall (s) | particle-steps/s | lost |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["## Runs", "", "Wall time of the whole run (ours: its build and Numba compile included) and "
+              "particle-steps/s (glued grains counted, as both codes step them), on a shared 2-core machine with "
+              "other jobs running (load average 4-8): the wall time is the share of a core the run got, so these "
+              "are upper bounds, not benchmarks. CPU time (the process's user + system seconds, where recorded) "
+              "is what the run cost, less the contention's cache and frequency effects.", "",
+              "| run | angle (deg) | fit s.e. (deg) | heap height (mm) | wall (s) | particle-steps/s | CPU (s) | "
+              "particle-steps/CPU-s | lost |", "|---|---|---|---|---|---|---|---|---|"]
+
+    def num(x, fmt):
+        return "-" if x is None else format(x, fmt)
     for r in res["runs"]:
         lines.append(f"| {r['run']} | {r['angle_deg']:.2f} | {r['angle_stderr_deg']:.2f} | "
                      f"{1e3 * r['heap_height_m']:.1f} | {r['wall_s']:.0f} | {r['particle_steps_per_s']:.3g} | "
-                     f"{r['n_lost']} |")
+                     f"{num(r['cpu_s'], '.0f')} | {num(r['particle_steps_per_cpu_s'], '.3g')} | {r['n_lost']} |")
     lines.append("")
     if res["not_done"]:
         lines += ["Not done:", ""] + [f"- {x['run']}: {x['status']}" for x in res["not_done"]] + [""]

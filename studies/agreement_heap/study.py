@@ -29,6 +29,7 @@ import json
 import math
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -85,17 +86,16 @@ def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
     return doc, runs
 
 
-def run_config(doc: dict, run: Run, code: str | None = None):
-    """The base config with the series' overrides and the set's values; for ours also the study's
-    ours_overrides (the LIGGGHTS 3.8 contact conventions). The LIGGGHTS run takes the same config and
+def run_config(doc: dict, run: Run):
+    """The base config with the series' overrides, the set's values and the study's ours_overrides (the
+    LIGGGHTS 3.8 contact conventions), for both codes: ours runs it, LIGGGHTS takes its grains and values and
     refuses what in.heap cannot mirror (`liggghts_values`)."""
     from dem.config import load_config, with_overrides
 
-    code = run.code if code is None else code
     base = load_config((STUDY.parent / doc["study"]["base_config"]).resolve())
     values = {k: v for k, v in doc["sets"][run.set_name].items() if k != "label"}
     overrides = {**doc["series"][run.series].get("overrides", {}), **values}
-    overrides.update(doc["study"].get("ours_overrides", {}))  # LIGGGHTS' own law: the same in both configs
+    overrides.update(doc["study"].get("ours_overrides", {}))
     return with_overrides(base, overrides)
 
 
@@ -277,9 +277,14 @@ def _run_ours(doc: dict, run: Run, out: Path) -> dict:
     from dem.heap import run_heap
     from dem.output import write_summary_json
 
+    cpu0 = time.process_time()
     res = run_heap(run_config(doc, run), out_dir=out, threads=1, seed=run.seed)
     summary = res.summary
     summary["code"] = "ours"
+    # CPU time of this process (one Numba thread; the JIT compile included): on a shared machine the wall
+    # time is the share of a core the run got, the CPU time what it cost
+    summary["cpu_s"] = time.process_time() - cpu0
+    summary["particle_steps_per_cpu_s"] = summary["particle_steps_per_s"] * summary["wall_s"] / summary["cpu_s"]
     if summary["angle_fit"] is not None:
         summary["angle_fit"].pop("surface", None)  # refitted from heap_final.csv.gz
     frames = sorted(out.glob("particles_*.vtu"))
@@ -322,8 +327,11 @@ def _run_liggghts(doc: dict, run: Run, out: Path) -> dict:
                "inputs": {k: v for k, v in values.items() if not k.startswith("_")}, "host": platform.node()}
     env = dict(os.environ, OMP_NUM_THREADS="1")
     t0 = time.time()
+    usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run(cmd, cwd=out, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     wall = time.time() - t0
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    summary["cpu_s"] = (usage.ru_utime - usage0.ru_utime) + (usage.ru_stime - usage0.ru_stime)
     text = (out / LOG).read_text() if (out / LOG).exists() else ""
     try:
         if proc.returncode != 0:
@@ -348,6 +356,7 @@ def _run_liggghts(doc: dict, run: Run, out: Path) -> dict:
         psteps = sum(p["particle_steps"] for p in perf.values())
         summary.update(status="ok", reason="", version=text.splitlines()[0], wall_s=wall, phases=perf,
                        particle_steps=psteps, particle_steps_per_s=psteps / wall,
+                       particle_steps_per_cpu_s=psteps / summary["cpu_s"] if summary["cpu_s"] > 0 else None,
                        n_lost=info["n_particles"] - int(dump["id"].size), settle_kepg_j=marks["settle"]["kepg"],
                        rim_height_m=marks["lift"]["rim"], rest_kepg_j=marks["rest"]["kepg"])
     if text:  # the log, gzipped (hundreds of loops' statistics)

@@ -7,6 +7,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
+from dem import atomic
+
 from bayescal import __version__
 from bayescal.campaign.store import open_target
 from bayescal.errors import BayescalError
@@ -132,11 +134,9 @@ def build_report(target: str | Path, out_html: str | Path, *, posterior: str | P
     subtitle = [f"Bayesian calibration of {len(exp.names)} DEM contact parameters against the measured silo discharge "
                 f"rate. Written {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')} UTC by bayescal {__version__}."]
     page = render_html(title, subtitle, blocks)
-    tmp = out_html.with_name(out_html.name + ".tmp")
-    tmp.write_text(page, encoding="utf-8")
-    tmp.replace(out_html)
+    atomic.write_text(out_html, page)
     md_text, copied = render_markdown(title, subtitle, blocks, md_path, files_dir)
-    md_path.write_text(md_text, encoding="utf-8")
+    atomic.write_text(md_path, md_text)
     log(f"report: wrote {out_html} ({out_html.stat().st_size / 1e6:.1f} MB), {md_path} and {len(copied)} figure(s) "
         f"in {files_dir}")
     store.close()

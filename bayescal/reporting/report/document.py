@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+from dem import atomic
+
 from bayescal import __version__
 
 
@@ -372,7 +374,8 @@ def render_markdown(title: str, subtitle: Parts, blocks: list[Block], md_path: P
                 continue
             fig_no += 1
             dest = files_dir / f"fig{fig_no:02d}_{re.sub(r'[^A-Za-z0-9_.-]', '_', b.key)}{b.path.suffix.lower()}"
-            shutil.copyfile(b.path, dest)
+            with atomic.atomic_path(dest) as tmp:
+                shutil.copyfile(b.path, tmp)
             copied.append(dest)
             alt = _md_escape(_alt(b.caption))
             out += [f"![{alt}]({quote((rel_dir / dest.name).as_posix())})", "",

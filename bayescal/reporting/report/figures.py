@@ -9,6 +9,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dem import atomic
+
 
 def _mpl():
     from bayescal.reporting.plots import _mpl as plots_mpl
@@ -17,10 +19,14 @@ def _mpl():
 
 
 def _save_png(fig: Any, path: Path) -> Path:
+    """``path`` (a PNG) whole or not at all (:mod:`dem.atomic`); the figure is closed."""
     import matplotlib.pyplot as plt
 
-    fig.savefig(path, dpi=150, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        with atomic.atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=150, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return path
 
 
