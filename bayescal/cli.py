@@ -233,6 +233,7 @@ def _design_exit(store) -> int:
 def cmd_design(a: argparse.Namespace) -> int:
     from bayescal.experiment.config import load_experiment
     from bayescal.campaign.runner import available_cores, check_before_running, resolve_simulator, run_campaign
+    from bayescal.campaign.conventions import simulator_conventions
     from bayescal.campaign.store import CampaignStore, utc_now
 
     if a.status:
@@ -257,6 +258,7 @@ def cmd_design(a: argparse.Namespace) -> int:
         sim.check()
     with CampaignStore.create(out, exp, simulator=spec) as store:
         with store.lock():  # before the design changes: a refused second process changes nothing
+            store.record_conventions(simulator_conventions(sim, exp))  # they travel with the numbers (export-sets)
             added = store.ensure_design(exp, n, reps, rpoints)
             if added["points"] > n:
                 _log(f"note: the campaign already has {added['points']} points; a design never shrinks, --n {n} "

@@ -381,6 +381,26 @@ class CampaignStore:
             raise StoreError(f"meta key {key!r} is fixed when the store is created or kept by lock()")
         self._tx([("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, value))])
 
+    def record_conventions(self, conventions: dict | None) -> None:
+        """Record the contact conventions the campaign's simulator computes
+        (:func:`bayescal.campaign.conventions.simulator_conventions`) as meta ``contact_conventions``, once: a
+        campaign's first record stands (its DEM model, and so its conventions, is fixed by the config hash)."""
+        if conventions is None or self.read_only:
+            return
+        self._tx([("INSERT OR IGNORE INTO meta(key, value) VALUES ('contact_conventions', ?)",
+                   (json.dumps(conventions, sort_keys=True),))])
+
+    def conventions(self) -> dict | None:
+        """The contact conventions the campaign's runs used: the recorded ones, else (a store made before they
+        were recorded) those its simulator and stored DEM model imply; None when unknown."""
+        from bayescal.campaign.conventions import conventions_for, from_record
+
+        meta = self.meta()
+        recorded = from_record(meta.get("contact_conventions"))
+        if recorded is not None:
+            return recorded
+        return conventions_for(meta.get("simulator", "dem"), self.experiment())
+
     @property
     def config_hash(self) -> str:
         return self.meta()["config_hash"]

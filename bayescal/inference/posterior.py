@@ -140,6 +140,9 @@ def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progres
             "campaign_simulator": meta.get("simulator", "dem"),
             "dem_versions": sorted({r.dem_version or "?" for r in done}), "n_runs": int(y.size),
             "command": " ".join(sys.argv), "fit_wall_s": time.perf_counter() - t0}
+    conventions = store.conventions() if hasattr(store, "conventions") else None
+    if conventions is not None:  # the contact laws' forms the runs computed (export-sets compares them)
+        prov["contact_conventions"] = conventions
     idata = to_inference_data(res, model, surrogate=sur, cv=cv,
                               design={"X": X, "y": y, "point": points, "run_id": run_ids},
                               provenance=prov, prior_draws=fs.prior_draws, seed=fs.seed, observables=extra)
