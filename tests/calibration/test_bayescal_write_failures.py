@@ -283,3 +283,21 @@ def test_real_full_disk(campaign, tiny_disk):
     (tiny_disk / "fill").unlink()
     files = [p for p in tiny_disk.rglob("*") if p.is_file()]
     assert files == [], files
+
+
+def test_real_full_disk_fit_and_design(campaign, tiny_disk):
+    """fit printed a 51-line HDF5 traceback and left posterior.nc.tmp; design hid the ENOSPC behind "cannot
+    rollback - no transaction is active". On a real 64 KiB file system both say ENOSPC in one line, exit 2."""
+    rc, err = _run("-q", "fit", str(campaign / "toy.toml"), "--out", str(tiny_disk / "posterior.nc"), *FIT,
+                   cwd=campaign)
+    assert rc == 2 and err == [f"bayescal: error: cannot write {tiny_disk / 'posterior.nc'}: No space left on device "
+                               "(ENOSPC)"], err
+    assert list(tiny_disk.iterdir()) == []
+    cfg = tiny_disk / "toy.toml"  # its [design] store lands on the tiny disk
+    cfg.write_text((campaign / "toy.toml").read_text())
+    rc, err = _run("-q", "design", str(cfg), "--no-progress", *SIM, cwd=tiny_disk)
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith(f"bayescal: error: cannot write the campaign store {tiny_disk / 'toy_campaign.sqlite'}: "
+                             "No space left on device (ENOSPC)"), err
+    assert "rollback" not in err[0] and "corrupted" not in err[0]
+    assert [p.name for p in tiny_disk.iterdir()] == ["toy.toml"]
