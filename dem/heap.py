@@ -36,7 +36,7 @@ from dem.checkpoint import RunCheckpoint, new_run_state
 from dem.config import (ConfigError, HeapConfig, check_threads, config_to_dict, heap_base_top_m, heap_fill_z_range_m,
                         max_diameter_m, particle_count, run_time_step_limits, validated_contact_laws)
 from dem.insertion import insert_spheres
-from dem.silo import _Phase, particle_radii_m, write_frame
+from dem.phases import Phase as _Phase, particle_radii_m, write_frame
 from dem.simulation import Simulation
 from dem.summary import code_version, cpu_model
 

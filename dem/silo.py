@@ -11,22 +11,30 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import numba
 import numpy as np
 
+import dem
 from dem import analysis, engine, geometry, output, walls
 from dem.checkpoint import RunCheckpoint, new_run_state
-from dem.config import (ConfigError, SiloConfig, check_threads, fill_region_radius_m, fill_z_range_m,
-                        longest_settle_s, particle_count, run_time_step_limits, validated_contact_laws)
+from dem.config import (ConfigError, SiloConfig, check_threads, config_to_dict, fill_region_radius_m,
+                        fill_z_range_m, longest_settle_s, particle_count, run_time_step_limits, validated_contact_laws)
 from dem.engine import R_ABOVE, R_BELOW, R_EXIT_MASS, R_TIME
 from dem.insertion import insert_spheres
 from dem.materials import PairLaw
+from dem.phases import Phase, particle_radii_m, write_frame
 from dem.simulation import Simulation
-from dem.summary import code_version, run_summary
+from dem.summary import code_version, cpu_model
+
+_Phase = Phase  # its name here before dem.phases (tests/test_silo.py runs phases with it)
 
 PLUG_WALL = 2  # index of the plug plane in the wall list
 
@@ -42,14 +50,6 @@ class SiloResult:
     discharged_kg: np.ndarray
     wall_s: float
     summary: dict = field(default_factory=dict)
-
-
-def particle_radii_m(cfg: SiloConfig, n: int, seed: int) -> np.ndarray:
-    p = cfg.particles
-    if p.diameter_spread == 0.0:
-        return np.full(n, 0.5 * p.diameter_m)
-    rng = np.random.default_rng(seed)
-    return 0.5 * p.diameter_m * (1.0 + rng.uniform(-p.diameter_spread, p.diameter_spread, n))
 
 
 def silo_walls(cfg: SiloConfig) -> list[np.ndarray]:
@@ -109,59 +109,7 @@ def build_simulation(cfg: SiloConfig, *, threads: int | None, seed: int) -> tupl
     return sim, info
 
 
-class _Phase:
-    """Runs a phase in calls of `chunk` steps, with a progress bar and VTK frames."""
-
-    def __init__(self, sim: Simulation, name: str, progress: bool, vtk: output.VtkSeriesWriter | None,
-                 vtk_every: int | None, total_time_s: float):
-        self.sim, self.vtk, self.vtk_every = sim, vtk, vtk_every
-        self.bar = None
-        if progress:
-            from tqdm.auto import tqdm
-            self.bar = tqdm(total=round(total_time_s, 6), desc=name, unit="s", unit_scale=False,
-                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} s simulated "
-                                       "[{elapsed}<{remaining}]")
-        self.start_s = time.perf_counter()
-        self.start_ps = sim.particle_steps
-        self.steps = 0
-
-    def run(self, n_steps, **kw):
-        sim = self.sim
-        done = 0
-        report = None
-        while done < n_steps:
-            todo = n_steps - done
-            if self.vtk is not None and self.vtk_every:
-                step_now = int(sim.counters[engine.C_STEPS])
-                todo = min(todo, self.vtk_every - step_now % self.vtk_every)
-            report, n_rec = sim.run(todo, **kw)
-            done += report.steps
-            self.steps += report.steps
-            if self.bar is not None:
-                self.bar.update(report.steps * sim.dt_s)
-            if self.vtk is not None and self.vtk_every and int(sim.counters[engine.C_STEPS]) % self.vtk_every == 0:
-                write_frame(self.vtk, sim)
-            if not report.ok:
-                break
-        # the whole call's step count, not just that of the last chunk after a VTK frame
-        return dataclasses.replace(report, steps=done) if report is not None else None
-
-    def close(self) -> dict:
-        if self.bar is not None:
-            self.bar.close()
-        wall = time.perf_counter() - self.start_s
-        ps = self.sim.particle_steps - self.start_ps
-        return {"steps": self.steps, "wall_s": wall, "particle_steps": ps,
-                "particle_steps_per_s": ps / wall if wall > 0 else None}
-
-
-def write_frame(vtk: output.VtkSeriesWriter, sim: Simulation) -> None:
-    alive = np.flatnonzero(sim.active == engine.ACTIVE)
-    vtk.write(int(sim.counters[engine.C_STEPS]), sim.time_s, sim.pos[alive], sim.vel[alive], sim.radius[alive],
-              sim.ids[alive])
-
-
-def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None = None,
+def settle(sim: Simulation, cfg: SiloConfig, phase: Phase, resume: dict | None = None,
            on_chunk=None) -> dict:
     """Let the grains fall onto the plug and come to rest.
 
@@ -218,7 +166,7 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None 
 DISCHARGE_CHUNK_S = 0.05
 
 
-def discharge(sim: Simulation, cfg: SiloConfig, phase: _Phase, resume: dict | None = None,
+def discharge(sim: Simulation, cfg: SiloConfig, phase: Phase, resume: dict | None = None,
               on_chunk=None, chunk_s: float = DISCHARGE_CHUNK_S) -> tuple[np.ndarray, dict]:
     """Remove the plug and record the mass above the outlet until the silo is empty or max_time_s.
 
@@ -298,6 +246,46 @@ class PhaseResults:
         return rec[:, R_TIME], rec[:, R_ABOVE], rec[0, R_ABOVE] - rec[:, R_ABOVE]
 
 
+def run_summary(cfg: SiloConfig, sim: Simulation, phases: PhaseResults, *, seed: int, version: str,
+                build_info: dict, wall_s: float, checkpoint: dict | None) -> dict[str, Any]:
+    """Everything summary.json says about a run: its status and rate fit, the fill (`build_info` of
+    `dem.silo.build_simulation`), both phases, performance, the parameters, versions and host, and the
+    `checkpoint` entry (None for a run without checkpoints)."""
+    fit, settle_info, discharge_info = phases.fit, phases.settle_info, phases.discharge_info
+    return {
+        "status": phases.status,
+        "reason": phases.reason,
+        "rate_kg_s": fit.rate_kg_s if fit else None,
+        "rate_stderr_kg_s": fit.stderr_kg_s if fit else None,
+        "rate_fit": dataclasses.asdict(fit) if fit else None,
+        "n_particles": build_info["n_particles"],
+        "inserted_mass_kg": build_info["particle_mass_kg"],
+        "dt_s": build_info["dt_s"],
+        "time_step_limits": build_info["time_step_limits"],
+        "fill_z_range_m": build_info["fill_z_range_m"],
+        "steps": {"settle": round(settle_info["settle_time_s"] / sim.dt_s),
+                  "discharge": round(discharge_info.get("discharge_time_s", 0.0) / sim.dt_s)},
+        "settle_time_s": settle_info["settle_time_s"],
+        "settled_bed_top_m": settle_info["bed_top_m"],
+        "settle": settle_info,
+        "discharge": discharge_info,
+        "wall_s": wall_s,
+        "phases": {"settle": phases.settle_perf, "discharge": phases.discharge_perf},
+        "particle_steps_per_s": sim.particle_steps / wall_s if wall_s > 0 else None,
+        "threads": sim.threads,
+        "seed": seed,
+        "parameters": config_to_dict(cfg),
+        "dem_version": version,
+        "package_version": dem.__version__,
+        "versions": {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
+        "host": platform.node(),
+        "cpu": {"model": cpu_model(), "logical_cores": os.cpu_count()},
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "state_bytes_per_particle": sim.state_bytes_per_particle(),
+        "checkpoint": checkpoint,
+    }
+
+
 def run_phases(sim: Simulation, cfg: SiloConfig, run_state: dict, ckpt: RunCheckpoint | None, *,
                progress: bool, vtk: output.VtkSeriesWriter | None, vtk_every: int | None,
                wall_s: Callable[[], float]) -> PhaseResults:
@@ -313,14 +301,14 @@ def run_phases(sim: Simulation, cfg: SiloConfig, run_state: dict, ckpt: RunCheck
     if ckpt is not None and ckpt.resumed_phase == "discharge":
         res = PhaseResults(run_state["settle_info"], run_state["settle_perf"])
     else:
-        phase = _Phase(sim, "settle", progress, vtk, vtk_every, longest_settle_s(cfg.settle))
+        phase = Phase(sim, "settle", progress, vtk, vtk_every, longest_settle_s(cfg.settle))
         settle_info = settle(sim, cfg, phase, resume=resume("settle"), on_chunk=on_chunk("settle"))
         res = PhaseResults(settle_info, phase.close())
         run_state["settle_info"], run_state["settle_perf"] = res.settle_info, res.settle_perf
     if not res.settle_info["ok"]:
         res.status, res.reason = "failed", f"settle: {res.settle_info['reason']}"
         return res
-    phase = _Phase(sim, "discharge", progress, vtk, vtk_every, cfg.discharge.max_time_s)
+    phase = Phase(sim, "discharge", progress, vtk, vtk_every, cfg.discharge.max_time_s)
     # checkpoints are taken between chunks: no longer than the checkpoint interval
     chunk_s = DISCHARGE_CHUNK_S if ckpt is None else min(DISCHARGE_CHUNK_S, ckpt.every_s)
     res.records, res.discharge_info = discharge(sim, cfg, phase, resume=resume("discharge"),
