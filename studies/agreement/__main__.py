@@ -1,5 +1,5 @@
 import sys
 
-from studies.agreement.study import main
+from studies.agreement.cli import main
 
 sys.exit(main())

@@ -1,5 +1,5 @@
 import sys
 
-from studies.fidelity.study import main
+from studies.fidelity.cli import main
 
 sys.exit(main())

@@ -18,7 +18,6 @@ import functools
 import json
 import os
 import shutil
-import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from dem import checkpoint
-from studies.run_lock import claim_run, run_in_pool, runs_to_run, study_parser
+from studies.run_lock import claim_run, run_in_pool, runs_to_run
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -221,32 +220,3 @@ def _run_all(doc: dict, runs: list[Run], args) -> int:
     failed = run_in_pool(todo, args.workers, functools.partial(_execute, doc, threads=args.threads,
                                                                across_versions=args.resume_across_versions))
     return 1 if failed else 0
-
-
-def main(argv=None) -> int:
-    ap, sub, p = study_parser(__doc__, series_help="only these series (default: all)",
-                              workers_help="runs at once (processes; default 1)",
-                              analyse_help="Beverloo fit, checks, plots and results.json from the done runs")
-    p.add_argument("--runs", nargs="*", help="only these runs, by name (e.g. the ridge ends of a point set first)")
-    p.add_argument("--threads", type=int, default=1, help="threads per run (default 1)")
-    p.add_argument("--resume-across-versions", action="store_true",
-                   help="continue checkpoints written at another thread count or DEM version (recorded in the "
-                        "run's summary.json, see dem run --resume-across-versions)")
-    p = sub.add_parser("pairs", help="write the paired runs as an experiment's [correction] paired_runs CSV")
-    p.add_argument("--experiment", required=True, help="the experiment file whose parameters and DEM model they are for")
-    p.add_argument("--out", required=True, help="the CSV to write (replaced whole)")
-    args = ap.parse_args(argv)
-    doc, runs = load_study()
-    if args.command == "analyse":
-        from studies.fidelity.analyse import analyse
-
-        return analyse(doc, runs)
-    if args.command == "pairs":
-        from studies.fidelity.export import cmd_pairs
-
-        return cmd_pairs(doc, runs, args)
-    return {"status": cmd_status, "run": cmd_run}[args.command](doc, runs, args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,5 +1,5 @@
 import sys
 
-from studies.sbc.sbc import main
+from studies.sbc.cli import main
 
 sys.exit(main())

@@ -1,0 +1,33 @@
+"""The fidelity study's command line, `python -m studies.fidelity status|run|analyse|pairs`: the runs are
+study.py's, the results analyse.py's, the paired-runs CSV export.py's; only this module imports them all."""
+
+from __future__ import annotations
+
+from studies.fidelity import study
+from studies.run_lock import study_parser
+
+
+def main(argv=None) -> int:
+    ap, sub, p = study_parser(study.__doc__, series_help="only these series (default: all)",
+                              workers_help="runs at once (processes; default 1)",
+                              analyse_help="Beverloo fit, checks, plots and results.json from the done runs")
+    p.add_argument("--runs", nargs="*", help="only these runs, by name (e.g. the ridge ends of a point set first)")
+    p.add_argument("--threads", type=int, default=1, help="threads per run (default 1)")
+    p.add_argument("--resume-across-versions", action="store_true",
+                   help="continue checkpoints written at another thread count or DEM version (recorded in the "
+                        "run's summary.json, see dem run --resume-across-versions)")
+    p = sub.add_parser("pairs", help="write the paired runs as an experiment's [correction] paired_runs CSV")
+    p.add_argument("--experiment", required=True, help="the experiment file whose parameters and DEM model they are for")
+    p.add_argument("--out", required=True, help="the CSV to write (replaced whole)")
+    args = ap.parse_args(argv)
+    doc, runs = study.load_study()
+    if args.command == "analyse":
+        from studies.fidelity.analyse import analyse
+
+        return analyse(doc, runs)
+    if args.command == "pairs":
+        from studies.fidelity.export import cmd_pairs
+
+        return cmd_pairs(doc, runs, args)
+    return {"status": study.cmd_status, "run": study.cmd_run}[args.command](doc, runs, args)
+

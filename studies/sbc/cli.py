@@ -1,0 +1,38 @@
+"""The SBC study's command line, `python -m studies.sbc run|summarise|power`: the replications are sbc.py's,
+the power table power.py's (which builds on sbc.py); only this module imports both."""
+
+from __future__ import annotations
+
+from studies.sbc import sbc
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m studies.sbc", description=sbc.__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run the replications not yet done (resumable)")
+    r.add_argument("--reps", type=int, default=100)
+    r.add_argument("--workers", type=int, default=1)
+    s = sub.add_parser("summarise", help="table, verdict and rank histograms from the layout's replications")
+    for q in (r, s):
+        q.add_argument("--layout", choices=sbc.LAYOUTS, default="silo",
+                       help="silo: the earlier experiment (default); column: the shipped one")
+    pw = sub.add_parser("power", help="the power table: the SBC on deliberately wrong pipelines (studies/sbc/power.py)")
+    pw.add_argument("action", choices=("run", "summarise"))
+    pw.add_argument("--studies", type=int, default=None, help="repeated studies (default: power.STUDIES)")
+    pw.add_argument("--reps", type=int, default=None, help="replications per study (default: power.REPS)")
+    a = ap.parse_args(argv)
+    if a.command == "power":
+        from studies.sbc import power
+
+        if (a.studies is not None and a.studies < 1) or (a.reps is not None and a.reps < power.MIN_REPS):
+            ap.error(f"--studies must be >= 1 and --reps >= {power.MIN_REPS}")
+        return power.main(a.action, a.studies, a.reps)
+    if a.command == "run":
+        if a.reps < 1 or a.workers < 1:
+            ap.error("--reps and --workers must be >= 1")
+        return sbc.run(a.reps, a.workers, a.layout)
+    t = sbc.summarise(a.layout)
+    print((sbc.HERE / f"sbc{sbc._suffix(a.layout)}.md").read_text())
+    return 0 if t["ok"] else 1
