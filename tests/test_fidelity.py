@@ -593,16 +593,16 @@ def test_the_design_model_is_the_bed_the_committed_head_study_chose():
 def test_a_groups_standard_error_is_not_below_its_runs_own_fit_errors():
     # two seeds that agree by chance give a tiny scatter on one degree of freedom; the group's s.e. is then
     # what the runs' own fit errors give the mean, sqrt(sum se_i^2) / n; seeds that disagree keep their scatter
-    from studies.fidelity import analyse
+    from studies.fidelity import pairs
 
     def group(*rates, se=0.003):
         return [(None, {"rate_kg_s": r, "rate_stderr_kg_s": se}) for r in rates]
 
-    m, se, n = analyse._fit_se(group(0.3411, 0.3413))
+    m, se, n = pairs._fit_se(group(0.3411, 0.3413))
     assert (m, n) == (pytest.approx(0.3412), 2) and se == pytest.approx(math.sqrt(2) * 0.003 / 2)
-    _, se, _ = analyse._fit_se(group(0.330, 0.350))
+    _, se, _ = pairs._fit_se(group(0.330, 0.350))
     assert se == pytest.approx(0.010)  # sd 0.01414 / sqrt(2)
-    _, se, n = analyse._fit_se(group(0.3412))
+    _, se, n = pairs._fit_se(group(0.3412))
     assert n == 1 and se == 0.003
 
 
@@ -610,7 +610,7 @@ def test_a_groups_standard_error_is_not_below_its_runs_own_fit_errors():
 def test_held_out_pairs_say_either_way(tmp_path, monkeypatch, outlier):
     # issue 10 item 4: each pair against the ratio model of the others. Pairs that follow the simulator's
     # smooth ratio (0.3 % noise) all fall inside the 95 % band; one pair made 15 % off that ratio falls out
-    from studies.fidelity import analyse
+    from studies.fidelity import analyse, report
 
     doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0)
     pairs = analyse.paired_runs(doc, runs)
@@ -622,5 +622,5 @@ def test_held_out_pairs_say_either_way(tmp_path, monkeypatch, outlier):
     inside = [r["inside"] for r in held["rows"]]
     assert inside == [True] * 8 if not outlier else (inside[3] is False and held["rows"][3]["z"] > 2)
     assert held["method"] == "held-out refit" and held["holds"] is (not outlier)
-    text = "\n".join(analyse._pairs_markdown({**pairs, "held_out": held}, {}, []))
+    text = "\n".join(report._pairs_markdown({**pairs, "held_out": held}, {}, []))
     assert f"{sum(inside)} of 8 inside the 95 % band; the check **{'FAILS' if outlier else 'holds'}**" in text

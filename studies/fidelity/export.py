@@ -17,7 +17,7 @@ import io
 from pathlib import Path
 
 from bayescal.experiment.paired_runs import GROUP, RATES, STDERRS
-from studies.fidelity.analyse import PAIRS_DESIGN, PAIRS_FINE_MODEL, paired_runs
+from studies.fidelity.pairs import PAIRS_DESIGN, PAIRS_FINE_MODEL, paired_runs
 from studies.fidelity.study import run_config
 
 IGNORED_FIELDS = ("run.seed",)  # a pair's design run has its own seed; every other field must agree
