@@ -164,6 +164,17 @@ def test_report(campaign, tmp_path, monkeypatch, capsys):
     assert not [p for p in out.parent.rglob("*.png")]
 
 
+def test_validate(campaign, tmp_path, monkeypatch, capsys):
+    _fail_fsync(monkeypatch)
+    out = tmp_path / "validation"
+    rc = main(["-q", "validate", str(campaign / "posterior.nc"), "--k", "1", "--k-outside", "0", "--no-references",
+               "--out", str(out), "--workers", "1", "--no-progress"])
+    line = _error_line(capsys)
+    assert rc == 2 and line.startswith(f"bayescal: error: cannot write {out}") and "ENOSPC" in line, line
+    assert not any((out / n).exists() for n in ("validation.csv", "validation.json", "validation.md"))
+    assert not any(out.glob("*.png")) and _leftovers(out) == []
+
+
 def test_export_sets_all_or_none(campaign, tmp_path, monkeypatch, capsys):
     calls = []
     real = os.fsync
