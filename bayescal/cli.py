@@ -358,15 +358,29 @@ def cmd_export(a: argparse.Namespace) -> int:
 def cmd_fit(a: argparse.Namespace) -> int:
     from bayescal.inference.netcdf import summary_table
     from bayescal.inference.posterior import fit_campaign, fit_settings
+    from bayescal.joint.config import is_joint_file
 
-    store, exp = _campaign_for(a.target)
-    fs = fit_settings(exp, walkers=a.walkers, max_steps=a.max_steps, block_steps=a.block_steps, seed=a.seed,
-                      ensembles=a.ensembles)
-    out = a.out
-    out.parent.mkdir(parents=True, exist_ok=True)  # like `plot --out`, make the folder
-    t0 = time.perf_counter()
-    with store:
-        idata, res = fit_campaign(store, exp, out, progress=False, log=_log, settings=fs)
+    if _is_config(a.target) and is_joint_file(a.target):  # a [joint] file: several experiments in one fit
+        from bayescal.joint.config import load_joint
+        from bayescal.joint.fit import fit_joint
+
+        cfg = load_joint(a.target)
+        exp = cfg.experiment
+        fs = fit_settings(exp, walkers=a.walkers, max_steps=a.max_steps, block_steps=a.block_steps, seed=a.seed,
+                          ensembles=a.ensembles)
+        out = a.out
+        out.parent.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        idata, res, _ = fit_joint(cfg, out, settings=fs, progress=False, log=_log)
+    else:
+        store, exp = _campaign_for(a.target)
+        fs = fit_settings(exp, walkers=a.walkers, max_steps=a.max_steps, block_steps=a.block_steps, seed=a.seed,
+                          ensembles=a.ensembles)
+        out = a.out
+        out.parent.mkdir(parents=True, exist_ok=True)  # like `plot --out`, make the folder
+        t0 = time.perf_counter()
+        with store:
+            idata, res = fit_campaign(store, exp, out, progress=False, log=_log, settings=fs)
     table = summary_table(idata, exp.names)
     if a.json:
         _print_json(_fit_document(idata, res, table, out))
@@ -583,8 +597,12 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fit", help="fit the surrogate and sample the posterior",
                        description="Fit the GP surrogate on a campaign's done runs and sample the posterior "
                                    "against the measurement (an experiment TOML uses its [design] store and its "
-                                   "own measurement / priors).")
-    f.add_argument("target", metavar="CAMPAIGN_OR_CONFIG")
+                                   "own measurement / priors). A joint file (a TOML with a [joint] table, "
+                                   "docs/calibration.md) fits each of its experiments' surrogates on its own "
+                                   "campaign and samples the joint posterior, with the per- and cross-experiment "
+                                   "conflict checks.")
+    f.add_argument("target", metavar="CAMPAIGN_OR_CONFIG", help="a campaign store, an experiment TOML, or a joint "
+                                                                "TOML ([joint] table)")
     f.add_argument("--out", type=OUT_FILE, default="posterior.nc", metavar="posterior.nc",
                    help="netCDF output (default: %(default)s)")
     f.add_argument("--walkers", type=_int_at_least(2), help="emcee walkers: even, >= 2 x parameters + 2")

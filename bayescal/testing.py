@@ -151,3 +151,30 @@ class TwoOutletModel:
         col = {n: X[:, j] for j, n in enumerate(self.names)}
         mu = two_outlet_rate(col.get("mu0", DEFAULTS["mu0"]), col.get("rho", DEFAULTS["rho"]), self.outlet_m)
         return (mu, self.rel_sd * mu) if return_std else mu
+
+
+# ---- a cheap heap test (the angle of repose), beside the two-outlet silo (bayescal.joint, bayescal plan) ---------
+# The angle rises with the frictions and does not depend on rho, as the DEM heap's does at fixed E / (rho g d)
+# (docs/physics.md); the form is made up: tan(angle) = 0.35 + 0.5 mu0 + 3 mur, 20.6-36.9 deg over mu0 in
+# [0.05, 0.8] at mur = 0. With the two-outlet silo's ridge of rho against mu0, the angle alone pins mu0.
+HEAP_NOISE_DEG = 0.3  # the seeded run-to-run scatter of one heap's angle, deg
+
+
+def heap_angle_of(mu0, mur=0.0) -> np.ndarray:
+    """Noise-free angle (deg) of the heap stand-in; broadcasts."""
+    mu0, mur = np.asarray(mu0, dtype=float), np.asarray(mur, dtype=float)
+    return np.degrees(np.arctan(0.35 + 0.5 * mu0 + 3.0 * mur))
+
+
+def heap_standin(params: dict[str, float], seed: int, threads: int = 1):
+    """An instant heap run: its angle (deg) as the run's value, with a summary laid out as ``dem.heap``'s
+    (``scenario = "heap"``, ``angle_deg``, ``angle_stderr_deg``), so the ``heap_angle`` quantity reads it."""
+    from bayescal.campaign.runner import RunOutcome
+
+    rng = np.random.default_rng(seed)
+    p = {"mur": 0.0, **params}
+    angle = float(heap_angle_of(p.get("mu0", DEFAULTS["mu0"]), p["mur"])) + HEAP_NOISE_DEG * rng.standard_normal()
+    stderr = HEAP_NOISE_DEG / 2.0
+    return RunOutcome(status="ok", rate_kg_s=angle, rate_stderr_kg_s=stderr, dem_version="analytic-heap",
+                      summary={"simulator": "bayescal.testing", "scenario": "heap", "seed": seed, "angle_deg": angle,
+                               "angle_stderr_deg": stderr})

@@ -5,8 +5,11 @@ Simulator protocol (docs/simulators.md)
     RunOutcome`` (``threads`` may be left out of its signature). ``params`` maps the experiment's parameter
     names to values; ``seed`` is the run's seed (each replicate has its own); ``threads`` the cores the run may
     use. It returns a :class:`RunOutcome`: the rate, its standard error, the mass-time series and any other
-    observables in ``summary``. An optional ``check()`` method is called once before any run and raises a
-    one-line :class:`SimulatorError` for what would make every run fail (a missing binary, a bad option).
+    observables in ``summary``; for an experiment whose ``[measurement] quantity`` is not the rate (e.g. the
+    heap angle) ``rate_kg_s`` / ``rate_stderr_kg_s`` carry the run's value of that quantity and its standard
+    error, in the measurement's unit (the store's rate columns hold whatever the experiment measures). An
+    optional ``check()`` method is called once before any run and raises a one-line :class:`SimulatorError`
+    for what would make every run fail (a missing binary, a bad option).
     :func:`resolve_simulator` turns a name into a simulator: ``"package.module:name"``, or a name registered in
     the entry-point group ``bayescal.simulators`` (:data:`ENTRY_POINT_GROUP`; this package registers ``dem``,
     :class:`DemSimulator`, ``command`` and ``liggghts``, see ``pyproject.toml``); a class found either way is
@@ -89,8 +92,12 @@ class Simulator(Protocol):
 
 
 class DemSimulator:
-    """Runs the project's DEM silo (``dem.silo.run_silo``) on the experiment's DEM model with a parameter set
-    applied through :meth:`Experiment.dem_overrides`. ``dem`` is imported only when a run starts."""
+    """Runs the project's DEM on the experiment's DEM model with a parameter set applied through
+    :meth:`Experiment.dem_overrides`: the silo (``dem.silo.run_silo``: its rate, standard error and mass-time
+    series), or for a DEM model with a ``[heap]`` table the heap test (``dem.heap.run_heap``), whose run
+    records the experiment's measured quantity (``[measurement] quantity``, e.g. ``"heap_angle"``, read from
+    the run's summary by :mod:`bayescal.experiment.observables`) and the angle's standard error as its value,
+    and the heap's summary. ``dem`` is imported only when a run starts."""
 
     name = "dem"
 
@@ -126,23 +133,47 @@ class DemSimulator:
             raise SimulatorError(f"DEM model rejected by dem.config: {e}") from None
 
     def __call__(self, params: dict[str, float], seed: int, threads: int = 1) -> RunOutcome:
+        cfg = self._config(params)
+        if self.experiment.dem_scenario == "heap":
+            return self._heap(cfg, seed, threads)
         from dem.silo import run_silo
 
-        cfg = self._config(params)
         r = run_silo(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False)
         summary = dict(getattr(r, "summary", {}) or {})
-        version = summary.get("dem_version")
-        if version is None:
-            try:
-                import dem
-
-                version = getattr(dem, "__version__", None)
-            except ImportError:  # pragma: no cover
-                pass
         return RunOutcome(status=r.status, rate_kg_s=r.rate_kg_s, rate_stderr_kg_s=r.rate_stderr_kg_s,
                           times_s=np.asarray(r.times_s, dtype=float), mass_kg=np.asarray(r.mass_in_silo_kg, dtype=float),
-                          wall_s=r.wall_s, reason=r.reason, dem_version=None if version is None else str(version),
-                          summary=summary)
+                          wall_s=r.wall_s, reason=r.reason, dem_version=_dem_version(summary), summary=summary)
+
+    def _heap(self, cfg: Any, seed: int, threads: int) -> RunOutcome:
+        """One heap run: its value of the measured quantity (and the angle's standard error), no mass series."""
+        from bayescal.experiment.observables import ObservableError, extract
+        from dem.heap import run_heap
+
+        r = run_heap(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False)
+        summary = dict(r.summary or {})
+        value, reason, status = None, r.reason, r.status
+        if status == "ok":
+            try:
+                value = extract(self.experiment.measurement.quantity, summary)
+            except ObservableError as e:
+                status, reason = "failed", f"{self.experiment.measurement.quantity}: {e}"
+        angle = status == "ok" and self.experiment.measurement.quantity == "heap_angle"
+        stderr = r.angle_stderr_deg if angle else None
+        return RunOutcome(status=status, rate_kg_s=value, rate_stderr_kg_s=stderr, wall_s=r.wall_s, reason=reason,
+                          dem_version=_dem_version(summary), summary=summary)
+
+
+def _dem_version(summary: dict) -> str | None:
+    """The DEM version a run's summary records, else the installed package's."""
+    version = summary.get("dem_version")
+    if version is None:
+        try:
+            import dem
+
+            version = getattr(dem, "__version__", None)
+        except ImportError:  # pragma: no cover
+            pass
+    return None if version is None else str(version)
 
 
 def registered_simulators() -> dict[str, Any]:

@@ -187,17 +187,36 @@ class ParameterSpec(ParameterTable):
 
 @table
 class MeasurementTable:
-    """The measured discharge rate, as numbers or as load-cell records. With `sigma_is = "mean"` the quoted
+    """The measured quantity: by default (`quantity = "rate"`) the discharge rate, as numbers or as load-cell
+    records. With `sigma_is = "mean"` the quoted
     sigma is the standard uncertainty of the measured *mean* rate and enters the likelihood as it is (the seed
     paper's 0.47 ± 0.02 kg/s over 5 repeats is read this way: the paper does not say which it is, and this is
     the conservative reading); with `"repeat"` it is the sd of one repeat and the likelihood uses
     sigma / sqrt(repeats). Or, instead of the numbers, `files`: one CSV per repeat (see
     `bayescal.experiment.measurement_files`); the rate is the mean of the repeats' least-squares slopes and
-    sigma its standard error s / sqrt(n), `sigma_is = "mean"`."""
+    sigma its standard error s / sqrt(n), `sigma_is = "mean"`. Another quantity (e.g. `quantity =
+    "heap_angle"`, the heap test's angle of repose in deg, on a DEM model with a `[heap]` table) is given as
+    `value` and `sigma` in its unit; each run of the campaign records its value of that quantity
+    (`bayescal.experiment.observables`), and the surrogate, correction and likelihood are the rate's."""
 
-    rate_kg_s: Annotated[Number | None, Field(gt=0, description="measured mean rate (required without `files`)")] = None
+    quantity: Annotated[Text, Field(description=(
+        "what was measured: `\"rate\"` (the discharge rate, `rate_kg_s`), or a quantity of "
+        "`bayescal.experiment.observables` such as `\"heap_angle\"` (deg; needs a DEM model with `[heap]`), given "
+        "as `value` and `sigma`"))] = "rate"
+    value: Annotated[Number | None, Field(gt=0, description=(
+        "the measured value of a quantity other than the rate, in `unit` (required with it)"))] = None
+    sigma: Annotated[Number | None, Field(gt=0, description=(
+        "its standard uncertainty, as `sigma_is` says (required with `value`)"))] = None
+    unit: Annotated[Text | None, Field(description=(
+        "with `value`: must be the quantity's unit when it has one; unset: that unit"))] = None
+    synthetic: Annotated[Flag, Field(description=(
+        "true: the value is not a measurement (a placeholder, or the model's own output at a chosen parameter "
+        "set); then `note` must say where it comes from"))] = False
+    note: Annotated[Text, Field(description="where the value comes from")] = ""
+    rate_kg_s: Annotated[Number | None, Field(gt=0, description=(
+        "measured mean rate (required for the rate without `files`)"))] = None
     sigma_kg_s: Annotated[Number | None, Field(gt=0, description=(
-        "its standard uncertainty, as `sigma_is` says (required without `files`)"))] = None
+        "its standard uncertainty, as `sigma_is` says (required for the rate without `files`)"))] = None
     repeats: Annotated[Integer, Field(ge=1, description="number of repeats (not with `files`)")] = 1
     sigma_is: Annotated[Literal["mean", "repeat"], Field(description=(
         "sigma is the standard uncertainty of the mean, or the sd of one repeat"))] = "mean"
@@ -214,18 +233,31 @@ class MeasurementTable:
 
 @dataclass(frozen=True)
 class Measurement:
-    """The measurement the likelihood uses: from [measurement]'s numbers or fitted from its files."""
+    """The measurement the likelihood uses: from [measurement]'s numbers or fitted from its files.
+
+    ``quantity`` names what was measured (``"rate"``, or a quantity of :mod:`bayescal.experiment.observables`
+    such as ``"heap_angle"``); ``rate_kg_s`` / ``sigma_kg_s`` hold its value and sigma in ``unit`` (kg/s for
+    the rate, deg for a heap angle), as the campaign store's rate columns hold each run's value of it: the
+    surrogate, correction and likelihood read them whatever the quantity."""
 
     rate_kg_s: float = 0.47
     sigma_kg_s: float = 0.02
     repeats: int = 5
     sigma_is: str = "mean"  # "mean": sigma is the std uncertainty of the mean; "repeat": sd of one repeat
+    quantity: str = "rate"
+    unit: str = "kg/s"
+    synthetic: bool = False  # not a measurement: `note` says where the value comes from
+    note: str = field(default="", compare=False)
     # from `files` (bayescal.experiment.measurement_files): provenance only, not part of equality or to_dict
     files: tuple[str, ...] = field(default=(), compare=False)
     repeat_rates_kg_s: tuple[float, ...] = field(default=(), compare=False)
     ci95_halfwidth_kg_s: float | None = field(default=None, compare=False)  # t_{0.975,n-1} s/sqrt(n)
     fit_window: str | None = field(default=None, compare=False)
     repeat_fits: tuple = field(default=(), compare=False, repr=False)  # RepeatFit per file (for the figure)
+
+    @property
+    def is_rate(self) -> bool:
+        return self.quantity == "rate"
 
     @property
     def sigma_eff_kg_s(self) -> float:
@@ -420,6 +452,14 @@ class Experiment:
         """Whether the file's simulator is the built-in DEM (which reads [dem] and dem_field)."""
         return self.simulator.name == BUILTIN_DEM
 
+    @property
+    def dem_scenario(self) -> str | None:
+        """The built-in DEM's scenario of the DEM model: "heap" (a [heap] table: ``dem.heap``), else "silo";
+        None without a DEM model. ``dem.config.config_from_dict`` dispatches on the same table."""
+        if self.dem_model is None:
+            return None
+        return "heap" if "heap" in self.dem_model else "silo"
+
     # ---- parameter space -------------------------------------------------------------------------
     @property
     def names(self) -> list[str]:
@@ -508,6 +548,8 @@ class Experiment:
                 for p in self.parameters
             ],
             "design_seed": self.design.seed,
+            # what each run records as its value (the store's rate columns); absent for the rate, keeping older hashes
+            **({} if self.measurement.is_rate else {"quantity": self.measurement.quantity}),
             # another simulator's name and options decide its runs; absent for the DEM, keeping older hashes
             **({} if self.uses_dem else {"simulator": {"name": self.simulator.name,
                                                        "options": self.simulator.options}}),
@@ -545,8 +587,14 @@ class Experiment:
                     t[key] = getattr(p, key)
             d["parameters"][p.name] = t
         m = self.measurement
-        d["measurement"] = {"rate_kg_s": m.rate_kg_s, "sigma_kg_s": m.sigma_kg_s, "repeats": m.repeats,
-                            "sigma_is": m.sigma_is}
+        if m.is_rate:
+            d["measurement"] = {"rate_kg_s": m.rate_kg_s, "sigma_kg_s": m.sigma_kg_s, "repeats": m.repeats,
+                                "sigma_is": m.sigma_is}
+        else:
+            d["measurement"] = {"quantity": m.quantity, "value": m.rate_kg_s, "sigma": m.sigma_kg_s, "unit": m.unit,
+                                "repeats": m.repeats, "sigma_is": m.sigma_is}
+        if m.synthetic or m.note:
+            d["measurement"].update(synthetic=m.synthetic, note=m.note)
         pairs = getattr(self.correction, "paired", None)
         if pairs is None:
             d["correction"] = {"factor": self.correction.factor, "sigma": self.correction.sigma}
@@ -610,12 +658,15 @@ def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: 
     _check_fit(fit, len(params))
     # NAME_model becomes a posterior variable beside the parameters and rate_model
     reserved = {*names, "rate"} | {n[: -len("_model")] for n in names if n.endswith("_model")}
-    return Experiment(name=name, description=f.experiment.description, parameters=tuple(params),
-                      measurement=measurement, correction=correction, design=design, fit=fit,
-                      references=tuple(_references(f.references, names)), dem_model=dem_model,
-                      dem_config=f.dem.config, source=source, base_dir=str(base) if base is not None else None,
-                      observables=tuple(_observable(n, t, reserved) for n, t in f.observables.items()),
-                      discrepancy=discrepancy, simulator=simulator)
+    exp = Experiment(name=name, description=f.experiment.description, parameters=tuple(params),
+                     measurement=measurement, correction=correction, design=design, fit=fit,
+                     references=tuple(_references(f.references, names)), dem_model=dem_model,
+                     dem_config=f.dem.config, source=source, base_dir=str(base) if base is not None else None,
+                     observables=tuple(_observable(n, t, reserved) for n, t in f.observables.items()),
+                     discrepancy=discrepancy, simulator=simulator)
+    if exp.uses_dem:
+        _check_scenario(exp)
+    return exp
 
 
 def _simulator(t: SimulatorTable, dem: DemTable, doc: dict, base: Path | None) -> SimulatorTable:
@@ -719,9 +770,79 @@ def _parameters(tables: dict[str, ParameterTable], simulator: str, given: dict) 
     return params
 
 
+_OTHER_QUANTITY_KEYS = ("value", "sigma", "unit")  # a measured quantity other than the rate takes these
+
+
 def _measurement(t: MeasurementTable, given: dict, base: Path | None) -> Measurement:
     """The measurement from the table's numbers, or fitted from its files; `given` is the table as written
     (which keys it names)."""
+    if t.synthetic and not t.note.strip():
+        raise ExperimentConfigError(schema.missing(
+            "measurement.note", "required with synthetic = true: say where the (non-measured) value comes from"))
+    if t.quantity != "rate":
+        return _other_quantity(t, given)
+    for key in _OTHER_QUANTITY_KEYS:
+        if key in given:
+            raise ExperimentConfigError(schema.not_allowed(
+                f"measurement.{key}", given[key], 'with quantity = "rate" (give rate_kg_s and sigma_kg_s in kg/s)'))
+    m = _rate_measurement(t, given, base)
+    return replace(m, synthetic=t.synthetic, note=t.note) if t.synthetic or t.note else m
+
+
+def _other_quantity(t: MeasurementTable, given: dict) -> Measurement:
+    """A measured quantity other than the rate (e.g. the heap angle): `value` and `sigma` in its unit."""
+    from bayescal.experiment.observables import quantity_unit
+
+    try:
+        src_unit = quantity_unit(t.quantity)
+    except ValueError as e:
+        raise _err("measurement.quantity", f"{e} (or \"rate\")") from None
+    for key in ("rate_kg_s", "sigma_kg_s", "files", "time_unit", "mass_unit", "fit_fraction", "fit_time_s"):
+        if key in given:
+            raise ExperimentConfigError(schema.not_allowed(
+                f"measurement.{key}", given[key], f"with quantity = {schema.fmt(t.quantity)} (a discharge rate's key: "
+                                                  f"give value and sigma in {src_unit or 'its unit'})"))
+    for key in ("value", "sigma"):
+        if getattr(t, key) is None:
+            raise ExperimentConfigError(schema.missing(
+                f"measurement.{key}", f"must be a number > 0 with quantity = {schema.fmt(t.quantity)}"))
+    unit = src_unit if t.unit is None else t.unit
+    if src_unit and unit != src_unit:
+        raise ExperimentConfigError(schema.not_allowed(
+            "measurement.unit", unit, f"with quantity = {schema.fmt(t.quantity)}: give value and sigma in "
+                                      f"{src_unit!r}"))
+    return Measurement(rate_kg_s=t.value, sigma_kg_s=t.sigma, repeats=t.repeats, sigma_is=t.sigma_is,
+                       quantity=t.quantity, unit=unit, synthetic=t.synthetic, note=t.note)
+
+
+def _check_scenario(exp: Experiment) -> None:
+    """The measured quantity and the observables against the built-in DEM's scenario of the DEM model
+    (:attr:`Experiment.dem_scenario`: a [heap] table, the heap test; else the silo): a quantity only the other
+    scenario's runs give is refused here, before any run."""
+    from bayescal.experiment.observables import quantity_scenario
+
+    scenario, measurement, observables = exp.dem_scenario, exp.measurement, exp.observables
+    if scenario is None:
+        return
+    what = "a heap test ([heap] table)" if scenario == "heap" else "a silo (no [heap] table)"
+    model = f"the DEM model ({exp.dem_config or '[dem] overrides'}) is {what}"
+    wants = quantity_scenario(measurement.quantity)
+    if wants is not None and wants != scenario:
+        hint = ('give quantity = "heap_angle" with value and sigma in deg' if scenario == "heap" else
+                'give a silo quantity (quantity = "rate" with rate_kg_s), or a DEM config with a [heap] table')
+        raise ExperimentConfigError(schema.not_allowed(
+            "measurement.quantity", measurement.quantity, f"with the built-in DEM: {model}, whose runs give no "
+                                                          f"{'discharge rate' if measurement.is_rate else measurement.quantity}; {hint}"))
+    for o in observables:
+        wants = quantity_scenario(o.source)
+        if wants is not None and wants != scenario:
+            raise ExperimentConfigError(schema.not_allowed(
+                f"observables.{o.name}.source", o.source, f"with the built-in DEM: {model}, whose runs give no "
+                                                          f"{o.source} (a {wants} run's)"))
+
+
+def _rate_measurement(t: MeasurementTable, given: dict, base: Path | None) -> Measurement:
+    """The discharge rate from the table's numbers, or fitted from its files."""
     if t.files is None:
         for key in ("time_unit", "mass_unit", "fit_fraction", "fit_time_s"):
             if key in given:

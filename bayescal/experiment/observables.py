@@ -5,9 +5,16 @@ An experiment may list ``[observables.NAME]`` tables (see :mod:`bayescal.experim
 store keeps in ``runs.summary``). Sources are
 
 * a registered extractor (:data:`EXTRACTORS`, see :func:`register_extractor`): ``"bulk_density"`` (the settled
-  bulk density of the design bed, kg/m3) and ``"settled_bed_top"`` (the height of the settled bed, m);
+  bulk density of the design bed, kg/m3) and ``"settled_bed_top"`` (the height of the settled bed, m) of a silo
+  run, ``"heap_angle"`` (the angle of repose of a heap run, deg: ``dem.heap``);
 * ``"summary:DOTTED.PATH"``: any finite number stored in the summary under that dotted key
   (e.g. ``"summary:settle.unbalanced_force_ratio"``); its unit is whatever the DEM wrote.
+
+The same names are the *quantities* an experiment's ``[measurement]`` can measure (``quantity``, default
+:data:`RATE`, the discharge rate) and a plan's candidates (``bayescal.planning.candidates``): one name, one
+unit (:func:`quantity_unit`) and, for an extractor, the DEM scenario whose runs give it (``Extractor.scenario``,
+:func:`quantity_scenario`: ``"silo"`` or ``"heap"``, the DEM config without or with a ``[heap]`` table), which
+the experiment's loading checks against its DEM model before anything runs.
 
 :func:`observable_training_data` turns a campaign's done runs into ``(X, y)`` for a surrogate of one
 observable (the posterior reuses :class:`bayescal.emulator.surrogate.RateSurrogate`, which models any positive
@@ -35,6 +42,9 @@ from bayescal.errors import BayescalError
 from dem.geometry import frustum_volume_m3, hopper_height_m, silo_volume_below_m3  # noqa: F401
 
 SUMMARY_PREFIX = "summary:"
+RATE = "rate"  # the discharge rate: a run's own least-squares slope (the store's rate column), not a summary source
+RATE_UNIT = "kg/s"
+SCENARIOS = ("silo", "heap")  # the built-in DEM's scenarios: dem.silo, and dem.heap for a config with [heap]
 
 
 class ObservableError(BayescalError):
@@ -49,6 +59,7 @@ class Extractor:
     unit: str
     description: str
     func: Callable[[dict], float]
+    scenario: str | None = None  # the DEM scenario whose runs give it (SCENARIOS); None: any
 
     def __call__(self, summary: dict) -> float:
         return self.func(summary)
@@ -57,14 +68,17 @@ class Extractor:
 EXTRACTORS: dict[str, Extractor] = {}
 
 
-def register_extractor(name: str, unit: str, description: str = "") -> Callable:
-    """Decorator: register ``func(summary: dict) -> float`` as the extractor ``name`` (unit ``unit``)."""
+def register_extractor(name: str, unit: str, description: str = "", scenario: str | None = None) -> Callable:
+    """Decorator: register ``func(summary: dict) -> float`` as the extractor ``name`` (unit ``unit``), read from
+    the runs of the DEM ``scenario`` (one of :data:`SCENARIOS`, or None for any)."""
+    if scenario is not None and scenario not in SCENARIOS:
+        raise ValueError(f"observable extractor {name!r}: scenario {scenario!r} is none of {SCENARIOS}")
 
     def deco(func: Callable[[dict], float]) -> Callable[[dict], float]:
-        if name in EXTRACTORS:
+        if name in EXTRACTORS or name == RATE:
             raise ValueError(f"observable extractor {name!r} is already registered")
         EXTRACTORS[name] = Extractor(name=name, unit=unit, description=description or (func.__doc__ or "").strip(),
-                                     func=func)
+                                     func=func, scenario=scenario)
         return func
 
     return deco
@@ -89,7 +103,7 @@ def _positive(summary: dict, dotted: str) -> float:
 
 # ---- extractors ----------------------------------------------------------------------------------
 @register_extractor("settled_bed_top", "m", "height of the settled bed: 99th percentile of the grain centres' "
-                                             "heights after settling (z = 0 at the outlet plane)")
+                                             "heights after settling (z = 0 at the outlet plane)", scenario="silo")
 def settled_bed_top_m(summary: dict) -> float:
     """Height of the settled bed (m): the 99th percentile of the grain centres' heights after settling.
 
@@ -121,7 +135,7 @@ def settled_bed_top_m(summary: dict) -> float:
 
 
 @register_extractor("bulk_density", "kg/m3", "settled bulk density of the design bed: inserted mass over the "
-                                             "silo volume below the bed surface (bed top + d/2)")
+                                             "silo volume below the bed surface (bed top + d/2)", scenario="silo")
 def settled_bulk_density_kg_m3(summary: dict) -> float:
     """Settled bulk density of the design bed (kg/m3): rho_bulk = inserted_mass_kg / V_bed.
 
@@ -151,7 +165,31 @@ def settled_bulk_density_kg_m3(summary: dict) -> float:
     return mass_kg / volume_m3
 
 
+@register_extractor("heap_angle", "deg", "angle of repose of a heap run (dem.heap): the free surface's slope "
+                                         "over the flank, mean over azimuth sectors", scenario="heap")
+def heap_angle_deg(summary: dict) -> float:
+    """The angle of repose of a heap run (deg): the summary's ``angle_deg`` (``dem.heap.run_heap``: Theil-Sen
+    slope of the surface grains' height against radius over the flank window, per azimuth sector, the mean
+    over the sectors; its standard error, the sectors' spread, is ``angle_stderr_deg``). Only a summary whose
+    ``scenario`` is ``"heap"`` gives it."""
+    scenario = summary.get("scenario")
+    if scenario != "heap":
+        raise ObservableError(f"run summary is not a heap run's (scenario {scenario!r}): it has no heap angle")
+    return _positive(summary, "angle_deg")
+
+
 # ---- sources -------------------------------------------------------------------------------------
+def quantity_unit(quantity: str) -> str:
+    """The unit of a measured quantity: :data:`RATE_UNIT` for the rate, else the source's ("" for a
+    ``summary:`` path); ValueError if the source is unknown."""
+    return RATE_UNIT if quantity == RATE else resolve_source(quantity).unit
+
+
+def quantity_scenario(quantity: str) -> str | None:
+    """The DEM scenario whose runs give ``quantity`` ("silo" for the rate; None: any); ValueError if unknown."""
+    return "silo" if quantity == RATE else resolve_source(quantity).scenario
+
+
 def source_unit(source: str) -> str | None:
     """Unit of a source (None for ``summary:`` paths, whose unit the config states); ValueError if unknown."""
     return resolve_source(source).unit or None

@@ -23,6 +23,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dem import atomic
+
 from bayescal.errors import BayescalError
 from bayescal.joint.config import JointConfig
 from bayescal.joint.model import JointModel
@@ -131,7 +133,7 @@ def fit_joint(config: JointConfig, out: str | Path, *, settings: Any = None, pro
     """Fit every experiment's surrogate, sample the joint posterior, run the checks
     (:func:`bayescal.joint.checks.joint_checks`; with ``cross_check`` each experiment's own posterior is
     sampled too, with the same settings) and write ``out`` and the surrogates. Returns (idata, result, checks)."""
-    from bayescal.inference.netcdf import write_idata
+    from bayescal.inference.netcdf import idata_bytes
     from bayescal.inference.posterior import observable_surrogate_path
     from bayescal.joint.checks import joint_checks
 
@@ -158,12 +160,16 @@ def fit_joint(config: JointConfig, out: str | Path, *, settings: Any = None, pro
     from bayescal.inference.conflict import prior_data_check
 
     view = model.single_view(model.keys[0], model.experiment)  # the primary's check, as a single fit has it
-    idata.posterior.attrs.update(prior_data_check(view, draws, seed=fs.seed).as_attrs())
+    check = prior_data_check(view, draws, seed=fs.seed)
+    for line in check.log_lines():  # as the single fit says it: an info line, a warning line per check that fires
+        log(f"{model.keys[0]}: {line}" if not line.startswith("warning:") else
+            f"warning: {model.keys[0]}: {line[len('warning:'):].lstrip()}")
+    idata.posterior.attrs.update(check.as_attrs())
     out = Path(out)
-    write_idata(idata, out)
-    fits[model.keys[0]].surrogate.save(out.with_suffix(".surrogate.json"))
-    for name, v in fits[model.keys[0]].observables.items():
-        v["surrogate"].save(observable_surrogate_path(out, name))
-    for k, f in fits.items():
-        f.surrogate.save(joint_surrogate_path(out, k))
+    # the posterior and its surrogates together, as the single fit writes them: all renamed into place or none
+    files = {out: idata_bytes(idata), out.with_suffix(".surrogate.json"): fits[model.keys[0]].surrogate.to_json()}
+    files.update({observable_surrogate_path(out, name): v["surrogate"].to_json()
+                  for name, v in fits[model.keys[0]].observables.items()})
+    files.update({joint_surrogate_path(out, k): f.surrogate.to_json() for k, f in fits.items()})
+    atomic.write_files(files)
     return idata, res, checks

@@ -20,7 +20,10 @@ model (its surrogate, fitted from its campaign store as `bayescal fit` fits one,
 
 The quantity "rate" is the experiment's corrected rate f mu(theta) with its correction and discrepancy, the
 total variance of the likelihood (:meth:`bayescal.inference.likelihood.PosteriorModel.total_variance`), the
-candidate's sigma in place of the experiment's [measurement] one (whose value is not used). An observable
+candidate's sigma in place of the experiment's [measurement] one (whose value is not used). The quantity the
+experiment itself measures (its ``[measurement] quantity``, e.g. ``"heap_angle"`` for the heap test) is
+predicted the same way, with the experiment's correction and its ``exact_exponent`` powers (so it takes no
+``exact_powers``). Any other observable
 quantity is a GP fitted on the values its source (:mod:`bayescal.experiment.observables`) reads from the
 campaign's runs, with variance sigma^2 + sigma_GP^2, the likelihood's observable term. A relative sigma is
 turned into the quantity's unit at the median predicted value over today's posterior.
@@ -48,8 +51,9 @@ import numpy as np
 
 from bayescal.errors import ExperimentConfigError
 
+from bayescal.experiment.observables import RATE, RATE_UNIT
+
 MIN_PILOT_RUNS = 16  # the issue's pilot campaign: >= 16 DEM runs (4 x 4 parameters, a space-filling start)
-RATE = "rate"
 PLAN_KEYS = ("description", "min_pilot_runs")
 CANDIDATE_KEYS = ("label", "kind", "experiment", "quantity", "sigma", "sigma_rel", "unit", "exact_powers", "planned",
                   "needs", "note")
@@ -145,7 +149,7 @@ def _candidate(name: str, t: Any, base: Path, source: str) -> CandidateSpec:
                                     f"candidate planned = true with what it needs")
     quantity = _text(t, "quantity", at, RATE)
     if quantity == RATE:
-        src_unit = "kg/s"
+        src_unit = RATE_UNIT
     else:
         try:
             src_unit = resolve_source(quantity).unit
@@ -242,7 +246,14 @@ def prepare(spec: CandidateSpec, posterior_experiment: Any, min_runs: int = MIN_
                                        f"`{spec.design_command()}`")
     exp = load_experiment(spec.experiment_file)
     joint_parameters([posterior_experiment, exp], f"{spec.where}.experiment")  # same names, units, priors
-    held = sorted(set(exp.exact_powers) - set(spec.exact_powers)) if spec.quantity != RATE else []
+    measured = exp.measurement.quantity
+    if spec.quantity == RATE and measured != RATE:
+        raise ExperimentConfigError(f"{spec.where}.quantity: {exp.name}'s runs give {measured!r} (its [measurement] "
+                                    f"quantity), not a discharge rate; give quantity = {measured!r}")
+    if spec.quantity == measured and spec.exact_powers:
+        raise ExperimentConfigError(f"{spec.where}.exact_powers: {spec.quantity!r} is what {exp.name} measures: it "
+                                    f"follows that experiment's exact_exponent; drop exact_powers")
+    held = sorted(set(exp.exact_powers) - set(spec.exact_powers)) if spec.quantity != measured else []
     if held:
         raise ExperimentConfigError(
             f"{spec.where}.exact_powers: {exp.name}'s campaign holds {held[0]!r} at its design value, so its effect "
@@ -275,7 +286,7 @@ def _shown(path: Path) -> str:
 def _quantity_runs(store: Any, exp: Any, quantity: str) -> int:
     from bayescal.experiment.observables import observable_training_data
 
-    if quantity == RATE:
+    if quantity == exp.measurement.quantity:  # the runs' own value (the store's rate columns)
         return int(store.training_data(exp.names)[1].size)
     return int(observable_training_data(store, exp.names, quantity).y.size)
 
@@ -301,7 +312,7 @@ def build_model(prep: Prepared, posterior_names: list[str], draws: np.ndarray, s
     spec, exp = prep.spec, prep.experiment
     fs = settings or exp.fit
     cols = [posterior_names.index(n) for n in exp.names]
-    if spec.quantity == RATE:
+    if spec.quantity == exp.measurement.quantity:  # the rate, or what the experiment measures
         mean_var, prov = _rate_model(exp, fs, log)
     else:
         mean_var, prov = _observable_model(exp, spec, fs, log)
@@ -324,8 +335,8 @@ def build_model(prep: Prepared, posterior_names: list[str], draws: np.ndarray, s
 
 
 def _rate_model(exp: Any, fs: Any, log: Callable[[str], None]):
-    """The experiment's corrected rate from its campaign (bayescal.joint's per-experiment fit), with the
-    likelihood's total variance and the candidate's sigma as the measurement's."""
+    """The experiment's corrected rate (or the quantity it measures) from its campaign (bayescal.joint's
+    per-experiment fit), with the likelihood's total variance and the candidate's sigma as the measurement's."""
     from bayescal.inference.likelihood import PosteriorModel
     from bayescal.joint.fit import fit_member
 

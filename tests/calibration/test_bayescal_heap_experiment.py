@@ -1,0 +1,302 @@
+"""The heap test as a calibratable experiment (issues 28 and 30): a heap run through the built-in DEM simulator
+records its angle as the run's value; [measurement] quantity = "heap_angle" and its checks before any compute;
+experiments/proppant_heap.toml and its plan candidate; a joint file (silo + heap stand-ins of bayescal.testing)
+through `bayescal fit`, then `bayescal analyse` and `bayescal report` on the joint posterior."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bayescal.cli import main
+from bayescal.errors import ExperimentConfigError
+from bayescal.experiment.config import experiment_from_dict, load_experiment
+
+ROOT = Path(__file__).resolve().parents[2]
+EXPERIMENTS = ROOT / "experiments"
+sys.path.insert(0, str(ROOT / "tests"))
+
+from test_heap import tiny_heap_doc  # noqa: E402  (design-heap.toml cut down to 150 grains)
+
+
+def heap_doc(model: dict | None = None, **measurement) -> dict:
+    """An experiment on the built-in DEM with an inline heap model (tiny_heap_doc), the four parameters of
+    proppant_column.toml (rho exact, power 0) and a heap-angle measurement."""
+    return {
+        "experiment": {"name": "tiny_heap"},
+        "dem": {"overrides": tiny_heap_doc() if model is None else model},
+        "parameters": {
+            "mu0": {"dem_field": "particle_particle.static_friction", "low": 0.05, "high": 0.8, "wall_value": 0.25},
+            "mur": {"dem_field": "particle_particle.rolling_friction", "low": 0.0, "high": 0.1, "wall_value": 0.01},
+            "rho": {"dem_field": "particles.density_kg_m3", "low": 1500.0, "high": 5500.0, "unit": "kg/m³",
+                    "exact_exponent": 0.0, "design_value": 2000.0},
+            "cr": {"dem_field": "particle_particle.restitution", "low": 0.2, "high": 0.9, "wall_value": 0.6}},
+        "measurement": measurement or {"quantity": "heap_angle", "value": 30.0, "sigma": 1.0, "synthetic": True,
+                                       "note": "a placeholder of this test"},
+        "design": {"n": 1, "replicates": 1, "seed": 5},
+    }
+
+
+# ---- a heap through the simulator ----------------------------------------------------------------------
+def test_a_tiny_heap_through_the_dem_simulator_records_its_angle(tmp_path):
+    """One 150-grain heap (~20 s on one core) through `bayescal.campaign.runner.DemSimulator` and a campaign
+    store: the run is done, its value is the summary's angle in deg (the "heap_angle" quantity reads the same
+    number), its standard error the angle's, and it is the surrogate's training value."""
+    from bayescal.campaign.runner import DemSimulator, run_campaign
+    from bayescal.campaign.store import CampaignStore
+    from bayescal.experiment.observables import extract
+
+    exp = experiment_from_dict(heap_doc(), base_dir=tmp_path)
+    assert exp.dem_scenario == "heap" and exp.measurement.quantity == "heap_angle" and exp.measurement.unit == "deg"
+    sim = DemSimulator(exp)
+    sim.check()  # every corner of the box is a valid heap config
+    with CampaignStore.create(tmp_path / "heap.sqlite", exp) as store:
+        with store.lock():
+            store.ensure_design(exp, 1, 1, None)
+        counts = run_campaign(store, sim, workers=1, threads_per_run=1, progress=False)
+        assert counts["done"] == 1, store.runs()[0].reason
+        (run,) = store.runs("done")
+        summary = json.loads(store._q("SELECT summary FROM runs WHERE run_id = ?", (run.run_id,))[0][0])
+        X, y, _ = store.training_data(exp.names)
+    assert summary["scenario"] == "heap" and summary["status"] == "ok"
+    assert run.rate_kg_s == summary["angle_deg"] == extract("heap_angle", summary)
+    assert run.rate_stderr_kg_s == summary["angle_stderr_deg"] > 0
+    assert 0 < run.rate_kg_s < 90 and y.tolist() == [run.rate_kg_s]
+    assert X[0, exp.names.index("rho")] == 2000.0  # held at its design value (angle ~ rho^0)
+    assert summary["parameters"]["particle_particle"]["static_friction"] == pytest.approx(run.params["mu0"])
+
+
+# ---- the schema's checks, before any compute --------------------------------------------------------------
+SILO = tomllib.loads((EXPERIMENTS / "design-silo.toml").read_text())
+
+
+@pytest.mark.parametrize("model, measurement, observables, field", [
+    # a heap design config with a rate measurement (its runs give no discharge rate)
+    ("heap", {"rate_kg_s": 0.47, "sigma_kg_s": 0.02}, None, "measurement.quantity"),
+    # a silo design config with a heap angle
+    ("silo", {"quantity": "heap_angle", "value": 30.0, "sigma": 1.0}, None, "measurement.quantity"),
+    # a silo observable on a heap model
+    ("heap", None, {"bd": {"value": 1500.0, "sigma": 15.0, "source": "bulk_density"}}, "observables.bd.source"),
+    # the rate's keys with another quantity, another quantity's keys with the rate
+    ("heap", {"quantity": "heap_angle", "rate_kg_s": 30.0, "sigma": 1.0}, None, "measurement.rate_kg_s"),
+    ("silo", {"rate_kg_s": 0.47, "sigma_kg_s": 0.02, "value": 0.47}, None, "measurement.value"),
+    ("heap", {"quantity": "heap_angle", "value": 30.0}, None, "measurement.sigma"),
+    ("heap", {"quantity": "heap_angle", "value": 30.0, "sigma": 1.0, "unit": "rad"}, None, "measurement.unit"),
+    ("heap", {"quantity": "heap_angel", "value": 30.0, "sigma": 1.0}, None, "measurement.quantity"),
+    ("heap", {"quantity": "heap_angle", "value": 30.0, "sigma": 1.0, "synthetic": True}, None, "measurement.note"),
+    ("heap", {"quantity": "heap_angle", "value": -3.0, "sigma": 1.0}, None, "measurement.value"),
+])
+def test_a_measurement_its_dem_model_cannot_give_is_refused_in_one_line(model, measurement, observables, field):
+    doc = heap_doc(tiny_heap_doc() if model == "heap" else SILO, **(measurement or {}))
+    if observables:
+        doc["observables"] = observables
+    with pytest.raises(ExperimentConfigError) as e:
+        experiment_from_dict(doc)
+    msg = str(e.value)
+    assert field in msg and "\n" not in msg, msg
+
+
+def test_the_cli_refuses_a_heap_model_with_a_rate_measurement_before_anything_runs(tmp_path, capsys):
+    """`bayescal design` on a heap design config whose [measurement] is a rate: exit 2, one line naming the file
+    and the field, no campaign store made."""
+    text = (EXPERIMENTS / "proppant_heap.toml").read_text()
+    start = text.index("\n[measurement]\n")
+    end = text.index("\n[correction]\n")
+    text = text[:start] + "\n[measurement]\nrate_kg_s = 0.47\nsigma_kg_s = 0.02\n" + text[end:]
+    text = text.replace('config = "design-heap.toml"', f'config = "{EXPERIMENTS / "design-heap.toml"}"')
+    text = text.replace('store = "../results/proppant_heap/campaign.sqlite"', 'store = "heap.sqlite"')
+    path = tmp_path / "bad_heap.toml"
+    path.write_text(text)
+    assert main(["design", str(path), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(path) in err and "measurement.quantity" in err
+    assert "heap" in err and not (tmp_path / "heap.sqlite").exists()
+
+
+# ---- the shipped heap experiment and its candidate --------------------------------------------------------
+def test_proppant_heap_is_the_columns_calibration_on_the_heap_with_a_labelled_placeholder():
+    from bayescal.campaign.design import replicate_count
+    from bayescal.joint.config import joint_parameters
+
+    heap = load_experiment(EXPERIMENTS / "proppant_heap.toml")
+    column = load_experiment(EXPERIMENTS / "proppant_column.toml")
+    assert heap.dem_scenario == "heap" and heap.dem_config == "design-heap.toml"
+    assert joint_parameters([column, heap], "test") == column.parameters  # same names, boxes, units, priors
+    assert heap.exact_powers == {"rho": 0.0} and heap.parameters[heap.names.index("rho")].held_value == 2000.0
+    m = heap.measurement
+    assert (m.quantity, m.unit, m.sigma_kg_s) == ("heap_angle", "deg", 1.0)
+    assert m.synthetic and "NOT A MEASUREMENT" in m.note and "PLACEHOLDER" in heap.description
+    d = heap.design
+    runs = sum(replicate_count(i, d.replicates, d.replicated_points) for i in range(d.n))
+    assert runs >= 16
+    back = experiment_from_dict(heap.to_dict())  # what a campaign store keeps reads back to the same runs
+    assert back.config_hash() == heap.config_hash() and back.measurement == m
+    # the measured quantity is part of the runs' identity: a rate campaign of the same model is another campaign
+    assert "quantity" in heap.run_identity() and "quantity" not in column.run_identity()
+
+
+def test_the_heap_candidate_points_at_proppant_heap_and_waits_for_its_pilot_campaign():
+    from bayescal.planning.candidates import load_candidates, prepare
+
+    plan = load_candidates(EXPERIMENTS / "proppant_column_candidates.toml")
+    (spec,) = [c for c in plan.candidates if c.name == "heap_angle"]
+    assert not spec.planned and spec.experiment_file.name == "proppant_heap.toml"
+    assert (spec.quantity, spec.unit, spec.sigma) == ("heap_angle", "deg", 1.0)
+    prep = prepare(spec, load_experiment(EXPERIMENTS / "proppant_column.toml"), plan.min_pilot_runs)
+    if prep.n_runs < plan.min_pilot_runs:
+        assert prep.status == "needs" and "proppant_heap.toml` (no campaign store yet)" in prep.message
+        assert prep.message.startswith("needs a pilot campaign of >= 16 runs: `bayescal design ")
+
+
+# ---- stand-ins of bayescal.testing: a heap campaign, its candidate, and a joint fit on the CLI ------------------
+FIT = """
+[fit]
+walkers = 12
+block_steps = 200
+max_steps = 400
+autocorr_multiple = 10
+gp_restarts = 1
+prior_draws = 400
+ensembles = 2
+"""
+
+
+def standin(name: str, simulator: str, measurement: str, rho_extra: str = "") -> str:
+    return f"""
+[experiment]
+name = "{name}"
+
+[simulator]
+name = "bayescal.testing:{simulator}"
+
+[parameters.mu0]
+low = 0.05
+high = 0.8
+
+[parameters.rho]
+low = 1500.0
+high = 5500.0
+unit = "kg/m³"
+{rho_extra}
+
+[measurement]
+{measurement}
+
+[correction]
+factor = 1.0
+sigma = 0.0
+
+[design]
+n = 16
+replicates = 1
+seed = 3
+store = "{name}.sqlite"
+""" + FIT
+
+
+@pytest.fixture(scope="module")
+def campaigns(tmp_path_factory):
+    """The two-outlet silo stand-in at 35 mm and the heap stand-in (angle ~ rho^0), 16 runs each, designed
+    through the CLI; the measured values are the stand-ins' own at mu0 = 0.4, rho = 3000 (synthetic)."""
+    from bayescal.testing import heap_angle_of, two_outlet_rate
+
+    tmp_path = tmp_path_factory.mktemp("standins")
+    rate = float(two_outlet_rate(0.4, 3000.0, 0.035))
+    angle = float(heap_angle_of(0.4))
+    (tmp_path / "silo.toml").write_text(standin("outlet_35mm", "outlet_35mm",
+                                                f"rate_kg_s = {rate}\nsigma_kg_s = {0.01 * rate}"))
+    (tmp_path / "heap.toml").write_text(standin(
+        "heap", "heap_standin", f'quantity = "heap_angle"\nvalue = {angle}\nsigma = 0.5\nsynthetic = true\n'
+                                f'note = "the stand-in\'s own angle at mu0 0.4"',
+        rho_extra="exact_exponent = 0.0\ndesign_value = 2000.0"))
+    for f in ("silo.toml", "heap.toml"):
+        assert main(["design", str(tmp_path / f), "--workers", "1", "-q"]) == 0
+    return tmp_path
+
+
+def test_a_heap_campaign_makes_its_candidate_ready(campaigns):
+    """The heap stand-in's 16 runs: the candidate of its measured quantity is ready and predicts the angle
+    (the experiment's own surrogate and correction); asking that experiment for a rate is refused naming the
+    field."""
+    from bayescal.planning.candidates import build_model, load_candidates, prepare
+    from bayescal.testing import heap_angle_of
+
+    (campaigns / "cands.toml").write_text('[candidates.heap]\nkind = "heap_angle"\nexperiment = "heap.toml"\n'
+                                          'quantity = "heap_angle"\n\n[candidates.wrong]\nexperiment = "heap.toml"\n'
+                                          'sigma = 1.0\n')
+    plan = load_candidates(campaigns / "cands.toml")
+    silo = load_experiment(campaigns / "silo.toml")
+    heap_spec, wrong = plan.candidates
+    prep = prepare(heap_spec, silo)
+    assert prep.status == "ready" and prep.n_runs == 16
+    draws = np.column_stack([np.linspace(0.1, 0.7, 7), np.full(7, 3000.0)])
+    model = build_model(prep, silo.names, draws)
+    mean, var = model.predictive(draws)
+    assert np.allclose(mean, heap_angle_of(draws[:, 0]), atol=0.5) and np.all(var >= model.sigma ** 2)
+    with pytest.raises(ExperimentConfigError, match=r"candidates\.wrong\.quantity: .*'heap_angle'"):
+        prepare(wrong, silo)
+
+
+@pytest.fixture(scope="module")
+def joint_fit(campaigns):
+    """`bayescal fit JOINT.toml` on the two stand-in campaigns: (the joint file, the posterior, exit code, what
+    it printed)."""
+    import contextlib
+    import io
+
+    joint = campaigns / "joint.toml"
+    joint.write_text('[joint]\nname = "silo_and_heap"\nexperiments = ["silo.toml", "heap.toml"]\n')
+    out = campaigns / "post" / "posterior.nc"
+    buf = io.StringIO()
+    import logging
+
+    handler = logging.StreamHandler(buf)
+    logging.getLogger("bayescal").addHandler(handler)
+    try:
+        with contextlib.redirect_stdout(buf):
+            rc = main(["fit", str(joint), "--out", str(out)])
+    finally:
+        logging.getLogger("bayescal").removeHandler(handler)
+    return joint, out, rc, buf.getvalue()
+
+
+def test_a_joint_file_through_bayescal_fit(joint_fit):
+    """`bayescal fit JOINT.toml`: the joint posterior written like a single fit (netCDF, the surrogates), the
+    conflict checks printed; the heap pins mu0 that the silo's ridge leaves open."""
+    from bayescal.inference.netcdf import read_idata
+
+    joint, out, rc, text = joint_fit
+    assert rc in (0, 1)  # 1: not converged in these few steps, still written
+    assert "prior-data check" in text and "joint posterior of outlet_35mm, heap" in text
+    assert "joint check:" in text and "cross check:" in text
+    idata = read_idata(out)
+    post = idata.posterior
+    assert {"rate_model__outlet_35mm", "rate_model__heap"} <= set(post.data_vars)
+    assert json.loads(post.attrs["joint_experiments"]) == ["outlet_35mm", "heap"]
+    assert "prior_data_check" in post.attrs and json.loads(post.attrs["joint_checks"])
+    for f in ("posterior.surrogate.json", "posterior.joint.outlet_35mm.surrogate.json",
+              "posterior.joint.heap.surrogate.json"):
+        assert (out.parent / f).is_file()
+    mu0 = np.asarray(post["mu0"]).ravel()
+    assert abs(float(np.median(mu0)) - 0.4) < 0.1 and float(np.std(mu0)) < 0.08  # the prior's sd is 0.22
+    heap_pred = np.asarray(post["rate_model__heap"]).ravel()
+    assert math.isclose(float(np.median(heap_pred)), float(idata.observed_data["rate__heap"].values[0]), abs_tol=1.0)
+
+
+def test_analyse_and_report_run_on_the_joint_posterior(joint_fit):
+    """`bayescal analyse` and `bayescal report` on the joint posterior run (~35 s: the figures); what they say
+    is the primary experiment's (its rate's sensitivity, its campaign), not yet the joint calibration's."""
+    joint, out, _, _ = joint_fit
+    analysis = joint.parent / "analysis"
+    assert main(["analyse", str(out), "--out", str(analysis), "--n-base", "64", "-q"]) == 0
+    assert (analysis / "analysis.json").is_file()
+    report = joint.parent / "report" / "report.html"
+    assert main(["report", str(joint.parent / "silo.toml"), "--posterior", str(out), "--out", str(report),
+                 "--analysis", str(analysis), "-q"]) == 0
+    assert report.is_file()
