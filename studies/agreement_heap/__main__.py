@@ -1,5 +1,5 @@
 import sys
 
-from studies.agreement_heap.study import main
+from studies.agreement_heap.cli import main
 
 sys.exit(main())

@@ -32,7 +32,6 @@ import platform
 import resource
 import shutil
 import subprocess
-import sys
 import time
 import tomllib
 import types
@@ -42,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.liggghts.run_reference import LiggghtsError, parse_log
-from studies.run_lock import claim_run, run_in_pool, runs_to_run, study_parser
+from studies.run_lock import claim_run, run_in_pool, runs_to_run
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -389,20 +388,3 @@ def cmd_run(doc: dict, runs: list[Run], args) -> int:
     if not todo:
         return 0
     return 1 if run_in_pool(todo, args.workers, functools.partial(_execute, doc)) else 0
-
-
-def main(argv=None) -> int:
-    ap, _, _ = study_parser(__doc__, series_help="only these series (default: study.default_series)",
-                            workers_help="runs at once (processes, each on one core; default 1)",
-                            analyse_help="the agreement table, results.json / results.md")
-    args = ap.parse_args(argv)
-    doc, runs = load_study()
-    if args.command == "analyse":
-        from studies.agreement_heap.analyse import analyse
-
-        return analyse(doc, runs)
-    return {"status": cmd_status, "run": cmd_run}[args.command](doc, runs, args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
