@@ -21,6 +21,9 @@ import numpy as np
 from studies.agreement_heap.study import CODES, read_summary, run_angle
 
 HERE = Path(__file__).resolve().parent
+# diagnostic refits with other flank windows (fractions of the heap's height), same bins and sectors: how
+# much one run's reading moves with the window, beside the difference between the codes
+WINDOWS = ((0.2, 0.8), (0.1, 0.9), (0.3, 0.7), (0.2, 0.6), (0.4, 0.8))
 
 
 def _stats(values: list[float]) -> dict:
@@ -39,6 +42,50 @@ def compare(liggghts_deg: list[float], ours_deg: list[float], threshold_deg: flo
             "within_threshold": abs(diff) <= threshold_deg}
 
 
+def mean_profile(profiles: list[dict]) -> dict:
+    """Mean surface height per radial bin over runs ({r_m: h_m}, the bins every run has)."""
+    common = set.intersection(*(set(p["r_m"]) for p in profiles))
+    return {f"{r:.4f}": float(np.mean([p["h_m"][p["r_m"].index(r)] for p in profiles])) for r in sorted(common)}
+
+
+def window_angles(doc: dict, run) -> list[float]:
+    """The run's angle refitted over each of WINDOWS (dem.heap.fit_heap_angle, the config's bins and sectors)."""
+    from dem.config import heap_base_top_m
+    from dem.heap import fit_heap_angle
+    from studies.agreement_heap.study import FINAL, read_final, run_config
+
+    cfg = run_config(doc, run)
+    _, radius, pos = read_final(run.folder / FINAL)
+    bin_m = cfg.heap.surface_bin_m or 2.0 * float(radius.mean())
+    return [fit_heap_angle(pos, radius, heap_base_top_m(cfg), bin_m=bin_m, sectors=cfg.heap.azimuth_sectors,
+                           height_fraction=w)["angle_deg"] for w in WINDOWS]
+
+
+def doc_window(doc: dict) -> tuple[float, float]:
+    from dem.config import load_config
+
+    return tuple(load_config((HERE / doc["study"]["base_config"]).resolve()).heap.fit_height_fraction)
+
+
+def profile_angles(profile: dict, window: tuple[float, float]) -> dict:
+    """A diagnostic beside the fit (not the study's observable): each code's angle of the least-squares line
+    through its mean surface profile, over the radii where both codes' profiles lie in the fit's height
+    window (fractions of the lower of the two profiles' tops): the sectors are averaged before the line is
+    drawn, so one sector's inner low point moves it less than it moves that sector's Theil-Sen slope."""
+    radii = sorted(set(profile["liggghts"]) & set(profile["ours"]), key=float)
+    top = min(max(profile[c][r] for r in radii) for c in CODES)
+    lo, hi = window[0] * top, window[1] * top
+    keep = [r for r in radii if all(lo <= profile[c][r] <= hi for c in CODES)]
+    out = {"r_m": [float(keep[0]), float(keep[-1])] if keep else None}
+    for c in CODES:
+        if len(keep) < 3:
+            out[c] = None
+            continue
+        slope = np.polyfit([float(r) for r in keep], [profile[c][r] for r in keep], 1)[0]
+        out[c] = math.degrees(math.atan(-slope))
+    return out
+
+
 def table(doc: dict, runs: list) -> dict:
     threshold = float(doc["study"]["threshold_deg"])
     out: dict = {"threshold_deg": threshold, "series": {}, "runs": [], "not_done": []}
@@ -46,6 +93,8 @@ def table(doc: dict, runs: list) -> dict:
         rows = []
         for set_name in spec["sets"]:
             angles: dict = {code: {} for code in CODES}
+            profiles: dict = {code: [] for code in CODES}
+            windows: dict = {code: [] for code in CODES}
             for run in runs:
                 if run.series != series or run.set_name != set_name:
                     continue
@@ -56,6 +105,8 @@ def table(doc: dict, runs: list) -> dict:
                     continue
                 fit = run_angle(doc, run)
                 angles[run.code][run.seed] = fit["angle_deg"]
+                windows[run.code].append(window_angles(doc, run))
+                profiles[run.code].append(fit["profile"])
                 out["runs"].append({
                     "run": run.name, "series": series, "set": set_name, "code": run.code, "seed": run.seed,
                     "angle_deg": fit["angle_deg"], "angle_stderr_deg": fit["angle_stderr_deg"],
@@ -67,6 +118,11 @@ def table(doc: dict, runs: list) -> dict:
                 continue
             row = {"set": set_name, "label": doc["sets"][set_name].get("label", set_name),
                    **compare(list(angles["liggghts"].values()), list(angles["ours"].values()), threshold)}
+            row["profile"] = {code: mean_profile(profiles[code]) for code in CODES}
+            row["profile_angle_deg"] = profile_angles(row["profile"], doc_window(doc))
+            row["window_diff_deg"] = {f"{w[0]:g}-{w[1]:g}": float(np.mean([a[k] for a in windows["ours"]])
+                                                                  - np.mean([a[k] for a in windows["liggghts"]]))
+                                      for k, w in enumerate(WINDOWS)}
             paired = sorted(set(angles["liggghts"]) & set(angles["ours"]))
             row["paired_diff_deg"] = {str(s): angles["ours"][s] - angles["liggghts"][s] for s in paired}
             rows.append(row)
@@ -105,6 +161,43 @@ def markdown(res: dict, doc: dict) -> str:
             lines.append(f"| {r['label']} | {_pm(r['liggghts'])} | {r['liggghts']['n']} | {_pm(r['ours'])} | "
                          f"{r['ours']['n']} | {r['diff_deg']:+.2f}{se} | {paired} | "
                          f"{'yes' if r['within_threshold'] else '**no**'} |")
+        lines.append("")
+        lines += ["Diagnostic, not the observable: ours - LIGGGHTS (seed means, deg) with the flank window "
+                  "(fractions of the heap's height) moved, same bins and sectors; the first column is the study's "
+                  "window:", "",
+                  "| set | " + " | ".join(f"{w[0]:g}-{w[1]:g}" for w in WINDOWS) + " |",
+                  "|---|" + "---|" * len(WINDOWS)]
+        for r in rows:
+            lines.append(f"| {r['label']} | " + " | ".join(f"{d:+.2f}" for d in r["window_diff_deg"].values()) + " |")
+        lines.append("")
+        lines += ["Diagnostic, not the observable: the angle of a least-squares line through each code's mean "
+                  "surface profile (below), over the radii where both profiles lie in the fit's height window:", "",
+                  "| set | radii (mm) | LIGGGHTS (deg) | ours (deg) | ours - LIGGGHTS (deg) |", "|---|---|---|---|---|"]
+        for r in rows:
+            pa = r["profile_angle_deg"]
+            if pa["liggghts"] is None:
+                continue
+            lines.append(f"| {r['label']} | {1e3 * pa['r_m'][0]:.1f}-{1e3 * pa['r_m'][1]:.1f} | {pa['liggghts']:.2f} | "
+                         f"{pa['ours']:.2f} | {pa['ours'] - pa['liggghts']:+.2f} |")
+        lines.append("")
+    for series, rows in res["series"].items():
+        if not rows:
+            continue
+        radii = sorted(set.union(*(set(r["profile"][c]) for r in rows for c in CODES)), key=float)
+        lines += [f"### {series}: the heaps' surface", "",
+                  "Mean height of the fitted surface points (the highest grain top per 3 mm x 30 deg bin) at each "
+                  "radius, over the sectors and seeds, in mm: the heaps' shapes beside their fitted angles (on a "
+                  "heap ~5 grains high the flank window's inner end, where the rounded top begins, moves a "
+                  "sector's Theil-Sen slope by degrees).", "",
+                  "| r (mm) | " + " | ".join(f"{r['set']} LIGGGHTS | {r['set']} ours" for r in rows) + " |",
+                  "|---|" + "---|---|" * len(rows)]
+        for rad in radii:
+            cells = []
+            for r in rows:
+                for c in CODES:
+                    h = r["profile"][c].get(rad)
+                    cells.append("" if h is None else f"{1e3 * h:.1f}")
+            lines.append(f"| {1e3 * float(rad):.1f} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## Runs", "", "Wall time of the whole run (ours: its build and Numba compile included) and "
               "particle-steps/s (glued grains counted, as both codes step them), on a shared 2-core machine with "

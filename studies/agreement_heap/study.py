@@ -229,8 +229,19 @@ def fit_angle(cfg, radius_m: np.ndarray, pos_m: np.ndarray) -> dict:
     grains = types.SimpleNamespace(pos=np.asarray(pos_m, dtype=float), radius=np.asarray(radius_m, dtype=float),
                                    active=np.full(n, engine.ACTIVE), inv_mass=np.ones(n))
     fit = heap.heap_angle(grains, cfg, heap_base_top_m(cfg))
-    fit.pop("surface", None)
+    surface = fit.pop("surface", None)
+    fit["profile"] = surface_profile(surface, fit["bin_m"])
     return fit
+
+
+def surface_profile(surface: dict, bin_m: float) -> dict:
+    """The fit's surface points (the highest grain top per kept radius-azimuth bin) as a mean height per
+    radial bin over the sectors: the heap's shape, to compare two codes' heaps beside their fitted angles."""
+    r, h = np.asarray(surface["r_m"]), np.asarray(surface["h_m"])
+    k = np.floor(r / bin_m).astype(np.int64)
+    bins = sorted(set(k.tolist()))
+    return {"r_m": [(b + 0.5) * bin_m for b in bins], "h_m": [float(h[k == b].mean()) for b in bins],
+            "n": [int((k == b).sum()) for b in bins]}
 
 
 def read_summary(run: Run) -> dict | None:
