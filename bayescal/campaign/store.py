@@ -628,8 +628,12 @@ class CampaignStore:
         # a row whose coordinating process is gone is not running: the next design command redoes it
         interrupted = sum(n for owner, n in self._q("SELECT owner, COUNT(*) FROM runs WHERE status = 'running' "
                                                     "GROUP BY owner") if not (owner and _owner_alive(owner)))
+        doc = json.loads(meta["experiment"])
+        measured = doc.get("measurement", {})
         out: dict[str, Any] = {
-            "campaign": str(self.path), "experiment": json.loads(meta["experiment"])["experiment"]["name"],
+            "campaign": str(self.path), "experiment": doc["experiment"]["name"],
+            # what the runs' values (rate_* below) are: the rate in kg/s, or e.g. a heap angle in deg
+            "quantity": measured.get("quantity", "rate"), "unit": measured.get("unit", "kg/s"),
             "config_hash": meta["config_hash"], "simulator": meta.get("simulator", "dem"),
             "created_at": meta.get("created_at", "?"), "points": self._q("SELECT COUNT(*) FROM points")[0][0],
             "runs": sum(c.values()), "done": c["done"], "failed": c["failed"], "pending": c["pending"],
@@ -657,7 +661,7 @@ class CampaignStore:
                  f"  points: {st['points']}   runs: {st['runs']}   done: {st['done']}   failed: {st['failed']}   "
                  f"pending: {st['pending']}   running: {st['running']}   interrupted: {st['interrupted']}"]
         if st["done"]:
-            lines.append(f"  rate: {st['rate_min_kg_s']:.4g} .. {st['rate_max_kg_s']:.4g} kg/s (mean "
+            lines.append(f"  {st['quantity']}: {st['rate_min_kg_s']:.4g} .. {st['rate_max_kg_s']:.4g} {st['unit']} (mean "
                          f"{st['rate_mean_kg_s']:.4g})   wall: {st['wall_total_s']:.1f} s total, "
                          f"{st['wall_per_run_s']:.2f} s per run   dem versions: {', '.join(st['dem_versions'])}")
         for f in st["failure_reasons"]:

@@ -57,6 +57,7 @@ class ConflictCheck:
     closest_rate: float  # its corrected model rate f mu, kg/s
     closest_sd: float  # sqrt of the total variance there, kg/s
     closest_z: float  # (closest_rate - y) / closest_sd
+    unit: str = "kg/s"  # of y and closest_rate: the measured quantity's (a heap angle: deg)
 
     @property
     def conflict(self) -> bool:
@@ -83,14 +84,14 @@ class ConflictCheck:
     def log_lines(self) -> list[str]:
         """An info line, then one warning line per check that fires (what `bayescal fit` prints)."""
         edge = max(float(np.max(self.edge_low)), float(np.max(self.edge_high))) if self.names else 0.0
-        lines = [f"prior-data check: prior-predictive tail probability of the measured {self.y:g} kg/s p = "
+        lines = [f"prior-data check: prior-predictive tail probability of the measured {self.y:g} {self.unit} p = "
                  f"{self.tail_p:.3g} (conflict below {CONFLICT_P:g}); closest corrected model rate within the prior "
-                 f"{self.closest_rate:.4g} kg/s ({self.closest_z:+.2f} sd) at {self.closest_text()}; largest "
+                 f"{self.closest_rate:.4g} {self.unit} ({self.closest_z:+.2f} sd) at {self.closest_text()}; largest "
                  f"posterior mass at a box edge {100 * edge:.0f} % (piling above {100 * EDGE_MASS:.0f} %)"]
         if self.conflict:
             lines.append(f"warning: prior-data conflict: p = {self.tail_p:.2g} < {CONFLICT_P:g}: the prior and model "
-                         f"hardly ever give the measured {self.y:g} kg/s; the closest they get is "
-                         f"{self.closest_rate:.3g} kg/s, {abs(self.closest_z):.1f} sd "
+                         f"hardly ever give the measured {self.y:g} {self.unit}; the closest they get is "
+                         f"{self.closest_rate:.3g} {self.unit}, {abs(self.closest_z):.1f} sd "
                          f"{'above' if self.closest_z > 0 else 'below'} it, at {self.closest_text()}")
         for n, side, mass, bound in self.piles:
             lines.append(f"warning: the posterior piles against the box: {100 * mass:.0f} % of the {n} draws lie "
@@ -191,4 +192,4 @@ def prior_data_check(model: PosteriorModel, draws: np.ndarray, n_prior: int = CH
     return ConflictCheck(names=list(exp.names), y=y, tail_p=tail, prob_below=below, n_prior=int(n_prior),
                          edge_low=lo_mass, edge_high=hi_mass, n_posterior=int(draws.shape[0]), lows=exp.lows,
                          highs=exp.highs, search_low=slo, search_high=shi, closest_theta=theta, closest_rate=rate,
-                         closest_sd=sd, closest_z=z)
+                         closest_sd=sd, closest_z=z, unit=getattr(model.measurement, "unit", "kg/s"))

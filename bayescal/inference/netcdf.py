@@ -28,6 +28,12 @@ def _import_arviz():
     return _az()
 
 
+def measured_units(measurement: Any) -> str:
+    """The netCDF (UDUNITS) spelling of the measured quantity's unit: "kg s-1" for the rate, "degree" for an
+    angle in deg, the unit as written otherwise ("1" when it has none)."""
+    return {"kg/s": "kg s-1", "deg": "degree"}.get(measurement.unit, measurement.unit or "1")
+
+
 def surrogate_maps(model: PosteriorModel, fixed: np.ndarray, n_grid: int = 41):
     """Corrected surrogate mean rate (and total model sd) over each parameter pair on an n_grid^2 grid of the
     box, the other parameters at ``fixed``. Returned as an xarray Dataset (dims pair, u, v)."""
@@ -120,16 +126,20 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
                      "moves": "emcee DEMove 0.8 + DESnookerMove 0.2",
                      "tau_history": json.dumps(result.history)})
     add_to_inference_data(idata, result)  # per-ensemble diagnostics, cross-ensemble R-hat / ESS, the verdict
-    # units / labels
+    # units / labels; "rate" is the measured quantity's variable whatever it is (a heap angle: its unit, deg)
+    meas_q = model.measurement.quantity
+    meas_name = "rate" if meas_q == "rate" else meas_q.replace("_", " ")
     for grp in (idata.posterior, idata.prior):
         for p in exp.parameters:
             # netCDF attributes cannot be None: a parameter of another simulator than the DEM has no dem_field
             grp[p.name].attrs.update({"units": p.unit or "1", "label": p.label or p.name,
                                       **({"dem_field": p.dem_field} if p.dem_field else {})})
-        grp["rate_model"].attrs.update({"units": "kg s-1", "long_name": "corrected model rate f * mu_GP"})
-    idata.posterior_predictive["rate"].attrs.update({"units": "kg s-1", "long_name": "replicated measured mean rate"})
-    idata.observed_data["rate"].attrs.update({"units": "kg s-1", "sigma_kg_s": sig_m,
-                                              "repeats": model.measurement.repeats})
+        grp["rate_model"].attrs.update({"units": measured_units(model.measurement), "quantity": meas_q,
+                                        "long_name": f"corrected model {meas_name} f * mu_GP"})
+    idata.posterior_predictive["rate"].attrs.update({"units": measured_units(model.measurement), "quantity": meas_q,
+                                                     "long_name": f"replicated measured mean {meas_name}"})
+    idata.observed_data["rate"].attrs.update({"units": measured_units(model.measurement), "quantity": meas_q,
+                                              "sigma_kg_s": sig_m, "repeats": model.measurement.repeats})
     for spec in model.observables:
         units = spec.unit or "1"
         for grp in (idata.posterior, idata.prior):
@@ -179,6 +189,8 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
         "labels": json.dumps([p.axis_label for p in exp.parameters]),
         "references": json.dumps([{"key": r.key, "label": r.label, "values": r.values} for r in exp.references]),
         "measurement_rate_kg_s": model.measurement.rate_kg_s, "measurement_sigma_kg_s": sig_m,
+        # what measurement_rate_kg_s / _sigma_kg_s and the "rate" variables hold, in which unit
+        "measurement_quantity": model.measurement.quantity, "measurement_unit": model.measurement.unit,
         **correction_attrs(model.correction),
         "converged": int(result.converged),
         "likelihood": model.likelihood_text(),

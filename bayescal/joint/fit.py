@@ -46,6 +46,16 @@ def joint_surrogate_path(out: str | Path, key: str) -> Path:
     return Path(out).with_suffix(f".joint.{key}.surrogate.json")
 
 
+def campaign_path(experiment: Any) -> Path:
+    """An experiment's campaign store ([design] store); a one-line error naming the command that makes it when
+    it does not exist yet."""
+    path = experiment.store_path()
+    if path is None or not path.exists():
+        raise BayescalError(f"experiment {experiment.name!r}: campaign store not found: {path}; run "
+                            f"`bayescal design {experiment.source}` first")
+    return path
+
+
 def fit_member(experiment: Any, settings: Any, log: Callable[[str], None]) -> MemberFit:
     """The rate surrogate (and one per observable) of one experiment from its own campaign (its [design]
     store, opened read-only and checked against the experiment), and its PosteriorModel."""
@@ -54,10 +64,7 @@ def fit_member(experiment: Any, settings: Any, log: Callable[[str], None]) -> Me
     from bayescal.inference.likelihood import PosteriorModel
     from bayescal.inference.posterior import fit_observable_surrogates
 
-    path = experiment.store_path()
-    if path is None or not path.exists():
-        raise BayescalError(f"experiment {experiment.name!r}: campaign store not found: {path}; run "
-                            f"`bayescal design {experiment.source}` first")
+    path = campaign_path(experiment)
     with CampaignStore.open(path, read_only=True) as store:
         store.check_experiment(experiment)
         X, y, run_ids = store.training_data(experiment.names)
@@ -97,7 +104,7 @@ def flat_draws(result: Any) -> np.ndarray:
 def joint_inference_data(result: Any, model: JointModel, fits: dict[str, MemberFit], *, seed: int,
                          prior_draws: int, provenance: dict, checks: dict) -> Any:
     """The joint posterior as InferenceData (the layout of the module doc)."""
-    from bayescal.inference.netcdf import to_inference_data
+    from bayescal.inference.netcdf import measured_units, to_inference_data
 
     key0 = model.keys[0]
     view = model.single_view(key0, model.experiment)
@@ -112,15 +119,16 @@ def joint_inference_data(result: Any, model: JointModel, fits: dict[str, MemberF
     y_rep = model.replicate(flat, np.random.default_rng([seed, 17]))
     for i, k in enumerate(model.keys):
         mod = model.members[k]
+        units = {"units": measured_units(mod.measurement), "quantity": mod.measurement.quantity}  # a heap: deg
         idata.posterior[f"rate_model__{k}"] = (("chain", "draw"), m[:, i].reshape(nc, nd),
-                                               {"units": "kg s-1", "experiment": k,
-                                                "long_name": f"{k}: corrected model rate with the shared factors"})
+                                               {**units, "experiment": k,
+                                                "long_name": f"{k}: corrected model value with the shared factors"})
         idata.posterior_predictive[f"rate__{k}"] = (("chain", "draw"), y_rep[:, i].reshape(nc, nd),
-                                                    {"units": "kg s-1", "experiment": k,
+                                                    {**units, "experiment": k,
                                                      "long_name": f"{k}: replicated measured value (shared errors "
                                                                   f"drawn once for all experiments)"})
         idata.observed_data[f"rate__{k}"] = (("rate__dim_0",), np.array([mod.measurement.rate_kg_s]),
-                                             {"units": "kg s-1", "experiment": k,
+                                             {**units, "experiment": k,
                                               "sigma_kg_s": mod.measurement.sigma_eff_kg_s,
                                               "source": str(mod.experiment.source)})
     idata.posterior.attrs.update({"joint": json.dumps(model.config.as_dict()), "joint_experiments": json.dumps(
@@ -140,6 +148,8 @@ def fit_joint(config: JointConfig, out: str | Path, *, settings: Any = None, pro
     log = log or logging.getLogger(__name__).info
     t0 = time.perf_counter()
     fs = settings or config.experiment.fit
+    for e in config.experiments:  # every campaign there before any surrogate is fitted
+        campaign_path(e)
     fits = {e.name: fit_member(e, fs, log) for e in config.experiments}
     model = JointModel(config, {k: f.model for k, f in fits.items()})
     log(f"joint posterior of {', '.join(model.keys)}: {model.likelihood_text()}")

@@ -285,6 +285,7 @@ def test_a_joint_file_through_bayescal_fit(joint_fit):
         assert (out.parent / f).is_file()
     mu0 = np.asarray(post["mu0"]).ravel()
     assert abs(float(np.median(mu0)) - 0.4) < 0.1 and float(np.std(mu0)) < 0.08  # the prior's sd is 0.22
+    assert post["rate_model__heap"].attrs["units"] == "degree" and post["rate_model__outlet_35mm"].attrs["units"] == "kg s-1"
     heap_pred = np.asarray(post["rate_model__heap"]).ravel()
     assert math.isclose(float(np.median(heap_pred)), float(idata.observed_data["rate__heap"].values[0]), abs_tol=1.0)
 
@@ -300,3 +301,47 @@ def test_analyse_and_report_run_on_the_joint_posterior(joint_fit):
     assert main(["report", str(joint.parent / "silo.toml"), "--posterior", str(out), "--out", str(report),
                  "--analysis", str(analysis), "-q"]) == 0
     assert report.is_file()
+
+
+def test_the_shipped_joint_file_waits_for_the_heap_campaign(tmp_path, capsys):
+    """experiments/proppant_column_heap.toml: the column and the heap over the same parameters; `bayescal fit`
+    on it without the heap's campaign is one line naming the command that makes it, before any surrogate."""
+    from bayescal.joint.config import is_joint_file, load_joint
+
+    path = EXPERIMENTS / "proppant_column_heap.toml"
+    assert is_joint_file(path)
+    cfg = load_joint(path)
+    assert cfg.keys == ["proppant_column", "proppant_heap"] and not cfg.shared
+    heap = cfg.experiments[1]
+    if heap.store_path().exists():
+        pytest.skip("the heap's campaign exists")
+    capsys.readouterr()
+    assert main(["fit", str(path), "--out", str(tmp_path / "posterior.nc")]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and "proppant_heap" in err and "bayescal design" in err
+    assert "surrogate" not in captured.out + captured.err and not (tmp_path / "posterior.nc").exists()
+
+
+def test_design_status_says_the_measured_quantity(campaigns, capsys):
+    """`bayescal design --status` on the heap stand-in's campaign: its runs' values are angles in deg."""
+    capsys.readouterr()
+    assert main(["design", str(campaigns / "heap.toml"), "--status"]) == 0
+    out = capsys.readouterr().out
+    assert "heap_angle: " in out and " deg (mean " in out and "kg/s" not in out
+
+
+def test_the_heap_alone_through_bayescal_fit(campaigns):
+    """`bayescal fit` on the heap stand-in's experiment: a single fit whose measured quantity is the angle (the
+    posterior says so, in degrees); mu0 is pinned, rho (angle ~ rho^0) stays its prior."""
+    from bayescal.inference.netcdf import read_idata
+
+    out = campaigns / "heap_alone" / "posterior.nc"
+    assert main(["fit", str(campaigns / "heap.toml"), "--out", str(out), "-q"]) in (0, 1)
+    idata = read_idata(out)
+    post = idata.posterior
+    assert post.attrs["measurement_quantity"] == "heap_angle" and post.attrs["measurement_unit"] == "deg"
+    assert post["rate_model"].attrs["units"] == "degree" and idata.observed_data["rate"].attrs["units"] == "degree"
+    assert abs(float(post["mu0"].median()) - 0.4) < 0.1
+    rho = np.asarray(post["rho"]).ravel()
+    assert float(np.std(rho)) > 0.8 * 4000 / math.sqrt(12)  # uniform on [1500, 5500]: the heap says nothing of rho
