@@ -23,7 +23,7 @@ from typing import Any
 from dem import __version__  # one version source: [project] version in pyproject.toml, read from the installed metadata
 
 _EXPORTS = {
-    "load_experiment": "bayescal.experiment.config", "Experiment": "bayescal.experiment.config",
+    "load_experiment": "bayescal.experiment.config", "Experiment": "bayescal.experiment.spec",
     "CampaignStore": "bayescal.campaign.store", "open_target": "bayescal.campaign.store",
     "resolve_simulator": "bayescal.campaign.runner", "run_campaign": "bayescal.campaign.runner",
     "RateSurrogate": "bayescal.emulator.surrogate",

@@ -39,7 +39,7 @@ from pathlib import Path, PurePath
 from typing import Annotated, Any
 
 from bayescal.errors import BayescalError, SimulatorError
-from bayescal.experiment.config import Experiment
+from bayescal.experiment.spec import Experiment
 from bayescal.experiment.measurement_files import fit_repeat, read_record
 from bayescal.campaign.runner import RunOutcome
 from dem import schema

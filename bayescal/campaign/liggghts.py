@@ -33,7 +33,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Annotated, Any
 
-from bayescal.experiment.config import Experiment
+from bayescal.experiment.spec import Experiment
 from bayescal.campaign.command import CommandSimulator, CommandSpec, OUTPUT_LOG
 from dem.materials import rayleigh_time_s
 from dem.schema import Field, FractionWindow, Integer, Number, Text, TimeWindow, table

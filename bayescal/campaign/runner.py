@@ -54,7 +54,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from bayescal.errors import BayescalError, SchedulerLostError, SimulatorError
-from bayescal.experiment.config import Experiment
+from bayescal.experiment.spec import Experiment
 from bayescal.campaign.store import CampaignStore, utc_now
 
 LOGGER = logging.getLogger(__name__)

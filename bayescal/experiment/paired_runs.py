@@ -8,7 +8,7 @@ per parameter NAME of the experiment (in its unit, inside its box), ``design_rat
 model's noise) and ``group`` (pairs of one group, e.g. the replicates of one parameter set, are held out
 together in the ratio model's cross-validation).
 Blank lines and lines starting with ``#`` are skipped. The same columns can be given inline as
-``[correction] pairs = {mu0 = [...], ...}``: that is how :meth:`bayescal.experiment.config.Experiment.to_dict`
+``[correction] pairs = {mu0 = [...], ...}``: that is how :meth:`bayescal.experiment.spec.Experiment.to_dict`
 (and so a campaign store) keeps them, with the file's name and the sha256 of its bytes.
 
 This module only reads and checks the rows (every problem is one line naming the file or field and the fix,

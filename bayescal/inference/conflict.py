@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bayescal.experiment.config import Experiment
+from bayescal.experiment.spec import Experiment
 from bayescal.inference.likelihood import PosteriorModel
 
 # Thresholds, defined once (the CLI's warnings, the netCDF attributes and the report read them from here).

@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from bayescal.experiment.config import Experiment
+from bayescal.experiment.spec import Experiment
 
 
 DISCREPANCY_NODES = 256  # quadrature nodes over a half-normal sigma_delta (trapezoid rule in log sigma_delta)

@@ -29,7 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from bayescal.errors import ExperimentConfigError
-from bayescal.experiment.config import Experiment, load_experiment
+from bayescal.experiment.config import load_experiment
+from bayescal.experiment.spec import Experiment
 
 SHARED_KINDS = ("correction", "discrepancy")
 FIT_KEYS = ("walkers", "block_steps", "max_steps", "autocorr_multiple", "seed", "gp_restarts", "prior_draws",

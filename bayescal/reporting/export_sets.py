@@ -29,7 +29,7 @@ Files written into the output folder:
   particle-wall as that deck does), and the particle density as a comment and ``set type 1 density``. Every
   block defines the same fix IDs, so paste the block of the set you want into your deck (a later block in
   one deck replaces an earlier one). Values come from the experiment's DEM model with the set applied
-  (:meth:`bayescal.experiment.config.Experiment.dem_overrides`: tied or fixed wall values included).
+  (:meth:`bayescal.experiment.spec.Experiment.dem_overrides`: tied or fixed wall values included).
 * ``edem_materials.csv``: an EDEM-style material table (set, material, interaction partner, property,
   value, unit): per material Poisson's ratio, Young's modulus and the shear modulus EDEM asks for,
   G = E / (2 (1 + nu)) (isotropic linear elasticity; EDEM's Hertz-Mindlin model takes G), the particle
