@@ -91,9 +91,10 @@ class CVReport:
                 "std_residual_sd": float(np.std(self.std_residuals, ddof=1)) if self.n > 1 else float("nan"),
                 "std_residual_max_abs": float(np.max(np.abs(self.std_residuals)))}
 
-    def text(self) -> str:
+    def text(self, unit: str = "kg/s") -> str:
+        """One line; ``unit`` is the trained quantity's (the rate's kg/s, a heap angle's deg)."""
         d = self.as_dict()
-        return (f"surrogate {self.method} check on {self.n} runs: RMSE {d['rmse_kg_s']:.4g} kg/s, "
+        return (f"surrogate {self.method} check on {self.n} runs: RMSE {d['rmse_kg_s']:.4g} {unit}, "
                 f"{100 * d['coverage95']:.0f} % inside the 95 % band, standardised residuals mean "
                 f"{d['std_residual_mean']:+.2f} sd {d['std_residual_sd']:.2f} (ideal 0, 1)")
 

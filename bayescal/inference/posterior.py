@@ -120,11 +120,12 @@ def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progres
         f"{counts['pending'] + counts['running']} not run, excluded)")
     sur = RateSurrogate(experiment.lows, experiment.highs, experiment.names, n_restarts_optimizer=fs.gp_restarts,
                         random_state=fs.seed, exact_powers=experiment.exact_powers).fit(X, y, groups=points)
-    log(sur.describe())
+    m = experiment.measurement  # what the runs' values are: the rate, or e.g. the heap angle (deg)
+    log(sur.describe(quantity=m.quantity.replace("_", " "), unit=f" {m.unit}"))
     for w in sur.fit_warnings_:
         log(f"  note: {w}")
     cv = sur.cross_validate()
-    log(cv.text())
+    log(cv.text(unit=m.unit))
     extra = fit_observable_surrogates(store, experiment, fs, log)
     model = PosteriorModel(experiment, sur, observable_models={k: v["surrogate"] for k, v in extra.items()})
     if hasattr(model.correction, "predict"):  # [correction] with paired runs: say which model the factor is

@@ -74,9 +74,10 @@ def fit_member(experiment: Any, settings: Any, log: Callable[[str], None]) -> Me
         sur = RateSurrogate(experiment.lows, experiment.highs, experiment.names,
                             n_restarts_optimizer=settings.gp_restarts, random_state=settings.seed,
                             exact_powers=experiment.exact_powers).fit(X, y, groups=points)
-        log(f"{experiment.name}: {sur.describe()}")
+        m = experiment.measurement  # the rate, or e.g. the heap angle (deg)
+        log(f"{experiment.name}: {sur.describe(quantity=m.quantity.replace('_', ' '), unit=f' {m.unit}')}")
         cv = sur.cross_validate()
-        log(f"{experiment.name}: {cv.text()}")
+        log(f"{experiment.name}: {cv.text(unit=m.unit)}")
         extra = fit_observable_surrogates(store, experiment, settings, log)
         meta = store.meta()
         prov = {"campaign": str(path), "campaign_config_hash": meta["config_hash"],

@@ -351,7 +351,9 @@ def _rate_model(exp: Any, fs: Any, log: Callable[[str], None]):
         m, sd = model.rate(theta)
         return m, model.total_variance(m, sd)
 
-    return mean_var, {"surrogate": member.surrogate.describe(), "cv": member.cv.text(), **member.provenance}
+    m = exp.measurement  # the rate, or what the experiment measures (a heap angle, deg)
+    return mean_var, {"surrogate": member.surrogate.describe(quantity=m.quantity.replace("_", " "), unit=f" {m.unit}"),
+                      "cv": member.cv.text(unit=m.unit), **member.provenance}
 
 
 def _observable_model(exp: Any, spec: CandidateSpec, fs: Any, log: Callable[[str], None]):
@@ -373,5 +375,5 @@ def _observable_model(exp: Any, spec: CandidateSpec, fs: Any, log: Callable[[str
         mu, sd = sur.predict(theta, return_std=True)
         return np.asarray(mu, dtype=float), sigma ** 2 + np.asarray(sd, dtype=float) ** 2
 
-    return mean_var, {"surrogate": text, "cv": sur.cross_validate().text(), "n_skipped": len(od.skipped),
+    return mean_var, {"surrogate": text, "cv": sur.cross_validate().text(unit=spec.unit or "(-)"), "n_skipped": len(od.skipped),
                       "dem_versions": dem_versions}

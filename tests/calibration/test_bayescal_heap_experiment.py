@@ -275,6 +275,9 @@ def test_a_joint_file_through_bayescal_fit(joint_fit):
     assert rc in (0, 1)  # 1: not converged in these few steps, still written
     assert "prior-data check" in text and "joint posterior of outlet_35mm, heap" in text
     assert "joint check:" in text and "cross check:" in text
+    # each experiment's surrogate said in its own quantity and unit
+    assert "heap: GP on 16 runs (log heap angle x rho^0)" in text and "outlet_35mm: GP on 16 runs (log rate)" in text
+    assert [ln for ln in text.splitlines() if ln.startswith("heap: surrogate") and ln.split("RMSE ")[1].split(",")[0].endswith(" deg")]
     idata = read_idata(out)
     post = idata.posterior
     assert {"rate_model__outlet_35mm", "rate_model__heap"} <= set(post.data_vars)
