@@ -140,27 +140,38 @@ class DemSimulator:
 
         r = run_silo(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False)
         summary = dict(getattr(r, "summary", {}) or {})
-        return RunOutcome(status=r.status, rate_kg_s=r.rate_kg_s, rate_stderr_kg_s=r.rate_stderr_kg_s,
+        status, reason, value = self._measured(r.status, r.reason, summary)
+        rate = self.experiment.measurement.is_rate  # else the value is another quantity read from the summary
+        return RunOutcome(status=status, rate_kg_s=r.rate_kg_s if rate else value,
+                          rate_stderr_kg_s=r.rate_stderr_kg_s if rate else None,
                           times_s=np.asarray(r.times_s, dtype=float), mass_kg=np.asarray(r.mass_in_silo_kg, dtype=float),
-                          wall_s=r.wall_s, reason=r.reason, dem_version=_dem_version(summary), summary=summary)
+                          wall_s=r.wall_s, reason=reason, dem_version=_dem_version(summary), summary=summary)
 
     def _heap(self, cfg: Any, seed: int, threads: int) -> RunOutcome:
         """One heap run: its value of the measured quantity (and the angle's standard error), no mass series."""
-        from bayescal.experiment.observables import ObservableError, extract
         from dem.heap import run_heap
 
         r = run_heap(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False)
         summary = dict(r.summary or {})
-        value, reason, status = None, r.reason, r.status
-        if status == "ok":
-            try:
-                value = extract(self.experiment.measurement.quantity, summary)
-            except ObservableError as e:
-                status, reason = "failed", f"{self.experiment.measurement.quantity}: {e}"
+        status, reason, value = self._measured(r.status, r.reason, summary)
         angle = status == "ok" and self.experiment.measurement.quantity == "heap_angle"
         stderr = r.angle_stderr_deg if angle else None
         return RunOutcome(status=status, rate_kg_s=value, rate_stderr_kg_s=stderr, wall_s=r.wall_s, reason=reason,
                           dem_version=_dem_version(summary), summary=summary)
+
+    def _measured(self, status: str, reason: str, summary: dict) -> tuple[str, str, float | None]:
+        """(status, reason, value) of a run: the value of the experiment's measured quantity other than the rate,
+        read from the run's summary (bayescal.experiment.observables); a run whose summary does not give it
+        fails with the reason. None for the rate (the run's own fit gives it)."""
+        from bayescal.experiment.observables import ObservableError, extract
+
+        q = self.experiment.measurement.quantity
+        if status != "ok" or q == "rate":
+            return status, reason, None
+        try:
+            return status, reason, extract(q, summary)
+        except ObservableError as e:
+            return "failed", f"{q}: {e}", None
 
 
 def _dem_version(summary: dict) -> str | None:

@@ -348,3 +348,29 @@ def test_the_heap_alone_through_bayescal_fit(campaigns):
     assert abs(float(post["mu0"].median()) - 0.4) < 0.1
     rho = np.asarray(post["rho"]).ravel()
     assert float(np.std(rho)) > 0.8 * 4000 / math.sqrt(12)  # uniform on [1500, 5500]: the heap says nothing of rho
+
+
+def test_a_silo_runs_value_is_the_measured_quantity_when_it_is_not_the_rate(monkeypatch):
+    """The silo path of DemSimulator too records the experiment's measured quantity (read from the run's summary)
+    as the run's value when it is not the rate; a summary without it fails the run with the reason (run_silo
+    replaced by a stand-in: no DEM run)."""
+    from types import SimpleNamespace
+
+    import dem.silo
+    from bayescal.campaign.runner import DemSimulator
+
+    summary = {"scenario": "silo", "custom": {"height_m": 0.031}}
+    fake = SimpleNamespace(status="ok", rate_kg_s=0.5, rate_stderr_kg_s=0.01, times_s=[0.0, 1.0],
+                           mass_in_silo_kg=[1.0, 0.5], wall_s=1.0, reason="", summary=summary)
+    monkeypatch.setattr(dem.silo, "run_silo", lambda *a, **k: fake)
+    params = {"mu0": 0.3, "mur": 0.01, "rho": 2000.0, "cr": 0.5}
+    exp = experiment_from_dict(heap_doc(SILO, quantity="summary:custom.height_m", value=0.03, sigma=0.001, unit="m"))
+    assert exp.dem_scenario == "silo"
+    out = DemSimulator(exp)(params, seed=1)
+    assert (out.status, out.rate_kg_s, out.rate_stderr_kg_s) == ("ok", 0.031, None)
+    exp = experiment_from_dict(heap_doc(SILO, quantity="summary:custom.missing", value=0.03, sigma=0.001))
+    out = DemSimulator(exp)(params, seed=1)
+    assert out.status == "failed" and "custom.missing" in out.reason and out.rate_kg_s is None
+    rate = experiment_from_dict(heap_doc(SILO, rate_kg_s=0.47, sigma_kg_s=0.02))
+    out = DemSimulator(rate)(params, seed=1)
+    assert (out.status, out.rate_kg_s, out.rate_stderr_kg_s) == ("ok", 0.5, 0.01)
