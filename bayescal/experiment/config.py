@@ -78,6 +78,12 @@ def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: 
     params = _parameters(f.parameters, simulator.name, doc.get("parameters", {}))
     names = [p.name for p in params]
     measurement = _measurement(f.measurement, doc.get("measurement", {}), base)
+    for key in ("paired_runs", "pairs"):  # paired runs are rate pairs: their ratio corrects a rate only
+        if getattr(f.correction, key) is not None and not measurement.is_rate:
+            raise ExperimentConfigError(schema.not_allowed(
+                f"correction.{key}", getattr(f.correction, key) if key == "paired_runs" else "{...}",
+                f"with measurement.quantity = {schema.fmt(measurement.quantity)} (paired runs are pairs of "
+                f"discharge rates; give a constant factor and sigma)"))
     correction = _correction(f.correction, params, base)
     discrepancy = Discrepancy() if f.discrepancy is None else _discrepancy(f.discrepancy, doc["discrepancy"])
     design = f.design

@@ -91,10 +91,15 @@ SILO = tomllib.loads((EXPERIMENTS / "design-silo.toml").read_text())
     ("heap", {"quantity": "heap_angel", "value": 30.0, "sigma": 1.0}, None, "measurement.quantity"),
     ("heap", {"quantity": "heap_angle", "value": 30.0, "sigma": 1.0, "synthetic": True}, None, "measurement.note"),
     ("heap", {"quantity": "heap_angle", "value": -3.0, "sigma": 1.0}, None, "measurement.value"),
+    # a correction from paired runs (of rates) for a heap angle
+    ("heap", {"quantity": "heap_angle", "value": 30.0, "sigma": 1.0}, "pairs", "correction.pairs"),
 ])
 def test_a_measurement_its_dem_model_cannot_give_is_refused_in_one_line(model, measurement, observables, field):
     doc = heap_doc(tiny_heap_doc() if model == "heap" else SILO, **(measurement or {}))
-    if observables:
+    if observables == "pairs":
+        doc["correction"] = {"factor": 1.0, "pairs": {"mu0": [0.2, 0.4, 0.6], "design_rate_kg_s": [0.5, 0.4, 0.3],
+                                                      "fine_rate_kg_s": [0.6, 0.5, 0.4]}}
+    elif observables:
         doc["observables"] = observables
     with pytest.raises(ExperimentConfigError) as e:
         experiment_from_dict(doc)
