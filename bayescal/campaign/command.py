@@ -195,9 +195,14 @@ class CommandSimulator:
                 raise self._error(f"simulator.options.values.{name} is not allowed: every run fills {{{name}}} itself")
 
     def check(self) -> None:
-        """Before any run: the program is on PATH, every template and the command fill at the box's low corner,
-        and every parameter is a placeholder somewhere (else the runs would not depend on it)."""
+        """Before any run: the experiment measures a rate (what a command's mass-time output gives), the program
+        is on PATH, every template and the command fill at the box's low corner, and every parameter is a
+        placeholder somewhere (else the runs would not depend on it)."""
         exp = self.experiment
+        if exp.measurement.quantity != "rate":
+            raise self._error(f"measurement.quantity = {exp.measurement.quantity!r}: the {self.name} simulator gives "
+                              f"a discharge rate (the slope of its mass-time output), not that; measure the rate, or "
+                              f"use the built-in DEM (a [heap] model for a heap angle) or a Python simulator")
         values = self.run_values(dict(zip(exp.names, map(float, exp.lows))), 0, 1)
         try:
             argv = self.argv(values)

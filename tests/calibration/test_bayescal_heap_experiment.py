@@ -379,3 +379,19 @@ def test_a_silo_runs_value_is_the_measured_quantity_when_it_is_not_the_rate(monk
     rate = experiment_from_dict(heap_doc(SILO, rate_kg_s=0.47, sigma_kg_s=0.02))
     out = DemSimulator(rate)(params, seed=1)
     assert (out.status, out.rate_kg_s, out.rate_stderr_kg_s) == ("ok", 0.5, 0.01)
+
+
+def test_a_command_simulator_refuses_a_quantity_it_cannot_give(tmp_path):
+    """The command simulator fits a rate to its mass-time output: an experiment measuring a heap angle with it is
+    refused by its check, before any run, in one line naming the field."""
+    from bayescal.campaign.runner import resolve_simulator
+    from bayescal.errors import SimulatorError
+
+    doc = {"experiment": {"name": "cmd_heap"},
+           "simulator": {"name": "command", "options": {"command": ["true"], "output": "mass.csv"}},
+           "parameters": {"mu0": {"low": 0.05, "high": 0.8}},
+           "measurement": {"quantity": "heap_angle", "value": 30.0, "sigma": 1.0}, "design": {"n": 2}}
+    exp = experiment_from_dict(doc, base_dir=tmp_path)
+    with pytest.raises(SimulatorError) as e:
+        resolve_simulator("command", exp).check()
+    assert "measurement.quantity" in str(e.value) and "\n" not in str(e.value)
