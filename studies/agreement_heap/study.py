@@ -76,10 +76,13 @@ def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
         doc = tomllib.load(fh)
     runs = []
     for series, spec in doc["series"].items():
+        for set_name in spec.get("extra_seeds", {}):
+            if set_name not in spec["sets"]:
+                raise SystemExit(f"study.toml: series.{series}.extra_seeds names {set_name!r}, not one of its sets")
         for set_name in spec["sets"]:
             if set_name not in doc["sets"]:
                 raise SystemExit(f"study.toml: series.{series}.sets names {set_name!r}, not a [sets.*] table")
-            for k, seed in enumerate(spec["seeds"]):
+            for k, seed in enumerate(spec["seeds"] + spec.get("extra_seeds", {}).get(set_name, [])):
                 for code in CODES:
                     runs.append(Run(f"{series}-{set_name}-{code}-s{seed}", series, set_name, code, int(seed), k))
     return doc, runs
