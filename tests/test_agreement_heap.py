@@ -200,7 +200,10 @@ def test_study_lists_both_codes_per_seed():
     doc, runs = study.load_study()
     matrix = [r for r in runs if r.series == "matrix"]
     assert len(doc["series"]["matrix"]["sets"]) >= 3 and len(doc["series"]["matrix"]["seeds"]) >= 2
-    assert len(matrix) == 2 * len(doc["series"]["matrix"]["sets"]) * len(doc["series"]["matrix"]["seeds"])
+    spec = doc["series"]["matrix"]
+    extra = sum(len(v) for v in spec.get("extra_seeds", {}).values())
+    assert len(matrix) == 2 * (len(spec["sets"]) * len(spec["seeds"]) + extra)
+    assert len({r.name for r in matrix}) == len(matrix)
     order = sorted(matrix, key=lambda r: study.run_order(doc, r))
     assert {r.seed for r in order[:2 * len(doc["series"]["matrix"]["sets"])]} == {doc["series"]["matrix"]["seeds"][0]}
 
