@@ -61,29 +61,16 @@ def window_angles(doc: dict, run) -> list[float]:
                            height_fraction=w)["angle_deg"] for w in WINDOWS]
 
 
-def doc_window(doc: dict) -> tuple[float, float]:
-    from dem.config import load_config
-
-    return tuple(load_config((HERE / doc["study"]["base_config"]).resolve()).heap.fit_height_fraction)
-
-
-def profile_angles(profile: dict, window: tuple[float, float]) -> dict:
-    """A diagnostic beside the fit (not the study's observable): each code's angle of the least-squares line
-    through its mean surface profile, over the radii where both codes' profiles lie in the fit's height
-    window (fractions of the lower of the two profiles' tops): the sectors are averaged before the line is
-    drawn, so one sector's inner low point moves it less than it moves that sector's Theil-Sen slope."""
-    radii = sorted(set(profile["liggghts"]) & set(profile["ours"]), key=float)
-    top = min(max(profile[c][r] for r in radii) for c in CODES)
-    lo, hi = window[0] * top, window[1] * top
-    keep = [r for r in radii if all(lo <= profile[c][r] <= hi for c in CODES)]
-    out = {"r_m": [float(keep[0]), float(keep[-1])] if keep else None}
-    for c in CODES:
-        if len(keep) < 3:
-            out[c] = None
-            continue
-        slope = np.polyfit([float(r) for r in keep], [profile[c][r] for r in keep], 1)[0]
-        out[c] = math.degrees(math.atan(-slope))
-    return out
+def profile_angle(profile: dict, window_m: tuple[float, float]) -> float:
+    """A diagnostic beside the fit (not the study's observable): the angle of the least-squares line through
+    the run's surface profile (the sectors' mean height per radial bin) over the fixed radii window_m. The
+    sectors are averaged before the line is drawn and the window does not move with the heap's highest
+    grain, so a sector's odd inner point and the height cut move it less than the fit."""
+    r = np.asarray(profile["r_m"])
+    keep = (r >= window_m[0]) & (r <= window_m[1])
+    if keep.sum() < 3:
+        return math.nan
+    return math.degrees(math.atan(-np.polyfit(r[keep], np.asarray(profile["h_m"])[keep], 1)[0]))
 
 
 def table(doc: dict, runs: list) -> dict:
@@ -94,6 +81,7 @@ def table(doc: dict, runs: list) -> dict:
         for set_name in spec["sets"]:
             angles: dict = {code: {} for code in CODES}
             profiles: dict = {code: [] for code in CODES}
+            prof_by_seed: dict = {code: {} for code in CODES}
             windows: dict = {code: [] for code in CODES}
             for run in runs:
                 if run.series != series or run.set_name != set_name:
@@ -107,6 +95,7 @@ def table(doc: dict, runs: list) -> dict:
                 angles[run.code][run.seed] = fit["angle_deg"]
                 windows[run.code].append(window_angles(doc, run))
                 profiles[run.code].append(fit["profile"])
+                prof_by_seed[run.code][run.seed] = fit["profile"]
                 out["runs"].append({
                     "run": run.name, "series": series, "set": set_name, "code": run.code, "seed": run.seed,
                     "angle_deg": fit["angle_deg"], "angle_stderr_deg": fit["angle_stderr_deg"],
@@ -119,7 +108,13 @@ def table(doc: dict, runs: list) -> dict:
             row = {"set": set_name, "label": doc["sets"][set_name].get("label", set_name),
                    **compare(list(angles["liggghts"].values()), list(angles["ours"].values()), threshold)}
             row["profile"] = {code: mean_profile(profiles[code]) for code in CODES}
-            row["profile_angle_deg"] = profile_angles(row["profile"], doc_window(doc))
+            window = spec.get("profile_window_m")
+            if window is not None:
+                pa = {c: {seed: profile_angle(p, window) for seed, p in prof_by_seed[c].items()} for c in CODES}
+                row["profile_angle"] = {"window_m": list(window), **compare(list(pa["liggghts"].values()),
+                                                                            list(pa["ours"].values()), threshold),
+                                        "paired_diff_deg": {str(k): pa["ours"][k] - pa["liggghts"][k]
+                                                            for k in sorted(set(pa["liggghts"]) & set(pa["ours"]))}}
             row["window_diff_deg"] = {f"{w[0]:g}-{w[1]:g}": float(np.mean([a[k] for a in windows["ours"]])
                                                                   - np.mean([a[k] for a in windows["liggghts"]]))
                                       for k, w in enumerate(WINDOWS)}
@@ -170,15 +165,20 @@ def markdown(res: dict, doc: dict) -> str:
         for r in rows:
             lines.append(f"| {r['label']} | " + " | ".join(f"{d:+.2f}" for d in r["window_diff_deg"].values()) + " |")
         lines.append("")
-        lines += ["Diagnostic, not the observable: the angle of a least-squares line through each code's mean "
-                  "surface profile (below), over the radii where both profiles lie in the fit's height window:", "",
-                  "| set | radii (mm) | LIGGGHTS (deg) | ours (deg) | ours - LIGGGHTS (deg) |", "|---|---|---|---|---|"]
+        if "profile_angle" not in rows[0]:
+            continue
+        w = rows[0]["profile_angle"]["window_m"]
+        lines += [f"Diagnostic, not the observable: the angle of a least-squares line through each run's surface "
+                  f"profile (sector means, table below) over the fixed radii {1e3 * w[0]:g}-{1e3 * w[1]:g} mm "
+                  "(the series' `profile_window_m`), the same seeds:", "",
+                  "| set | LIGGGHTS (deg) | ours (deg) | ours - LIGGGHTS (deg) | paired by seed (deg) |",
+                  "|---|---|---|---|---|"]
         for r in rows:
-            pa = r["profile_angle_deg"]
-            if pa["liggghts"] is None:
-                continue
-            lines.append(f"| {r['label']} | {1e3 * pa['r_m'][0]:.1f}-{1e3 * pa['r_m'][1]:.1f} | {pa['liggghts']:.2f} | "
-                         f"{pa['ours']:.2f} | {pa['ours'] - pa['liggghts']:+.2f} |")
+            pa = r["profile_angle"]
+            se = f" ± {pa['diff_se_deg']:.2f}" if pa["diff_se_deg"] is not None else ""
+            paired = ", ".join(f"s{k}: {d:+.2f}" for k, d in pa["paired_diff_deg"].items())
+            lines.append(f"| {r['label']} | {_pm(pa['liggghts'])} | {_pm(pa['ours'])} | {pa['diff_deg']:+.2f}{se} | "
+                         f"{paired} |")
         lines.append("")
     for series, rows in res["series"].items():
         if not rows:
