@@ -133,8 +133,9 @@ def test_the_column_simulator_is_not_the_surrogates_form():
 def test_the_power_study_rejects_a_defect_and_accepts_the_correct_pipeline():
     # one small study of the power table (studies/sbc/power.py): the correct pipeline and one defect (the
     # constant factor 5 % too large) on the same data; the rule on the data-informed quantities must accept the
-    # first and reject the second. In the committed power study's replications, disjoint blocks of 25 reject
-    # this defect in every block, the correct pipeline in none
+    # first and reject the second. In the committed power study's replications, disjoint blocks of 40 reject
+    # this defect in 40 of 40; the correct pipeline, itself off at low mu0 on this simulator (power.md), in 7 of
+    # 40: this seeded study is one it accepts, so a change of seeds or draws may need another look at that half
     st = replace(power.settings(), is_draws=5000, gp_restarts=1)
     X, sur0 = power.study_campaign(0, st)
     recs = [power.replicate(0, k, st, X, sur0, only=("correct", POWER_TEST_DEFECT)) for k in range(POWER_TEST_REPS)]
