@@ -361,9 +361,10 @@ def run_heap(cfg: HeapConfig, *, out_dir: str | Path | None = None, threads: int
         if not vtk_every or int(sim.counters[engine.C_STEPS]) % vtk_every:
             write_frame(vtk, sim)
         vtk.close()
-    fit = heap_angle(sim, cfg, build_info["base_top_m"]) if res["status"] == "ok" else None
+    # fitted also when the heap never came to rest (kept, as a diagnosis of how flat it had spread)
+    fit = heap_angle(sim, cfg, build_info["base_top_m"]) if "rest" in res["phases"] else None
     status, reason = res["status"], res["reason"]
-    if fit is not None and not math.isfinite(fit["angle_deg"]):
+    if status == "ok" and not math.isfinite(fit["angle_deg"]):
         status, reason = "failed", f"fit: only {fit['n_flank']} surface grains on the flank (a heap too flat or too small)"
     wall = wall_s()
     angle = fit["angle_deg"] if status == "ok" else None

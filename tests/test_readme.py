@@ -105,12 +105,19 @@ def test_constant_factor_line_says_either_way(verdict):
 def test_sbc_line_says_either_way(ok):
     from bayescal.reporting import summary
 
-    cov = {"0.9": {"covered": 181 if ok else 150, "accept": [168, 190]}}
-    table = {"n_replications": 200, "binomial_accept": 0.99, "ok": ok,
-             "parameters": {"mu0": {"coverage": cov}, "rho": {"coverage": cov}}}
+    cov = {"0.9": {"covered": 181 if ok else 150, "accept": [168, 190], "ok": ok}}
+    row = {"coverage": cov, "rank_ok": True, "rank_chi2_p": 0.5}
+    rate = {"coverage": {"0.9": {"covered": 181, "accept": [168, 190], "ok": True}}, "rank_ok": ok,
+            "rank_chi2_p": 0.4 if ok else 1e-4}
+    table = {"n_replications": 200, "ok": ok, "rank_p_min": 0.002, "n_checks": 16, "family_alpha": 0.05,
+             "parameters": {"mu0": row, "rho": row}, "quantities": {"rate_at_truth": rate}}
     line = summary._sbc_line(table, summary.SBC)
     assert f"**{'calibrated' if ok else 'not calibrated'}**" in line
     assert f"μ0 {cov['0.9']['covered']}, ρ {cov['0.9']['covered']} of 200 (accepted 168–190" in line
+    # the failing checks are named, the data-informed quantity's among them
+    assert ("every check passing" in line) == ok
+    assert ("the rank histogram of rate at truth (χ² p 0.0001 < 0.002)" in line) == (not ok)
+    assert ("the 90 % coverage of μ0 (150 of 200" in line) == (not ok)
 
 
 def test_the_readmes_sentence_after_the_results_is_what_the_verdicts_say():

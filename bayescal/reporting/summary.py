@@ -169,16 +169,26 @@ def _measured_density_line(chk: dict, path: Path) -> str:
 
 
 def _sbc_line(table: dict, path: Path) -> str:
-    """The simulation-based calibration of the shipped layout (studies.sbc, two-sided binomial and rank checks)."""
+    """The simulation-based calibration of the shipped layout (studies.sbc, two-sided binomial and rank checks):
+    the parameters' coverage, and each data-informed quantity's checks that failed (or that all passed)."""
     n = table["n_replications"]
     rows = table["parameters"]
     lo, hi = next(iter(rows.values()))["coverage"]["0.9"]["accept"]
     held = ", ".join(f"{SYMBOL.get(k, k)} {r['coverage']['0.9']['covered']}" for k, r in rows.items())
+    failed = []
+    for name, q in {**rows, **table.get("quantities", {})}.items():
+        label = SYMBOL.get(name, name.replace("_", " "))
+        if not q["rank_ok"]:
+            failed.append(f"the rank histogram of {label} (χ² p {q['rank_chi2_p']:.2g} < {table['rank_p_min']:.2g})")
+        failed += [f"the {100 * float(level):g} % coverage of {label} ({c['covered']} of {n}, accepted "
+                   f"{c['accept'][0]}–{c['accept'][1]})" for level, c in q["coverage"].items() if not c["ok"]]
+    checks = (f"failing: {'; '.join(failed)}" if failed else "every check passing")
     return (f"- The pipeline in this layout (ρ exact, the pairs' ratio model), by simulation-based calibration on a "
             f"cheap simulator whose fine twin makes the pairs and the measurement ({n} replications, `{path}`): "
-            f"**{'calibrated' if table['ok'] else 'not calibrated'}**; the 90 % intervals held the truth in {held} of "
-            f"{n} (accepted {lo}–{hi}, the central {100 * table['binomial_accept']:g} % binomial band; 50 and 95 % "
-            f"and the rank histograms judged the same way, too narrow and too wide both failing).")
+            f"**{'calibrated' if table['ok'] else 'not calibrated'}**, {checks}; the parameters' 90 % intervals held "
+            f"the truth in {held} of {n} (accepted {lo}–{hi}; {table['n_checks']} two-sided checks at family level "
+            f"{table['family_alpha']:g}, coverage at 50, 90, 95 % and rank histograms of the parameters and of the "
+            f"data-informed quantities, too narrow and too wide both failing).")
 
 
 def _plan_line(plan: dict, path: Path) -> str:
