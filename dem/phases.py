@@ -1,14 +1,18 @@
 """What the scenarios (`dem.silo`, `dem.heap`) share to run their phases: the grains' radii drawn from the
-size distribution, a phase run in chunks with its progress bar and VTK frames, and the frame writer."""
+size distribution, a run's start (outputs, checkpoint, wall clock, VTK series), a phase run in chunks with its
+progress bar and VTK frames, and the frame writer."""
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 from dem import engine, output
+from dem.checkpoint import RunCheckpoint, new_run_state
 from dem.config import HeapConfig, SiloConfig
 from dem.simulation import Simulation
 
@@ -19,6 +23,44 @@ def particle_radii_m(cfg: SiloConfig | HeapConfig, n: int, seed: int) -> np.ndar
         return np.full(n, 0.5 * p.diameter_m)
     rng = np.random.default_rng(seed)
     return 0.5 * p.diameter_m * (1.0 + rng.uniform(-p.diameter_spread, p.diameter_spread, n))
+
+
+@dataclasses.dataclass
+class RunStart:
+    """A run between its build and its phases (`start_run`)."""
+
+    out: Path | None
+    ckpt: RunCheckpoint | None
+    run_state: dict
+    vtk: output.VtkSeriesWriter | None
+    wall_s: Callable[[], float]  # the run's wall time so far, earlier sessions of a resumed run included
+
+
+def start_run(sim: Simulation, cfg: SiloConfig | HeapConfig, *, out_dir, checkpoint, checkpoint_every_s: float,
+              seed: int, version: str, resume_across_versions: bool, vtk_every: int | None,
+              t_start: float) -> RunStart:
+    """The output folder checked writable (a run that could not save its outputs stops before computing
+    them), the checkpoint opened (and resumed from when it exists), the wall clock carried over from the
+    earlier sessions of a resumed run, the VTK series opened with a fresh run's first frame."""
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        output.ensure_writable_dir(out)
+    ckpt = None
+    if checkpoint is not None:
+        ckpt = RunCheckpoint.open(checkpoint, checkpoint_every_s, sim, cfg, seed=seed, version=version,
+                                  resume_across_versions=resume_across_versions)
+    run_state = new_run_state() if ckpt is None else ckpt.run_state
+    wall_before_s = run_state["wall_before_s"]
+
+    def wall_s() -> float:
+        return wall_before_s + (time.perf_counter() - t_start)
+
+    vtk = None
+    if out is not None and vtk_every:
+        vtk = output.VtkSeriesWriter(out, frames=run_state["vtk_frames"])
+        if ckpt is None or ckpt.resumed_phase is None:
+            write_frame(vtk, sim)
+    return RunStart(out, ckpt, run_state, vtk, wall_s)
 
 
 class Phase:

@@ -24,13 +24,13 @@ import numpy as np
 
 import dem
 from dem import analysis, engine, geometry, output, walls
-from dem.checkpoint import RunCheckpoint, new_run_state
+from dem.checkpoint import RunCheckpoint
 from dem.config import (ConfigError, SiloConfig, check_threads, config_to_dict, fill_region_radius_m,
                         fill_z_range_m, longest_settle_s, particle_count, run_time_step_limits, validated_contact_laws)
 from dem.engine import R_ABOVE, R_BELOW, R_EXIT_MASS, R_TIME
 from dem.insertion import insert_spheres
 from dem.materials import PairLaw
-from dem.phases import Phase, particle_radii_m, write_frame
+from dem.phases import Phase, particle_radii_m, start_run, write_frame
 from dem.simulation import Simulation
 from dem.summary import code_version, cpu_model
 
@@ -346,24 +346,10 @@ def run_silo(cfg: SiloConfig, *, out_dir: str | Path | None = None, threads: int
     version = code_version()  # of the code this process imported, not of the checkout when the run ends
     t_start = time.perf_counter()
     sim, build_info = build_simulation(cfg, threads=threads, seed=seed)
-    out = Path(out_dir) if out_dir is not None else None
-    if out is not None:
-        output.ensure_writable_dir(out)  # a run that could not save its outputs stops before computing them
-    ckpt = None
-    if checkpoint is not None:
-        ckpt = RunCheckpoint.open(checkpoint, checkpoint_every_s, sim, cfg, seed=seed, version=version,
-                                  resume_across_versions=resume_across_versions)
-    run_state = new_run_state() if ckpt is None else ckpt.run_state
-    wall_before_s = run_state["wall_before_s"]  # of the earlier sessions of a resumed run
-
-    def wall_s() -> float:
-        return wall_before_s + (time.perf_counter() - t_start)
-
-    vtk = None
-    if out is not None and vtk_every:
-        vtk = output.VtkSeriesWriter(out, frames=run_state["vtk_frames"])
-        if ckpt is None or ckpt.resumed_phase is None:
-            write_frame(vtk, sim)
+    run = start_run(sim, cfg, out_dir=out_dir, checkpoint=checkpoint, checkpoint_every_s=checkpoint_every_s,
+                    seed=seed, version=version, resume_across_versions=resume_across_versions,
+                    vtk_every=vtk_every, t_start=t_start)
+    out, ckpt, run_state, vtk, wall_s = run.out, run.ckpt, run.run_state, run.vtk, run.wall_s
     phases = run_phases(sim, cfg, run_state, ckpt, progress=progress, vtk=vtk, vtk_every=vtk_every, wall_s=wall_s)
     if vtk is not None:
         vtk.close()

@@ -18,7 +18,7 @@ from dem.config import config_from_dict, load_config
 REPO = Path(__file__).resolve().parents[1]
 # DEM run configs; calibration experiment configs (with an [experiment] table) are bayescal's
 EXPERIMENTS = [p for p in sorted((REPO / "experiments").glob("*.toml"))
-               if "experiment" not in tomllib.loads(p.read_text())]
+               if "particles" in tomllib.loads(p.read_text())]  # DEM configs (not bayescal's files)
 
 
 def _python(*args: str) -> subprocess.CompletedProcess:

@@ -34,7 +34,7 @@ from dem.materials import time_step_limits
 
 # DEM run configs; calibration experiment configs (with an [experiment] table) are bayescal's
 EXPERIMENTS = [p for p in sorted((Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"))
-               if not {"experiment", "plan", "joint"} & set(tomllib.loads(p.read_text()))]  # DEM configs only
+               if "particles" in tomllib.loads(p.read_text())]  # DEM configs (not bayescal's files)
 
 
 def _error(d: dict) -> str:
