@@ -61,6 +61,27 @@ def claim_run(folder: Path) -> Path | None:
     return None
 
 
+def run_whole(folder: Path, is_done: Callable[[], bool], make: Callable[[Path], dict]) -> dict | str:
+    """A run made in its folder's ``.partial`` sibling by ``make(tmp)`` (which returns its summary), under the
+    folder's lock (`claim_run`), and moved into place whole: the folder appears with its summary or not at
+    all; a killed run's partial folder is started afresh. Returns the summary, or the reason it was skipped
+    ("skipped: ..."): another live process holds the run, or it was done meanwhile (``is_done()``)."""
+    lock = claim_run(folder)
+    if lock is None:
+        return "skipped: another process is running it"
+    try:
+        if is_done():
+            return "skipped: done meanwhile"
+        tmp = folder.with_name(folder.name + ".partial")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        summary = make(tmp)
+        os.replace(tmp, folder)
+    finally:
+        lock.unlink(missing_ok=True)
+    return summary
+
+
 def run_in_pool(todo: list, workers: int, task: Callable) -> int:
     """Run ``task(run)`` (picklable, returning (name, text)) for each run of ``todo`` in ``workers``
     processes, in order, printing each result as it arrives. A run whose task raises is reported at once,

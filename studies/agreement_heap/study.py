@@ -30,7 +30,6 @@ import math
 import os
 import platform
 import resource
-import shutil
 import subprocess
 import time
 import tomllib
@@ -41,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.liggghts.run_reference import LiggghtsError, parse_log
-from studies.run_lock import claim_run, run_in_pool, runs_to_run
+from studies.run_lock import run_in_pool, run_whole, runs_to_run
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -264,19 +263,10 @@ def run_order(doc: dict, run: Run) -> tuple:
 
 
 def _execute(doc: dict, run: Run) -> tuple[str, str]:
-    lock = claim_run(run.folder)
-    if lock is None:
-        return run.name, "skipped: another process is running it"
-    try:
-        if read_summary(run) is not None:
-            return run.name, "skipped: done meanwhile"
-        tmp = run.folder.with_name(run.folder.name + ".partial")
-        shutil.rmtree(tmp, ignore_errors=True)  # a killed run starts afresh
-        tmp.mkdir(parents=True)
-        summary = (_run_liggghts if run.code == "liggghts" else _run_ours)(doc, run, tmp)
-        os.replace(tmp, run.folder)
-    finally:
-        lock.unlink(missing_ok=True)
+    summary = run_whole(run.folder, lambda: read_summary(run) is not None,
+                        lambda tmp: (_run_liggghts if run.code == "liggghts" else _run_ours)(doc, run, tmp))
+    if isinstance(summary, str):
+        return run.name, summary
     if summary["status"] != "ok":
         return run.name, f"failed: {summary['reason']}"
     fit = run_angle(doc, run)
