@@ -406,19 +406,25 @@ def _observable(name: str, t: ObservableTable, reserved: set[str]) -> Observable
     return ObservableSpec(**{**vars(t), "unit": unit}, name=name)
 
 
-def load_experiment(path: str | Path, resolve_dem: bool = True) -> Experiment:
-    """Read and validate an experiment TOML; relative paths in it are relative to its folder."""
-    path = Path(path)
+def read_toml(path: Path, missing: str, folder: str | None = None) -> dict:
+    """The TOML document at ``path``, or a one-line ExperimentConfigError: ``missing`` when it is not a file
+    (``folder`` instead when it is a folder, if given), invalid TOML, or unreadable. Every bayescal file
+    (experiment, joint calibration, plan candidates) is read through it."""
     if not path.is_file():
-        raise ExperimentConfigError(f"{path}: " + ("a folder, not an experiment config (.toml) file" if path.is_dir()
-                                                   else "experiment config not found"))
+        raise ExperimentConfigError(f"{path}: {folder if folder is not None and path.is_dir() else missing}")
     try:
         with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
+            return tomllib.load(fh)
     except tomllib.TOMLDecodeError as e:
         raise ExperimentConfigError(f"{path}: not valid TOML: {e}") from None
     except OSError as e:
         raise ExperimentConfigError(f"{path}: cannot read: {e.strerror}") from None
+
+
+def load_experiment(path: str | Path, resolve_dem: bool = True) -> Experiment:
+    """Read and validate an experiment TOML; relative paths in it are relative to its folder."""
+    path = Path(path)
+    doc = read_toml(path, "experiment config not found", folder="a folder, not an experiment config (.toml) file")
     try:
         return experiment_from_dict(doc, base_dir=path.resolve().parent, source=str(path), resolve_dem=resolve_dem)
     except ExperimentConfigError as e:

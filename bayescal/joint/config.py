@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from bayescal.errors import ExperimentConfigError
-from bayescal.experiment.config import load_experiment
+from bayescal.experiment.config import load_experiment, read_toml
 from bayescal.experiment.spec import Experiment
 
 SHARED_KINDS = ("correction", "discrepancy")
@@ -207,11 +207,5 @@ def make_joint(experiments: list[Experiment], shared: list[dict] | None = None, 
 def load_joint(path: str | Path) -> JointConfig:
     """Read and validate a joint calibration file; its experiment files are relative to its folder."""
     path = Path(path)
-    if not path.is_file():
-        raise ExperimentConfigError(f"{path}: joint calibration file not found")
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as e:
-        raise ExperimentConfigError(f"{path}: not valid TOML: {e}") from None
+    doc = read_toml(path, "joint calibration file not found")
     return joint_from_dict(doc, path.resolve().parent, str(path))

@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -50,7 +49,7 @@ from typing import Any, Callable
 import numpy as np
 
 from bayescal.errors import ExperimentConfigError
-
+from bayescal.experiment.config import read_toml
 from bayescal.experiment.observables import RATE, RATE_UNIT
 
 MIN_PILOT_RUNS = 16  # the issue's pilot campaign: >= 16 DEM runs (4 x 4 parameters, a space-filling start)
@@ -190,13 +189,7 @@ def _candidate(name: str, t: Any, base: Path, source: str) -> CandidateSpec:
 def load_candidates(path: str | Path) -> PlanFile:
     """Read and check a candidates file (the module doc); one-line ExperimentConfigError naming the field."""
     path = Path(path)
-    if not path.is_file():
-        raise ExperimentConfigError(f"{path}: candidates file not found")
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as e:
-        raise ExperimentConfigError(f"{path}: not valid TOML: {e}") from None
+    doc = read_toml(path, "candidates file not found")
     source = str(path)
     unknown = sorted(set(doc) - {"plan", "candidates"})
     if unknown:
