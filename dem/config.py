@@ -228,7 +228,11 @@ class HeapTestConfig:
     fill_packing_fraction: Annotated[Number, Field(gt=0, le=MAX_FILL_PACKING_FRACTION, description=(
         "solid fraction of the insertion region inside the cylinder"))] = 0.25
     settle_time_s: Annotated[Number, Field(gt=0, description=(
-        "fall and settle in the standing cylinder; the bed must then be at rest (the kinetic-energy guard)"))] = 0.4
+        "fall and settle in the standing cylinder for at least this long; the bed must then be at rest (the "
+        "kinetic-energy guard), or come to rest by heap.settle_max_time_s"))] = 0.4
+    settle_max_time_s: Annotated[Number | None, Field(gt=0, description=(
+        "a bed not yet at rest after heap.settle_time_s settles on, checked every heap.check_every_s, until this "
+        "time; not at rest then, the run fails; unset: 2 x heap.settle_time_s"))] = None
     lift_speed_m_s: Annotated[Number, Field(gt=0, description="speed at which the cylinder rises")] = 0.02
     rest_max_time_s: Annotated[Number, Field(gt=0, description=(
         "after the rim has cleared the heap, give up (the run fails) if the heap is not at rest by then"))] = 2.0
@@ -666,7 +670,8 @@ def heap_fill_z_range_m(cfg: HeapConfig) -> tuple[float, float]:
 
 def _check_heap_rules(cfg: HeapConfig) -> tuple[PairLaw, PairLaw]:
     """The heap's rules: one of count / mass, a cylinder of >= 4 grain diameters standing inside the base
-    with room around it, a fill that fits under the cylinder's top, a stable time step."""
+    with room around it, a settle limit not below the settle time, a fill that fits under the cylinder's top,
+    a stable time step."""
     _check_count_or_mass(cfg)
     h = cfg.heap
     d_max = max_diameter_m(cfg.particles)
@@ -677,6 +682,9 @@ def _check_heap_rules(cfg: HeapConfig) -> tuple[PairLaw, PairLaw]:
         raise _out_of_range("heap.base_diameter_m", h.base_diameter_m,
                             f"must be >= heap.cylinder_diameter_m + 4 grain diameters "
                             f"({h.cylinder_diameter_m + 4.0 * d_max:.4g} m): the heap spreads beyond the cylinder")
+    if h.settle_max_time_s is not None and h.settle_max_time_s < h.settle_time_s:
+        raise _out_of_range("heap.settle_max_time_s", h.settle_max_time_s,
+                            f"must be >= heap.settle_time_s ({schema.fmt(h.settle_time_s)} s)")
     _, z_max = heap_fill_z_range_m(cfg)
     if z_max > h.cylinder_height_m:
         raise _out_of_range("heap.cylinder_height_m", h.cylinder_height_m,

@@ -2,8 +2,9 @@
 
 Geometry (z up, base plate at z = 0): a disc of diameter `heap.base_diameter_m` covered by glued grains
 (`glued_base`), and a cylinder (`dem.walls.LIFTED_CYLINDER`) standing on the plate. The grains are inserted
-in the cylinder and settle for `heap.settle_time_s`; the cylinder then rises at `heap.lift_speed_m_s` until its
-rim is one grain diameter above the highest grain, and is removed; the heap rests until its kinetic energy
+in the cylinder and settle for `heap.settle_time_s` (a bed not yet at rest settles on, up to
+`heap.settle_max_time_s`); the cylinder then rises at `heap.lift_speed_m_s` until its rim is one grain
+diameter above the highest grain, and is removed; the heap rests until its kinetic energy
 per grain falls below the guard; its angle is fitted to its free surface (`fit_heap_angle`). Grains that roll
 off the base's rim fall below it and leave.
 
@@ -31,7 +32,7 @@ import numpy as np
 from scipy.stats import theilslopes
 
 import dem
-from dem import engine, output, walls
+from dem import engine, output, schema, walls
 from dem.checkpoint import RunCheckpoint
 from dem.config import (ConfigError, HeapConfig, check_threads, config_to_dict, heap_base_top_m, heap_fill_z_range_m,
                         max_diameter_m, particle_count, run_time_step_limits, validated_contact_laws)
@@ -277,7 +278,7 @@ def run_phases(sim: Simulation, cfg: HeapConfig, run_state: dict, ckpt: RunCheck
     guard = rest_guard_j(cfg, sim)
     d_max = max_diameter_m(cfg.particles)
     cyl = sim.walls[CYLINDER_WALL]
-    order = ("settle", "lift", "rest")
+    order = ("settle", "settle_more", "lift", "rest")
     start = order.index(ckpt.resumed_phase) if ckpt is not None and ckpt.resumed_phase in order else 0
     done_phases = run_state.setdefault("heap_phases", {})
 
@@ -287,10 +288,18 @@ def run_phases(sim: Simulation, cfg: HeapConfig, run_state: dict, ckpt: RunCheck
 
     # the longest lift: the rim from the plate to one diameter over the insertion top
     lift_steps = math.ceil((heap_fill_z_range_m(cfg)[1] + 2 * d_max) / (h.lift_speed_m_s * dt))
-    plan = {"settle": (round(h.settle_time_s / dt), lambda: False),
+    settle_steps = round(h.settle_time_s / dt)
+    settle_max_s = h.settle_max_time_s if h.settle_max_time_s is not None else 2.0 * h.settle_time_s
+    at_rest = lambda: kinetic_energy_per_grain_j(sim) < guard  # noqa: E731
+    plan = {"settle": (settle_steps, lambda: False),
+            # only a bed not at rest after settle_time_s; the settle's steps are unchanged, so a run whose bed
+            # is at rest then gives the numbers it gave before this phase existed
+            "settle_more": (max(0, round(settle_max_s / dt) - settle_steps), at_rest),
             "lift": (lift_steps, rim_clear),
-            "rest": (round(h.rest_max_time_s / dt), lambda: kinetic_energy_per_grain_j(sim) < guard)}
+            "rest": (round(h.rest_max_time_s / dt), at_rest)}
     for name in order[start:]:
+        if name == "settle_more" and (ckpt is None or ckpt.resumed_phase != "settle_more") and at_rest():
+            continue
         if name == "lift" and (ckpt is None or ckpt.resumed_phase != "lift"):
             cyl[walls.W_VZ] = h.lift_speed_m_s
         n_max, done_when = plan[name]
@@ -303,10 +312,10 @@ def run_phases(sim: Simulation, cfg: HeapConfig, run_state: dict, ckpt: RunCheck
         done_phases[name] = info
         if not info["ok"]:
             return {"status": "failed", "reason": f"{name}: {info['reason']}", "phases": done_phases}
-        if name == "settle" and info["kinetic_energy_per_grain_j"] >= guard:
+        if name == "settle_more" and not info["done"]:
             return {"status": "failed", "reason": (
-                f"settle: bed not at rest after heap.settle_time_s = {h.settle_time_s} s (kinetic energy per grain "
-                f"{info['kinetic_energy_per_grain_j']:.3g} J >= {guard:.3g} J): raise heap.settle_time_s"),
+                f"settle: bed not at rest after heap.settle_max_time_s = {schema.fmt(settle_max_s)} s (kinetic energy "
+                f"per grain {info['kinetic_energy_per_grain_j']:.3g} J >= {guard:.3g} J): raise heap.settle_max_time_s"),
                 "phases": done_phases}
         if name == "lift":
             cyl[walls.W_VZ] = 0.0

@@ -28,8 +28,9 @@ def tiny_heap_doc(**heap) -> dict:
     the physics is test_heap_slow.py's)."""
     doc = tomllib.loads(DESIGN_HEAP.read_text())
     doc["particles"]["count"] = 150
-    doc["heap"].update(cylinder_diameter_m=0.024, cylinder_height_m=0.1, base_diameter_m=0.06, settle_time_s=0.4,
-                       lift_speed_m_s=0.2, rest_max_time_s=1.0, fill_packing_fraction=0.2, **heap)
+    doc["heap"].update({"cylinder_diameter_m": 0.024, "cylinder_height_m": 0.1, "base_diameter_m": 0.06,
+                        "settle_time_s": 0.4, "lift_speed_m_s": 0.2, "rest_max_time_s": 1.0,
+                        "fill_packing_fraction": 0.2, **heap})
     return doc
 
 
@@ -135,6 +136,7 @@ def test_a_heap_table_makes_a_heap_config():
     ("cylinder_height_m", 0.02, "heap.cylinder_height_m"),  # the fill does not fit under its top
     ("base_cover_fraction", 0.7, "heap.base_cover_fraction"),  # beyond random addition's jamming
     ("lift_speed_m_s", -0.1, "heap.lift_speed_m_s"),
+    ("settle_max_time_s", 0.3, "heap.settle_max_time_s"),  # below settle_time_s (0.4)
 ])
 def test_bad_heap_values_are_refused_naming_the_field(key, value, field):
     doc = tiny_heap_doc()
@@ -164,3 +166,19 @@ def test_dem_run_on_a_tiny_heap(tmp_path, capsys):
     assert summary["phases"]["rest"]["kinetic_energy_per_grain_j"] < summary["phases"]["rest"]["ke_guard_j"]
     assert summary["n_lost"] == 0
     assert (out / "particles.pvd").exists()
+
+
+def test_a_bed_not_at_rest_after_the_settle_time_settles_on(tmp_path):
+    """0.05 s is too short for the fill to land (it falls ~12 mm in that time): the bed settles on, checked
+    every heap.check_every_s, and the run goes on once it is at rest; with no time to settle on
+    (settle_max_time_s = settle_time_s) the same run fails, naming the field to raise. A bed at rest after
+    settle_time_s has no settle_more phase (test_dem_run_on_a_tiny_heap)."""
+    from dem.heap import run_heap
+
+    res = run_heap(config_from_dict(tiny_heap_doc(settle_time_s=0.05, settle_max_time_s=0.8)), threads=1)
+    assert res.status == "ok", res.reason
+    more = res.summary["phases"]["settle_more"]
+    assert more["done"] and 0.0 < more["time_s"] < 0.75
+    assert more["kinetic_energy_per_grain_j"] < more["ke_guard_j"]
+    res = run_heap(config_from_dict(tiny_heap_doc(settle_time_s=0.05, settle_max_time_s=0.05)), threads=1)
+    assert res.status == "failed" and "heap.settle_max_time_s = 0.05 s" in res.reason
