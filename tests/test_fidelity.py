@@ -624,3 +624,48 @@ def test_held_out_pairs_say_either_way(tmp_path, monkeypatch, outlier):
     assert held["method"] == "held-out refit" and held["holds"] is (not outlier)
     text = "\n".join(report._pairs_markdown({**pairs, "held_out": held}, {}, []))
     assert f"{sum(inside)} of 8 inside the 95 % band; the check **{'FAILS' if outlier else 'holds'}**" in text
+
+
+@pytest.mark.parametrize("cause_offset, matters", [(0.0, False), (0.05, True), (-0.05, True)])
+def test_paper_set_gap_and_its_causes_say_either_way(tmp_path, monkeypatch, cause_offset, matters):
+    """The paper's own set (issue 27 item 7): its procedure's rate times the size/stiffness factor against
+    the 0.47 +- 0.02 kg/s it was tuned to, the density our DEM needs there (rate ~ rho), and a cause series
+    against its baseline on the design model (2 seeds each, 0.3 % noise): the same rate does not matter, 5 %
+    either way does, and its share of the gap has the change's sign over the gap's."""
+    from studies.fidelity import paper_set, study
+
+    monkeypatch.setattr(study, "HERE", tmp_path)
+    rng = np.random.default_rng(3)
+    doc = {"sets": {"edem": {"particles.density_kg_m3": 2000.0}},
+           "series": {"end_to_end_edem_modified": {"set": "edem"}, "base": {"set": "edem"},
+                      "cause": {"set": "edem", "paper_set_cause": "a convention", "compare_to": "base"}}}
+    runs = []
+    for series, rate in (("end_to_end_edem_modified", 0.35), ("base", 0.34), ("cause", 0.34 * (1 + cause_offset))):
+        for seed in (1, 2):
+            run = study.Run(f"{series}-d3-s{seed}", series, "edem", 0.003, seed, {"run.seed": seed}, None)
+            run.folder.mkdir(parents=True)
+            run.folder.joinpath("summary.json").write_text(json.dumps(
+                {"status": "ok", "rate_kg_s": rate * (1 + 0.003 * rng.standard_normal()), "rate_stderr_kg_s": 0.001}))
+            runs.append(run)
+    results = {"correction_beside_pairs": {"factor": 1.25, "sigma": 0.01},
+               "end_to_end": {"groups": [{"runs": ["end_to_end_edem_modified-d3-s1", "end_to_end_edem_modified-d3-s2"],
+                                          "rate_kg_s": 0.35, "rate_se_kg_s": 0.0005, "n_seeds": 2}]}}
+    res = paper_set.paper_set(doc, runs, results)
+    ours = 0.35 * 1.25
+    assert res["rate_ours_kg_s"] == pytest.approx(ours)
+    assert res["relative_difference"] == pytest.approx(ours / 0.47 - 1.0)
+    # sd: ours (0.14 % and 1 %) and EDEM's rate anywhere in the measured band (0.02 / 0.47)
+    assert res["relative_difference_se"] == pytest.approx(ours / 0.47 * math.hypot(0.0005 / 0.35, 0.01, 0.02 / 0.47),
+                                                          rel=1e-6)
+    assert res["density_ours_kg_m3"] == pytest.approx(2000.0 * 0.47 / ours)
+    (cause,) = res["causes"]
+    assert cause["matters"] is matters and cause["relative_change"] == pytest.approx(cause_offset, abs=0.01)
+    if matters:
+        assert np.sign(cause["share_of_gap"]) == np.sign(cause_offset) * np.sign(-res["relative_difference"])
+    # the paper's EDEM step against its 1 mm grains: T_R = 4.05 us at rho 2000 (docs/physics.md's table, two
+    # digits), so 1.214e-5 s is 3.0 T_R; the Hertz time at 1 m/s, 15.6 us there, is 1.3 such steps
+    step = res["edem_step"]
+    assert step["rayleigh_time_s"] == pytest.approx(4.05e-6, abs=0.005e-6)
+    assert step["step_over_rayleigh"] == pytest.approx(3.0, abs=0.01)
+    assert step["contact_time_s"] == pytest.approx(15.6e-6, abs=0.05e-6)
+    assert "not run" not in "\n".join(paper_set.paper_set_markdown(res))

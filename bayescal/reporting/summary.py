@@ -156,6 +156,27 @@ def _end_to_end_lines(e2e: dict, path: Path) -> list[str]:
     return out
 
 
+def _paper_set_line(ps: dict, path: Path) -> str:
+    """The paper's own set in our DEM (studies.fidelity.paper_set): the code-to-code gap, the causes tried,
+    and the density it implies."""
+    causes = "; ".join(
+        f"{c['cause']}: {100 * c['relative_change']:+.1f} ± {100 * c['relative_change_se']:.1f} % "
+        f"({'matters' if c['matters'] else 'does not matter'})" if "relative_change" in c else f"{c['cause']}: not run"
+        for c in ps["causes"])
+    step = ps["edem_step"]
+    return (f"- The paper's own EDEM modified set, tuned by hand in EDEM to {ps['measured_kg_s']:.2f} kg/s, gives "
+            f"{ps['rate_ours_kg_s']:.4f} ± {ps['rate_ours_se_kg_s']:.4f} kg/s in our DEM (its procedure at 3 mm times "
+            f"{ps['factor']:.3f}): a code-to-code difference of {100 * ps['relative_difference']:+.1f} % "
+            f"(± {100 * ps['relative_difference_se_ours']:.1f} % ours, ± {100 * ps['relative_difference_se']:.1f} % "
+            f"with EDEM's own rate anywhere in the measured band, which the paper does not state). Causes tried on the "
+            f"design model (beyond ±{ps['z_threshold']:g} s.e. it matters): {causes}. EDEM's step was "
+            f"{step['step_over_rayleigh']:.1f} Rayleigh times of its 1 mm grains ({step['steps_per_contact']:.1f} steps "
+            f"per contact), which no stable step here reproduces. For the density: our DEM needs "
+            f"ρ {ps['density_ours_kg_m3']:.0f} ± {ps['density_ours_se_kg_m3']:.0f} kg/m³ where EDEM needed "
+            f"{ps['density_paper_kg_m3']:.0f} for the same rate at the paper's frictions, so a density calibrated here "
+            f"is ours, not EDEM's, by that factor (`{path}`, `paper_set`).")
+
+
 def _measured_density_line(chk: dict, path: Path) -> str:
     """The prior-data check of the fit with the density known (bayescal.inference.conflict.prior_data_check)."""
     th = chk["thresholds"]
@@ -223,6 +244,8 @@ def committed_paragraph(root: Path = Path(".")) -> str:
     if constant:
         lines.append(_constant_factor_line(constant, FIDELITY))
     lines += _end_to_end_lines(fidelity.get("end_to_end") or {}, FIDELITY)
+    if fidelity.get("paper_set"):
+        lines.append(_paper_set_line(fidelity["paper_set"], FIDELITY))
     lines.append(_measured_density_line(read(MEASURED_DENSITY)["prior_data_check"], MEASURED_DENSITY))
     lines.append(_sbc_line(read(SBC), SBC))
     lines.append(_plan_line(read(PLAN), PLAN))

@@ -55,6 +55,7 @@ from studies.fidelity.figures import MEASURED, figures
 from studies.fidelity.pairs import (END_TO_END_Z, PAIRS_DESIGN, PAIRS_FINE, PAIRS_FINE_MODEL, PAIRS_POINTS,
                                     SAME_RATIO_P, WALL_FRICTION, end_to_end, held_out_pairs, paired_runs,
                                     pooled_relative_sd, same_ratio, wall_friction_at_design)
+from studies.fidelity.paper_set import paper_set
 from studies.fidelity.records import compute_time, done_runs, mean_se, run_segments, series_rows
 from studies.fidelity.report import FIELD_LABELS, head_markdown, markdown
 from studies.fidelity.scaling import (D0_M, DENSITY_COUNT, DENSITY_EXPONENT_LEVEL, DESIGN_D_M, HEAD_PLATEAU_TOLERANCE,
@@ -182,6 +183,7 @@ def analyse(doc: dict, runs: list) -> int:
     results["end_to_end"] = end_to_end(doc, runs, results["pairs"])
     results["paper_procedure_linearity"] = emptying_linearity(runs, [PAIRS_FINE_MODEL] + [
         n for n, sp in doc["series"].items() if sp.get("end_to_end")])
+    results["paper_set"] = paper_set(doc, runs, results)
     results["compute"] = compute_time(doc, runs)
 
     out = HERE / "results.json"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dem.beverloo import BULK_FRACTION
 from studies.fidelity.pairs import PAIRS_FINE_MODEL
+from studies.fidelity.paper_set import paper_set_markdown
 
 def head_markdown(head: dict) -> list[str]:
     """The head study's section of results.md: the table, each set's plateau and the design bed."""
@@ -113,6 +114,7 @@ def markdown(res: dict) -> str:
         lines.append(f"\nVerdict (a = 1 inside the {lvl:g} % interval, t with n - 2 dof): {state}.")
     lines += _pairs_markdown(res.get("pairs") or {}, res.get("end_to_end") or {},
                              res.get("paper_procedure_linearity") or [])
+    lines += paper_set_markdown(res.get("paper_set"))
     comp = res.get("compute") or {}
     if comp.get("series"):
         lines += ["", "## Compute spent", "", "Done runs only; core hours = wall time x threads of each "
