@@ -598,11 +598,11 @@ def test_a_groups_standard_error_is_not_below_its_runs_own_fit_errors():
     def group(*rates, se=0.003):
         return [(None, {"rate_kg_s": r, "rate_stderr_kg_s": se}) for r in rates]
 
-    m, se, n = pairs._fit_se(group(0.3411, 0.3413))
+    m, se, n = pairs.fit_se(group(0.3411, 0.3413))
     assert (m, n) == (pytest.approx(0.3412), 2) and se == pytest.approx(math.sqrt(2) * 0.003 / 2)
-    _, se, _ = pairs._fit_se(group(0.330, 0.350))
+    _, se, _ = pairs.fit_se(group(0.330, 0.350))
     assert se == pytest.approx(0.010)  # sd 0.01414 / sqrt(2)
-    _, se, n = pairs._fit_se(group(0.3412))
+    _, se, n = pairs.fit_se(group(0.3412))
     assert n == 1 and se == 0.003
 
 

@@ -31,7 +31,7 @@ def _model_key(overrides: dict) -> tuple:
     return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in overrides.items() if k != "run.seed"))
 
 
-def _fit_se(items: list[tuple], relative_sd: float | None = None) -> tuple[float, float, int]:
+def fit_se(items: list[tuple], relative_sd: float | None = None) -> tuple[float, float, int]:
     """Mean rate of a group of runs and its standard error: the seeds' scatter, but never below what the
     runs' own fit errors give the mean (sqrt(sum se_i^2) / n): two seeds that agree by chance (one degree of
     freedom) must not claim more than each run measured. With one seed that fit error alone (which
@@ -163,6 +163,31 @@ def held_out_pairs(doc: dict, pairs: dict) -> dict:
             "model_min_pairs": min_pairs(len(fields)), "holds": held_out_holds(cv.std_residuals)}
 
 
+def end_to_end_series(doc: dict) -> list[str]:
+    """The series marked ``end_to_end = true``: the paper's procedure at sets checked against the chain."""
+    return [n for n, sp in doc["series"].items() if sp.get("end_to_end")]
+
+
+def end_to_end_groups(doc: dict, runs: list) -> tuple[dict, dict]:
+    """The done runs of the end-to-end series pooled per model and parameter set (``_model_key``), and per
+    set the PAIRS_FINE_MODEL runs at it (a pair's fine half: trained the ratio model, so scatter only)."""
+    groups: dict[tuple, list] = {}
+    for name in end_to_end_series(doc):
+        for r, s in done_runs(runs, name):
+            groups.setdefault(_model_key(r.overrides), []).append((r, s))
+    training: dict[tuple, list] = {}
+    for r, s in done_runs(runs, PAIRS_FINE_MODEL):
+        if _model_key(r.overrides) in groups:
+            training.setdefault(_model_key(r.overrides), []).append((r, s))
+    return groups, training
+
+
+def seed_groups(groups: dict, training: dict) -> list[list[float]]:
+    """The rates of each set of :func:`end_to_end_groups` with its training runs: what the seed scatter of
+    the paper's procedure is pooled over (:func:`pooled_relative_sd`)."""
+    return [[s["rate_kg_s"] for _, s in items + training.get(key, [])] for key, items in groups.items()]
+
+
 def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
     """The paper's procedure against the design model times the fine/design ratio model (module doc, 9).
 
@@ -182,25 +207,17 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
         return {}
     fields = pairs["fields"]
     pair_rows = pairs["fine"].get(PAIRS_FINE_MODEL, [])
-    marked = [n for n, sp in doc["series"].items() if sp.get("end_to_end")]
-    groups: dict[tuple, list] = {}
-    for name in marked:
-        for r, s in done_runs(runs, name):
-            groups.setdefault(_model_key(r.overrides), []).append((r, s))
-    training: dict[tuple, list] = {}  # a pair's fine run at an end-to-end set: scatter only, never the mean
-    for r, s in done_runs(runs, PAIRS_FINE_MODEL):
-        if _model_key(r.overrides) in groups:
-            training.setdefault(_model_key(r.overrides), []).append((r, s))
+    marked = end_to_end_series(doc)
+    groups, training = end_to_end_groups(doc, runs)
     done = [item for name in doc["series"] for item in done_runs(runs, name)]
     enough = len(pair_rows) >= min_pairs(len(fields))
     # one degree of freedom per set says little about the seed scatter: it is pooled over the sets
-    rel_sd, rel_dof = pooled_relative_sd([[s["rate_kg_s"] for _, s in items + training.get(key, [])]
-                                          for key, items in groups.items()])
+    rel_sd, rel_dof = pooled_relative_sd(seed_groups(groups, training))
     entries, models = [], []
     for key, items in groups.items():
         r0 = items[0][0]
         theta = [float(r0.overrides[f]) for f in fields]
-        m, se, n = _fit_se(items, rel_sd if rel_dof else None)
+        m, se, n = fit_se(items, rel_sd if rel_dof else None)
         e: dict = {"runs": [r.name for r, _ in items], "fields": dict(zip(fields, theta)),
                    "training_runs_left_out": [r.name for r, _ in training.get(key, [])],
                    "particle_wall_friction": _wall_friction(doc, r0),
@@ -208,7 +225,7 @@ def end_to_end(doc: dict, runs: list, pairs: dict) -> dict:
         design = _design_runs_like(doc, done, r0)
         others = [p for p in pair_rows if [p["fields"][f] for f in fields] != theta]
         if design and enough and len(others) >= min_refit_pairs(len(fields)):
-            dm, dse, _ = _fit_se(design)
+            dm, dse, _ = fit_se(design)
             ratio, ratio_rel_sd = (float(v[0]) for v in _ratio_model(
                 doc, fields, others, min_pairs=min_refit_pairs(len(fields))).predict([theta]))
             pred = dm * ratio
@@ -254,7 +271,7 @@ def wall_friction_at_design(doc: dict, runs: list, marked: list[str], done: list
         low, high = _design_runs_like(doc, done, a), _design_runs_like(doc, done, b)
         if not (low and high):
             continue
-        (lm, lse, _), (hm, hse, _) = _fit_se(low), _fit_se(high)
+        (lm, lse, _), (hm, hse, _) = fit_se(low), fit_se(high)
         out.append({"fields": {f: float(a.overrides[f]) for f in fields}, "low_friction": _wall_friction(doc, a),
                     "high_friction": _wall_friction(doc, b), "low_runs": [x.name for x, _ in low],
                     "high_runs": [x.name for x, _ in high], "low_rate_kg_s": lm, "high_rate_kg_s": hm,
