@@ -566,8 +566,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the unit box, both ends of the ridge), M prior-box points far outside its 95 % "
                                    "region, add the experiment's reference sets, run them (resumable store "
                                    "DIR/validation.sqlite) and give two verdicts: does the simulator confirm the "
-                                   "surrogate (z-scores at all points) and does each posterior member reproduce the "
-                                   "measurement (band check). Writes validation.json/.csv/.md and a figure into DIR.")
+                                   "surrogate (z-scores at all points: an emulator check, the correction cancels) and "
+                                   "does each posterior member reproduce the measurement (band check). Writes "
+                                   "validation.json/.csv/.md and a figure into DIR. The whole chain (correction x "
+                                   "surrogate against runs of the fine model) is checked by `python -m "
+                                   "studies.fidelity chain-series` / `chain-check` (docs/calibration.md).")
     v.add_argument("posterior", metavar="posterior.nc")
     v.add_argument("--k", type=_int_at_least(1), required=True, metavar="K", help="number of posterior members to run")
     v.add_argument("--k-outside", type=_int_at_least(0), default=3, metavar="M",

@@ -30,7 +30,8 @@ factor or the paired runs' ratio model, :func:`bayescal.inference.likelihood.cor
   (:func:`bayescal.inference.likelihood.total_variance`) with the simulator's standard error in place of the
   GP term (the simulator replaced the surrogate).
 
-Verdict (a), "does the DEM confirm the surrogate", uses the z-scores at ALL rerun points (posterior,
+Verdict (a), the emulator check, "does the DEM confirm the surrogate", uses the z-scores at ALL rerun
+points (posterior,
 outside and reference): if the surrogate is right they are roughly standard normal, so a share of |z| <=
 Z_LIMIT far below the expected 95.4 % (one-sided binomial p < SHARE_ALPHA) fails it, and so does a
 systematic offset: |mean z| > OFFSET_SE standard errors (sd / sqrt(n)), or a two-sided sign test on how
@@ -41,6 +42,11 @@ points above) while all its posterior members still pass the band check (b).
 
 Verdict (b), "does each posterior point reproduce the measurement", is the band check above for the
 posterior members only; the outside points are expected NOT to reproduce it and are reported beside it.
+
+Both rerun the simulator the surrogate was trained on, so (a) checks the emulator only: the correction f
+multiplies the DEM and the surrogate alike and cancels, and (b) takes f on trust. The check of the whole
+chain, f(theta) mu(theta) against runs of the fine model the correction stands for, is
+:mod:`bayescal.diagnostics.chain` (for the shipped calibration ``python -m studies.fidelity chain-check``).
 
 Written to DIR: ``validation.json``, ``validation.csv``, ``validation.md`` and the figure
 ``validation.png`` / ``.pdf``.
@@ -72,6 +78,10 @@ OUTSIDE_CANDIDATES = 20_000  # uniform prior-box sample the outside points are p
 OUTSIDE_SEED = 20_261_213
 OUTSIDE_SIGMAS = 3.0  # ... where the surrogate's corrected rate is this many sd (likelihood's) from the measurement
 HPD_MASS = 0.95
+EMULATOR_ONLY = ("(a) is an emulator check: the simulator rerun is the one the surrogate was trained on, so the "
+                 "correction f cancels. The whole chain (f x surrogate against runs of the fine model) is checked "
+                 "by bayescal.diagnostics.chain (shipped calibration: `python -m studies.fidelity chain-check`, "
+                 "docs/calibration.md).")
 
 
 def pick_posterior_members(bundle: Any, k: int, hpd: float = HPD_MASS) -> np.ndarray:
@@ -193,7 +203,7 @@ def surrogate_verdict(z: Any, diffs_kg_s: Any = None, kinds: Any = None) -> dict
     doc); ``diffs_kg_s`` (DEM - surrogate, corrected) and ``kinds`` only add numbers to the record."""
     z = np.asarray([v for v in (z if z is not None else []) if v is not None], dtype=float)
     n = int(z.size)
-    out: dict[str, Any] = {"question": "does the DEM confirm the surrogate?", "n_points": n,
+    out: dict[str, Any] = {"question": "does the DEM confirm the surrogate?", "check": "emulator", "n_points": n,
                            "z_limit": Z_LIMIT, "expected_share_within": Z_SHARE_EXPECTED,
                            "share_alpha": SHARE_ALPHA, "offset_se_limit": OFFSET_SE, "sign_alpha": SIGN_ALPHA}
     if kinds is not None:
@@ -325,6 +335,7 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
         "hpd_mass": HPD_MASS,
         "hpd_log_posterior_threshold": thr,
         "surrogate_check": sur_v,
+        "surrogate_check_scope": EMULATOR_ONLY,
         "measurement_check": meas_v,
         "share_inside": meas_v["share_inside"],
         "n_posterior_points_run": meas_v["n_points"],
@@ -426,14 +437,15 @@ def markdown_table(result: dict, exp: Any) -> str:
         lines.append("| " + " | ".join([r["label"], r["kind"], *[f"{r['params'][n]:.4g}" for n in exp.names], sur,
                                          dem, str(r["n_runs"]), num(r.get("z"), "+.2f"), yn[r.get("in_hpd")],
                                          yn[r["inside_band"]]]) + " |")
-    lines += ["", "(a) Does the DEM confirm the surrogate? " + surrogate_verdict_text(result["surrogate_check"]),
+    lines += ["", "(a) Emulator check: does the DEM confirm the surrogate? "
+              + surrogate_verdict_text(result["surrogate_check"]),
               "", "(b) Does each posterior point reproduce the measurement? "
               + measurement_verdict_text(result["measurement_check"], m["rate_kg_s"], m["sigma_kg_s"]), "",
               f"Measurement {m['rate_kg_s']} ± {m['sigma_kg_s']} kg/s; band ± {m['band_sigmas']:g} σ_tot. Surrogate "
               f"RMSE at these points {num(result['surrogate_rmse_kg_s'], '.4f')} kg/s (max |error| "
               f"{num(result['surrogate_max_abs_error_kg_s'], '.4f')}). z = (DEM − surrogate) / "
               "sqrt(σ_GP² + σ_DEM²), σ_DEM the larger of the run's standard error and the GP's run scatter "
-              "/ √n."]
+              "/ √n.", "", EMULATOR_ONLY]
     return "\n".join(lines)
 
 

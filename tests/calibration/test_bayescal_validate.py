@@ -139,7 +139,8 @@ def test_validate_runs_spread_members_and_references_and_resumes(well_fitted, tm
     for name in ("validation.csv", "validation.md", "validation.png", "validation.pdf"):
         assert (out / name).stat().st_size > 200, name
     assert "posterior 1" in printed and "in band" in printed and "outside 3" in printed
-    assert "(a) Does the DEM confirm the surrogate? **confirmed**" in printed
+    assert "(a) Emulator check: does the DEM confirm the surrogate? **confirmed**" in printed
+    assert "correction f cancels" in printed and "chain-check" in printed
     assert "(b) Does each posterior point reproduce the measurement?" in printed
     # resume: nothing is rerun and the picks stay
     from bayescal.campaign.store import CampaignStore
@@ -178,7 +179,8 @@ def test_surrogate_verdict_fails_on_a_biased_simulator(well_fitted, tmp_path):
     from bayescal.reporting.report.sections import _validation_verdicts
 
     a, b = _validation_verdicts(res, res["rows"], 0.47, 0.02)
-    assert a.kind == "warn" and a.text.startswith("(a) Does the simulator confirm the surrogate? **not confirmed")
+    assert a.kind == "warn" and a.text.startswith("(a) Emulator check: does the simulator confirm the surrogate? "
+                                            "**not confirmed")
     assert b.kind == "ok" and "**reproduced**: 4 of 4 posterior members" in b.text
     # a validation.json of the older format (z-scores only) is judged from its z-scores, said so
     old = {"rows": [{"kind": "posterior", "inside_band": True}] * 6,

@@ -489,7 +489,8 @@ def _validation_verdicts(data: dict, rows_in: list[dict], y: Any, sg: Any) -> li
     """The two verdicts of `bayescal validate` as notes: (a) does the simulator confirm the surrogate (z-scores
     at every rerun point), (b) does each posterior member reproduce the measurement (band check). A
     validation.json written before the verdicts existed gets (a) from its stored z-scores."""
-    from bayescal.diagnostics.validate import measurement_verdict_text, surrogate_verdict, surrogate_verdict_text
+    from bayescal.diagnostics.validate import (EMULATOR_ONLY, measurement_verdict_text, surrogate_verdict,
+                                               surrogate_verdict_text)
 
     b: list[Block] = []
     sc = data.get("surrogate_check") if isinstance(data.get("surrogate_check"), dict) else None
@@ -500,10 +501,11 @@ def _validation_verdicts(data: dict, rows_in: list[dict], y: Any, sg: Any) -> li
                  "surrogate's run scatter; rerun it for the full record)")
     if sc is not None:
         kind = "ok" if sc.get("confirmed") else "warn" if sc.get("confirmed") is False else "info"
-        b.append(Note("(a) Does the simulator confirm the surrogate? " + surrogate_verdict_text(sc) + older
+        b.append(Note("(a) Emulator check: does the simulator confirm the surrogate? " + surrogate_verdict_text(sc)
+                      + older
                       + " A right surrogate gives z roughly standard normal at points it was not trained on, "
                         "including the points outside the posterior's region, where it says the rate is not the "
-                        "measured one.", kind))
+                        "measured one. " + EMULATOR_ONLY, kind))
     post = [r for r in rows_in if r.get("kind") == "posterior" and r.get("inside_band") is not None]
     share = data.get("share_inside")
     if share is None and post:
