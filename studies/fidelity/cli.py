@@ -1,5 +1,6 @@
-"""The fidelity study's command line, `python -m studies.fidelity status|run|analyse|pairs`: the runs are
-study.py's, the results analyse.py's, the paired-runs CSV export.py's; only this module imports them all."""
+"""The fidelity study's command line, `python -m studies.fidelity status|run|analyse|pairs|chain-series|chain-check`:
+the runs are study.py's, the results analyse.py's, the paired-runs CSV export.py's, the whole-chain validation
+chain.py's; only this module imports them all."""
 
 from __future__ import annotations
 
@@ -19,6 +20,17 @@ def main(argv=None) -> int:
     p = sub.add_parser("pairs", help="write the paired runs as an experiment's [correction] paired_runs CSV")
     p.add_argument("--experiment", required=True, help="the experiment file whose parameters and DEM model they are for")
     p.add_argument("--out", required=True, help="the CSV to write (replaced whole)")
+    for name, what in (("chain-series", "write the whole-chain validation's members into study.toml as a series "
+                                        "of the paper's procedure (starts no run)"),
+                       ("chain-check", "judge the whole chain (design-model GP x correction) by the done runs of "
+                                       "that series")):
+        p = sub.add_parser(name, help=what)
+        p.add_argument("--posterior", required=True, help="the posterior file (bayescal fit) of the calibration")
+        if name == "chain-series":
+            p.add_argument("--k", type=int, default=3, help="members (at least 3; default 3)")
+            p.add_argument("--along", default="mu0", help="the parameter whose quantiles they span (default mu0)")
+        else:
+            p.add_argument("--out", required=True, help="folder for chain.json and chain.md")
     args = ap.parse_args(argv)
     doc, runs = study.load_study()
     if args.command == "analyse":
@@ -29,5 +41,10 @@ def main(argv=None) -> int:
         from studies.fidelity.export import cmd_pairs
 
         return cmd_pairs(doc, runs, args)
+    if args.command.startswith("chain-"):
+        from studies.fidelity import chain
+
+        return {"chain-series": chain.cmd_chain_series, "chain-check": chain.cmd_chain_check}[args.command](
+            doc, runs, args)
     return {"status": study.cmd_status, "run": study.cmd_run}[args.command](doc, runs, args)
 

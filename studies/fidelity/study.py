@@ -4,6 +4,8 @@
     python -m studies.fidelity run [--series NAME ...] [--workers N] [--threads T]
     python -m studies.fidelity analyse            # Beverloo fit, checks, plots, results.json
     python -m studies.fidelity pairs --experiment E.toml --out pairs.csv   # paired runs for [correction]
+    python -m studies.fidelity chain-series --posterior P.nc      # whole-chain validation members (studies/fidelity/chain.py)
+    python -m studies.fidelity chain-check --posterior P.nc --out DIR
 
 A run is (series, diameter, seed); it is done when `runs/<run>/summary.json` exists (written atomically by
 `dem.silo.run_silo` at the end of the run). Done runs are never redone; a killed run leaves no summary and
@@ -29,6 +31,7 @@ from studies.run_lock import claim_run, run_in_pool, runs_to_run
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
+POINT_DECIMALS = 4  # a point set's values are rounded to this many decimals, so a run's parameters read as meant
 
 
 @dataclass(frozen=True)
@@ -66,15 +69,26 @@ def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
                     if spec.get("scale_count", True):
                         ov["particles.count"] = round(n_ref * (d_ref / float(d)) ** 3)
                     ov.update(spec.get("overrides", {}))
+                    if "hold_mass_density_kg_m3" in spec:
+                        ov["particles.count"] = mass_held_count(ov, float(spec["hold_mass_density_kg_m3"]), series)
                     runs.append(Run(f"{series}{tag}-d{float(d) * 1e3:g}-s{seed}", series, spec["set"], float(d),
                                     int(seed), ov, tag.lstrip("-")))
     return doc, runs
 
 
+def mass_held_count(overrides: dict, density_kg_m3: float, series: str) -> int:
+    """The grain count of a series with ``hold_mass_density_kg_m3 = RHO``: its bed keeps the mass it has at RHO
+    whatever the run's density (the paper's 1.7 kg: 60000 grains of 3 mm at 2000 kg/m3), count x RHO / rho."""
+    if "particles.count" not in overrides or "particles.density_kg_m3" not in overrides:
+        raise SystemExit(f"study.toml: series.{series}.hold_mass_density_kg_m3 needs particles.count and "
+                         "particles.density_kg_m3 among its set's, point's or overrides' fields")
+    return round(int(overrides["particles.count"]) * density_kg_m3 / float(overrides["particles.density_kg_m3"]))
+
+
 def point_set(doc: dict, name: str, where: str) -> list[dict]:
     """The points of ``[point_sets.NAME]``: a seeded Latin hypercube of ``n`` points over ``box`` (dotted DEM
     fields and their [low, high]), then the ``extra`` points (values in the box's field order), each value
-    rounded to 4 decimals so the run's parameters read as they were meant."""
+    rounded to POINT_DECIMALS decimals so the run's parameters read as they were meant."""
     from scipy.stats import qmc
 
     ps = doc.get("point_sets", {}).get(name)
@@ -90,7 +104,7 @@ def point_set(doc: dict, name: str, where: str) -> list[dict]:
             raise SystemExit(f"study.toml: point_sets.{name}.extra {extra} must give {len(fields)} values "
                              f"({', '.join(fields)}) inside the box")
         rows.append([float(v) for v in extra])
-    return [{f: round(float(v), 4) for f, v in zip(fields, row)} for row in rows]
+    return [{f: round(float(v), POINT_DECIMALS) for f, v in zip(fields, row)} for row in rows]
 
 
 def base_config(doc: dict):
