@@ -30,7 +30,7 @@ from pathlib import Path
 
 from dem.materials import effective_youngs_modulus, hertz_contact_time_s, rayleigh_time_s
 
-from studies.fidelity.pairs import END_TO_END_Z, _fit_se, _quotient
+from studies.fidelity.pairs import END_TO_END_Z, _quotient, fit_se
 from studies.fidelity.records import done_runs
 
 REPO = Path(__file__).resolve().parents[2]
@@ -94,7 +94,7 @@ def paper_set(doc: dict, runs: list, results: dict) -> dict | None:
         row = {"series": name, "cause": spec["paper_set_cause"], "baseline": spec["compare_to"],
                "runs": [r.name for r, _ in cause], "baseline_runs": [r.name for r, _ in base]}
         if cause and base:
-            (cm, cse, _), (bm, bse, _) = _fit_se(cause), _fit_se(base)
+            (cm, cse, _), (bm, bse, _) = fit_se(cause), fit_se(base)
             q, q_se = _quotient(cm, cse, bm, bse)
             row.update(rate_kg_s=cm, rate_se_kg_s=cse, baseline_kg_s=bm, baseline_se_kg_s=bse,
                        relative_change=q - 1.0, relative_change_se=q_se,
