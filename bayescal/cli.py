@@ -326,10 +326,29 @@ def _refine(a: argparse.Namespace, exp, out: Path) -> int:
         return _design_exit(store)
 
 
+def _joint_posterior(path: str):
+    """The joint posterior at ``path`` (:mod:`bayescal.joint.posterior`), or None for a single experiment's."""
+    from bayescal.joint.posterior import joint_posterior
+
+    return joint_posterior(path)
+
+
 def cmd_validate(a: argparse.Namespace) -> int:
     from bayescal.diagnostics.validate import run_validation
     from bayescal.reporting.plots import validation_plot
 
+    jp = _joint_posterior(a.posterior)
+    if jp is not None:  # every experiment's simulator, then: one set reproducing them all?
+        from bayescal.diagnostics.joint import validate_joint
+
+        doc = validate_joint(jp, a.k, a.out, simulator=a.simulator, experiment=a.experiment, k_outside=a.k_outside,
+                             replicates=a.replicates, references=not a.no_references, workers=a.workers,
+                             threads_per_run=a.threads_per_run, scheduler=a.scheduler,
+                             use_stored_simulator=a.use_stored_simulator, progress=_progress(a), log=_log,
+                             figures=validation_plot)
+        for line in doc["lines"] + doc["files"]:
+            print(line)
+        return 1 if doc["not_run"] else 0
     res = run_validation(a.posterior, a.k, a.out, k_outside=a.k_outside, replicates=a.replicates,
                          references=not a.no_references,
                          workers=a.workers, threads_per_run=a.threads_per_run, scheduler=a.scheduler,
@@ -421,7 +440,13 @@ def cmd_export_sets(a: argparse.Namespace) -> int:
     why = unwritable_reason(out, folder=True)
     if why:
         raise BayescalError(f"cannot write the sets into {out}: {why}; choose another --out")
-    res = export_sets(a.posterior, out, n_members=a.n_members, validation=a.validation, log=_log)
+    jp = _joint_posterior(a.posterior)
+    if jp is not None:  # every experiment's predicted value and conventions, per set
+        from bayescal.reporting.joint import export_sets_joint
+
+        res = export_sets_joint(jp, out, n_members=a.n_members, validation=a.validation, log=_log)
+    else:
+        res = export_sets(a.posterior, out, n_members=a.n_members, validation=a.validation, log=_log)
     print(res["table"])
     for f in res["files"]:
         print(f)
@@ -431,7 +456,14 @@ def cmd_export_sets(a: argparse.Namespace) -> int:
 def cmd_plot(a: argparse.Namespace) -> int:
     from bayescal.reporting.plots import plot_all
 
-    files = plot_all(a.posterior, a.out, which=a.only.split(",") if a.only else None)
+    which = a.only.split(",") if a.only else None
+    jp = _joint_posterior(a.posterior)
+    if jp is not None:  # each experiment's figures into OUT/KEY/
+        from bayescal.reporting.joint import plot_joint
+
+        files = plot_joint(jp, a.out, which)
+    else:
+        files = plot_all(a.posterior, a.out, which=which)
     for f in files:
         print(f)
     return 0
@@ -441,7 +473,13 @@ def cmd_analyse(a: argparse.Namespace) -> int:
     from bayescal.diagnostics.analysis import analyse_posterior
     from bayescal.reporting.plots import analysis_figures
 
-    res = analyse_posterior(a.posterior, a.out, n_base=a.n_base, seed=a.seed, log=_log, figures=analysis_figures)
+    jp = _joint_posterior(a.posterior)
+    if jp is not None:  # each experiment's analysis into OUT/KEY/, then the joint checks
+        from bayescal.diagnostics.joint import analyse_joint
+
+        res = analyse_joint(jp, a.out, n_base=a.n_base, seed=a.seed, log=_log, figures=analysis_figures)
+    else:
+        res = analyse_posterior(a.posterior, a.out, n_base=a.n_base, seed=a.seed, log=_log, figures=analysis_figures)
     for s in res["verdict"]["sentences"]:
         print(s)
     for f in res["files"]:
@@ -454,7 +492,20 @@ def cmd_report(a: argparse.Namespace) -> int:
     from bayescal.inference.posterior import fit_settings
     from bayescal.reporting.report import build_report
 
+    from bayescal.joint.config import is_joint_file, load_joint
+
     settings = None
+    if is_joint_file(a.target):  # a joint file: the joint section, then each experiment's report
+        from bayescal.reporting.joint import build_joint_report
+
+        if a.posterior is None:
+            settings = fit_settings(load_joint(a.target).experiment, walkers=a.walkers, max_steps=a.max_steps,
+                                    block_steps=a.block_steps, seed=a.seed, ensembles=a.ensembles)
+        res = build_joint_report(a.target, a.out, posterior=a.posterior, validation_dir=a.validation,
+                                 analysis_dir=a.analysis, log=_log, settings=settings, analyse=not a.no_analysis)
+        for key in ("html", "markdown", "files_dir"):
+            print(res[key])
+        return 0
     if a.posterior is None:
         store, exp = open_target(a.target)
         store.close()

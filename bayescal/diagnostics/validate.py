@@ -446,8 +446,8 @@ def _simulator(bundle: Any, posterior_path: str | Path, simulator: str | None, e
     from bayescal.experiment.config import load_experiment
 
     exp = bundle.experiment
-    if experiment is not None:
-        exp = load_experiment(experiment)
+    if experiment is not None:  # a file, or an Experiment (a joint file's experiment: bayescal.diagnostics.joint)
+        exp = load_experiment(experiment) if isinstance(experiment, (str, Path)) else experiment
         if exp.config_hash() != bundle.experiment.config_hash():
             raise BayescalError(f"--experiment {experiment}: not the experiment {posterior_path} was fitted on (config "
                                 f"hash {exp.config_hash()} != {bundle.experiment.config_hash()}); give the "

@@ -9,6 +9,15 @@ shared errors drawn once per draw for all experiments) and ``rate__KEY`` (observ
 the attributes ``joint`` (the joint file resolved: every experiment's document, the shared errors),
 ``joint_checks`` (:mod:`bayescal.joint.checks`, JSON) and the joint ``likelihood``. Each experiment's
 surrogate is saved as ``<stem>.joint.KEY.surrogate.json`` (the primary's also as ``<stem>.surrogate.json``).
+
+Beside it, one posterior file per experiment, ``<stem>.joint.KEY.nc`` (:func:`member_path`): the joint draws in
+that experiment's parameter order, in the single fit's layout for that experiment's marginal model
+(:func:`bayescal.joint.model.member_experiment`: its own design model, campaign, surrogate and
+correction with the shared errors folded in, over the joint box), with its own prior-data check and the
+attributes ``joint_member`` (KEY) and ``joint_posterior`` (the joint file's name). Its surrogate is the
+``<stem>.joint.KEY.surrogate.json`` above (the name ``load_posterior`` looks for beside it), so every command that
+reads a single posterior reads it; the commands given the joint posterior run on each of these
+(:mod:`bayescal.joint.posterior`).
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ from dem import atomic
 
 from bayescal.errors import BayescalError
 from bayescal.joint.config import JointConfig
-from bayescal.joint.model import JointModel
+from bayescal.joint.model import JointModel, member_experiment
 
 
 @dataclass
@@ -44,6 +53,27 @@ class MemberFit:
 
 def joint_surrogate_path(out: str | Path, key: str) -> Path:
     return Path(out).with_suffix(f".joint.{key}.surrogate.json")
+
+
+def member_path(out: str | Path, key: str) -> Path:
+    """Experiment ``key``'s own posterior file of the joint posterior ``out`` (its surrogate beside it is
+    :func:`joint_surrogate_path`: ``member_path(out, k).with_suffix(".surrogate.json")``)."""
+    return Path(out).with_suffix(f".joint.{key}.nc")
+
+
+def reorder_result(result: Any, cols: list[int]) -> Any:
+    """An EnsembleResult with its parameters in the order ``cols`` (indices into its own): the draws, the
+    autocorrelation times and the convergence numbers, permuted alike."""
+    if cols == list(range(len(result.names))):
+        return result
+    from dataclasses import replace
+
+    names = [result.names[j] for j in cols]
+    dg = result.diagnostics
+    dg = replace(dg, names=names, rhat=dg.rhat[cols], ess_bulk=dg.ess_bulk[cols], ess_tail=dg.ess_tail[cols],
+                 ensemble_mean=dg.ensemble_mean[:, cols], ensemble_ess_bulk=dg.ensemble_ess_bulk[:, cols])
+    ens = [replace(r, names=names, chain=r.chain[..., cols], tau=np.asarray(r.tau)[cols]) for r in result.ensembles]
+    return replace(result, names=names, ensembles=ens, diagnostics=dg)
 
 
 def campaign_path(experiment: Any) -> Path:
@@ -108,7 +138,7 @@ def joint_inference_data(result: Any, model: JointModel, fits: dict[str, MemberF
     from bayescal.inference.netcdf import measured_units, to_inference_data
 
     key0 = model.keys[0]
-    view = model.single_view(key0, model.experiment)
+    view = model.single_view(key0, member_experiment(model.config, key0))
     f0 = fits[key0]
     idata = to_inference_data(result, view, surrogate=f0.surrogate, cv=f0.cv, design=f0.design,
                               provenance={**f0.provenance, **provenance}, prior_draws=prior_draws, seed=seed,
@@ -135,6 +165,22 @@ def joint_inference_data(result: Any, model: JointModel, fits: dict[str, MemberF
     idata.posterior.attrs.update({"joint": json.dumps(model.config.as_dict()), "joint_experiments": json.dumps(
         model.keys), "joint_checks": json.dumps(checks), "likelihood": model.likelihood_text()})
     return idata
+
+
+def member_inference_data(result: Any, model: JointModel, key: str, fit: MemberFit, *, seed: int,
+                          prior_draws: int, provenance: dict, joint_name: str) -> tuple[Any, Any]:
+    """Experiment ``key``'s own posterior file of the joint fit (the module doc) and its prior-data check."""
+    from bayescal.inference.conflict import prior_data_check
+    from bayescal.inference.netcdf import to_inference_data
+
+    view = model.single_view(key, member_experiment(model.config, key))
+    res = reorder_result(result, model.columns[key])
+    idata = to_inference_data(res, view, surrogate=fit.surrogate, cv=fit.cv, design=fit.design,
+                              provenance={**fit.provenance, **provenance}, prior_draws=prior_draws, seed=seed,
+                              observables=fit.observables)
+    check = prior_data_check(view, flat_draws(res), seed=seed)
+    idata.posterior.attrs.update({**check.as_attrs(), "joint_member": key, "joint_posterior": joint_name})
+    return idata, check
 
 
 def fit_joint(config: JointConfig, out: str | Path, *, settings: Any = None, progress: bool = False,
@@ -168,19 +214,22 @@ def fit_joint(config: JointConfig, out: str | Path, *, settings: Any = None, pro
             "joint_campaigns": json.dumps({k: f.provenance for k, f in fits.items()}, default=str)}
     idata = joint_inference_data(res, model, fits, seed=fs.seed, prior_draws=fs.prior_draws, provenance=prov,
                                  checks=checks)
-    from bayescal.inference.conflict import prior_data_check
-
-    view = model.single_view(model.keys[0], model.experiment)  # the primary's check, as a single fit has it
-    check = prior_data_check(view, draws, seed=fs.seed)
-    for line in check.log_lines():  # as the single fit says it: an info line, a warning line per check that fires
-        log(f"{model.keys[0]}: {line}" if not line.startswith("warning:") else
-            f"warning: {model.keys[0]}: {line[len('warning:'):].lstrip()}")
-    idata.posterior.attrs.update(check.as_attrs())
     out = Path(out)
+    members = {}
+    for k in model.keys:  # each experiment's own file; its check, as a single fit says it
+        members[k], check = member_inference_data(res, model, k, fits[k], seed=fs.seed, prior_draws=fs.prior_draws,
+                                                  provenance=prov, joint_name=out.name)
+        for line in check.log_lines():  # an info line, a warning line per check that fires
+            log(f"{k}: {line}" if not line.startswith("warning:") else f"warning: {k}: {line[len('warning:'):].lstrip()}")
+        if k == model.keys[0]:  # the primary's check on the joint file too, as a single fit has it
+            idata.posterior.attrs.update(check.as_attrs())
     # the posterior and its surrogates together, as the single fit writes them: all renamed into place or none
     files = {out: idata_bytes(idata), out.with_suffix(".surrogate.json"): fits[model.keys[0]].surrogate.to_json()}
     files.update({observable_surrogate_path(out, name): v["surrogate"].to_json()
                   for name, v in fits[model.keys[0]].observables.items()})
     files.update({joint_surrogate_path(out, k): f.surrogate.to_json() for k, f in fits.items()})
+    files.update({member_path(out, k): idata_bytes(m) for k, m in members.items()})
+    files.update({observable_surrogate_path(member_path(out, k), name): v["surrogate"].to_json()
+                  for k, f in fits.items() for name, v in f.observables.items()})
     atomic.write_files(files)
     return idata, res, checks

@@ -54,6 +54,28 @@ def fold_shared(correction: Any, factor: float, rel_sigma: float) -> Any:
                                sigma=math.hypot(correction.sigma, rel_sigma))
 
 
+def shared_fold(config: JointConfig, key: str) -> tuple[float, float]:
+    """(product of the shared factors, root-sum-square of the shared relative sds) of experiment ``key``: its
+    shared errors folded into one factor and one relative sd (its marginal in the joint model)."""
+    mine = [s for s in config.shared if key in s.members]
+    return float(np.prod([s.factor for s in mine])), math.sqrt(sum(s.sigma ** 2 for s in mine))
+
+
+def member_experiment(config: JointConfig, key: str) -> Any:
+    """Experiment ``key`` as its marginal in the joint fit: its own parameter specs and order over the joint
+    box, its ``[correction]`` with its shared factors and sds folded in (:func:`shared_fold`; on the constant
+    factor and sd, which multiply a paired-run ratio model too), the primary's [fit]. What each experiment's own
+    posterior file of a joint fit stores (:mod:`bayescal.joint.fit`)."""
+    exp = config.experiments[config.keys.index(key)]
+    box = {p.name: p for p in config.experiment.parameters}
+    params = tuple(dataclasses.replace(p, low=box[p.name].low, high=box[p.name].high) for p in exp.parameters)
+    factor, sigma = shared_fold(config, key)
+    corr = exp.correction
+    if factor != 1.0 or sigma > 0.0:
+        corr = dataclasses.replace(corr, factor=corr.factor * factor, sigma=math.hypot(corr.sigma, sigma))
+    return dataclasses.replace(exp, parameters=params, correction=corr, fit=config.experiment.fit)
+
+
 class JointModel:
     """Vectorised joint log prior / likelihood / posterior over rows of theta (n, d) in the joint parameter
     order (``config.experiment.names``); ``members`` maps each experiment's name to its PosteriorModel (over
@@ -70,12 +92,9 @@ class JointModel:
         names = self.experiment.names
         self.columns = {k: [names.index(n) for n in m.experiment.names] for k, m in self.members.items()}
         self.y = np.array([m.measurement.rate_kg_s for m in self.members.values()])
-        self.factor = np.ones(len(self.keys))
-        self.shared_sigma2 = np.zeros(len(self.keys))
-        for s in config.shared:
-            for k in s.members:
-                self.factor[self.keys.index(k)] *= s.factor
-                self.shared_sigma2[self.keys.index(k)] += s.sigma ** 2
+        folds = [shared_fold(config, k) for k in self.keys]
+        self.factor = np.array([f for f, _ in folds])
+        self.shared_sigma2 = np.array([s ** 2 for _, s in folds])
         self.grouped = [i for i, k in enumerate(self.keys) if any(k in s.members for s in config.shared)]
 
     def member_theta(self, key: str, theta: np.ndarray) -> np.ndarray:

@@ -299,16 +299,18 @@ def test_a_joint_file_through_bayescal_fit(joint_fit):
 
 
 def test_analyse_and_report_run_on_the_joint_posterior(joint_fit):
-    """`bayescal analyse` and `bayescal report` on the joint posterior run (~35 s: the figures); what they say
-    is the primary experiment's (its rate's sensitivity, its campaign), not yet the joint calibration's."""
+    """`bayescal analyse` and `bayescal report` on the joint posterior (~35 s: the figures): each experiment's
+    own analysis (the heap's of its angle), and the report of the joint file with both experiments."""
     joint, out, _, _ = joint_fit
     analysis = joint.parent / "analysis"
     assert main(["analyse", str(out), "--out", str(analysis), "--n-base", "64", "-q"]) == 0
-    assert (analysis / "analysis.json").is_file()
+    assert json.loads((analysis / "heap" / "analysis.json").read_text())["experiment"] == "heap"
+    assert set(json.loads((analysis / "joint_analysis.json").read_text())["experiments"]) == {"outlet_35mm", "heap"}
     report = joint.parent / "report" / "report.html"
-    assert main(["report", str(joint.parent / "silo.toml"), "--posterior", str(out), "--out", str(report),
-                 "--analysis", str(analysis), "-q"]) == 0
-    assert report.is_file()
+    assert main(["report", str(joint), "--posterior", str(out), "--out", str(report), "--analysis", str(analysis),
+                 "-q"]) == 0
+    page = report.read_text()
+    assert 'id="heap-analysis"' in page and 'id="outlet_35mm-analysis"' in page
 
 
 def test_the_shipped_joint_file_waits_for_the_heap_campaign(tmp_path, capsys):

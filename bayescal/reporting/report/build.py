@@ -35,8 +35,6 @@ def build_report(target: str | Path, out_html: str | Path, *, posterior: str | P
     the work folder). ``analysis_dir``: an existing analysis folder; without it the analysis is run into the
     work folder when :mod:`bayescal.diagnostics.analysis` imports (``analyse=False`` skips it).
     """
-    from bayescal.experiment.config import experiment_from_dict
-    from bayescal.inference.netcdf import read_idata
     from bayescal.inference.posterior import fit_campaign
 
     log = log or (lambda s: None)
@@ -49,8 +47,7 @@ def build_report(target: str | Path, out_html: str | Path, *, posterior: str | P
         raise BayescalError(f"--out {out_html}: cannot create folder ({e.strerror})") from None
     stem = out_html.stem
     work = out_html.parent / f"{stem}_work"
-    fig_dir = work / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
+    work.mkdir(parents=True, exist_ok=True)
     md_path = out_html.with_suffix(".md")
     files_dir = out_html.parent / f"{stem}_files"
 
@@ -62,6 +59,45 @@ def build_report(target: str | Path, out_html: str | Path, *, posterior: str | P
         fit_campaign(store, exp_target, posterior_path, log=log, settings=settings or exp_target.fit)
     else:
         posterior_path = Path(posterior)
+    search = [posterior_path.parent / "validation", out_html.parent / "validation", work / "validation"]
+    exp, blocks, c, info = report_blocks(store, exp_target, posterior_path, work, validation_dir=validation_dir,
+                                         search=search, analysis_dir=analysis_dir, analyse=analyse, log=log)
+    vdir, adir, det, sentences, post_info = (info[k] for k in ("vdir", "adir", "det", "sentences", "post_info"))
+    inputs = {"report target": str(target), "posterior file": str(posterior_path) + (" (fitted for this report)"
+                                                                                      if fitted_here else ""),
+              "validation folder": str(vdir) if vdir is not None else "none",
+              "analysis folder": str(adir) if adir is not None else "none",
+              "report written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+              "report by": f"bayescal {__version__}"}
+    blocks += _provenance_section(c, inputs)
+
+    title = f"Calibration report: {exp.name}"
+    subtitle = [f"Bayesian calibration of {len(exp.names)} DEM contact parameters against the measured silo discharge "
+                f"rate. Written {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')} UTC by bayescal {__version__}."]
+    page = render_html(title, subtitle, blocks)
+    atomic.write_text(out_html, page)
+    md_text, copied = render_markdown(title, subtitle, blocks, md_path, files_dir)
+    atomic.write_text(md_path, md_text)
+    log(f"report: wrote {out_html} ({out_html.stat().st_size / 1e6:.1f} MB), {md_path} and {len(copied)} figure(s) "
+        f"in {files_dir}")
+    store.close()
+    return {"html": out_html, "markdown": md_path, "files_dir": files_dir, "figures": copied, "work_dir": work,
+            "posterior": posterior_path, "validation": vdir,
+            "analysis": adir, "verdicts": det.verdicts(),
+            "determination": [p.as_dict() for p in det.params], "statement": sentences,
+            "converged": post_info["converged"]}
+
+
+def report_blocks(store: Any, exp_target: Any, posterior_path: Path, work: Path, *, validation_dir: Any,
+                  search: list[Path], analysis_dir: Any, analyse: bool, log: Callable[[str], None]) -> tuple:
+    """The report's sections of one experiment's posterior (figures in ``work/figures``): (the posterior's
+    experiment, the blocks, the section context, {vdir, adir, det, sentences, post_info}); the page around
+    them is :func:`build_report`'s (or a joint report's, :mod:`bayescal.reporting.joint`)."""
+    from bayescal.experiment.config import experiment_from_dict
+    from bayescal.inference.netcdf import read_idata
+
+    fig_dir = work / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
     idata = read_idata(posterior_path)
     a = idata.posterior.attrs
     try:  # the experiment the posterior was sampled with (its measurement and priors)
@@ -88,7 +124,6 @@ def build_report(target: str | Path, out_html: str | Path, *, posterior: str | P
     log("report: drawing the figures")
     plot_files = _plot_posterior(posterior_path, fig_dir, log)
 
-    search = [posterior_path.parent / "validation", out_html.parent / "validation", work / "validation"]
     vdata, vdir, vnote = load_validation(validation_dir, search)
     adata, adir, anote = load_analysis(analysis_dir, posterior_path, work, analyse=analyse, log=log)
 
@@ -122,26 +157,5 @@ def build_report(target: str | Path, out_html: str | Path, *, posterior: str | P
     blocks: list[Block] = warn + head + exp_blocks + design_blocks + sur_blocks + post_blocks \
         + _conflict_section(c) + val_blocks \
         + analysis_blocks + statement
-    inputs = {"report target": str(target), "posterior file": str(posterior_path) + (" (fitted for this report)"
-                                                                                      if fitted_here else ""),
-              "validation folder": str(vdir) if vdata is not None else "none",
-              "analysis folder": str(adir) if adata is not None else "none",
-              "report written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-              "report by": f"bayescal {__version__}"}
-    blocks += _provenance_section(c, inputs)
-
-    title = f"Calibration report: {exp.name}"
-    subtitle = [f"Bayesian calibration of {len(exp.names)} DEM contact parameters against the measured silo discharge "
-                f"rate. Written {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')} UTC by bayescal {__version__}."]
-    page = render_html(title, subtitle, blocks)
-    atomic.write_text(out_html, page)
-    md_text, copied = render_markdown(title, subtitle, blocks, md_path, files_dir)
-    atomic.write_text(md_path, md_text)
-    log(f"report: wrote {out_html} ({out_html.stat().st_size / 1e6:.1f} MB), {md_path} and {len(copied)} figure(s) "
-        f"in {files_dir}")
-    store.close()
-    return {"html": out_html, "markdown": md_path, "files_dir": files_dir, "figures": copied, "work_dir": work,
-            "posterior": posterior_path, "validation": vdir if vdata is not None else None,
-            "analysis": adir if adata is not None else None, "verdicts": det.verdicts(),
-            "determination": [p.as_dict() for p in det.params], "statement": sentences,
-            "converged": post_info["converged"]}
+    return exp, blocks, c, {"vdir": vdir if vdata is not None else None, "adir": adir if adata is not None else None,
+                            "det": det, "sentences": sentences, "post_info": post_info}
