@@ -7,6 +7,16 @@ the number of draws) is checked before a surrogate is fitted or an EIG computed.
 its EIG about the parameters (nats, +- its Monte Carlo standard error), the expected posterior sd of every
 parameter after it (beside today's), optionally the EIG about a derived quantity, and the DEM runs its
 surrogate rests on; candidates that cannot be computed yet say what they need.
+
+A candidate that shares an error with the posterior's experiments. In a joint posterior a ``[[shared]]`` error
+(:mod:`bayescal.joint.config`: a common factor F (1 + epsilon), epsilon ~ N(0, s^2), over the experiments it
+names) was learnt from their measurements D too, so for a candidate under it epsilon is not new noise: its
+predictive given theta is the Gaussian conditional of the joint model y ~ N(m', C) (:mod:`bayescal.joint.model`)
+given the earlier values, mean m'_c + C_co C_oo^-1 (y_o - m'_o), variance C_cc - C_co C_oo^-1 C_oc (e.g.
+Rasmussen & Williams 2006, Gaussian Processes for Machine Learning, eq. A.6), where taking it as independent
+(variance C_cc) overstates the candidate's noise and understates its EIG. That conditional is not built here
+yet, so such a candidate (its experiment named by a ``[[shared]]`` error of the posterior's joint file) is
+refused in one line before any compute (:func:`refuse_shared`), rather than given a wrong EIG.
 """
 
 from __future__ import annotations
@@ -77,6 +87,25 @@ def _progress_bar(total: int, enabled: bool):
                 leave=False)
 
 
+def refuse_shared(prepared: list[Prepared], bundle: Any, source: str) -> None:
+    """A one-line BayescalError for a ready candidate whose experiment a ``[[shared]]`` error of the
+    posterior's joint file names (the module doc: its EIG would need that error's conditional)."""
+    import json
+
+    shared = json.loads(bundle.idata.posterior.attrs.get("joint", "{}")).get("shared", [])
+    for p in prepared:
+        if p.status != "ready":
+            continue
+        for s in shared:
+            if p.experiment.name in s["members"]:
+                raise BayescalError(
+                    f"{source}: candidates.{p.spec.name}.experiment: experiment {p.experiment.name!r} is under the "
+                    f"shared error {s['name']!r} ([[shared]] of the posterior's joint file), which its measurements "
+                    f"have informed; its EIG would need that error conditioned on them and is not computed: give a "
+                    f"candidate experiment outside [[shared]] {s['name']!r}, or plan against a posterior fitted "
+                    f"without it")
+
+
 def plan_experiments(posterior: str | Path, candidates: str | Path, *, n_outer: int = DEFAULT_OUTER,
                      n_inner: int = DEFAULT_INNER, seed: int = 0, quantity: str | None = None,
                      progress: bool = False, log: Callable[[str], None] | None = None) -> dict:
@@ -95,6 +124,7 @@ def plan_experiments(posterior: str | Path, candidates: str | Path, *, n_outer: 
         raise BayescalError(f"{posterior} has {bundle.draws.shape[0]} draws, fewer than --draws {n_outer} + "
                             f"{n_inner} inner draws; ask for fewer")
     prepared = [prepare(c, exp, plan.min_pilot_runs) for c in plan.candidates]  # every check before compute
+    refuse_shared(prepared, bundle, plan.source)
     ready = [p for p in prepared if p.status == "ready"]
     rows = []
     with _progress_bar(n_outer * len(ready), progress) as bar:

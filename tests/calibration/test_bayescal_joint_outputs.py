@@ -119,3 +119,16 @@ def test_report_of_the_joint_file(joint):
         assert f'id="{k}"' in page and f'id="{k}-design"' in page and f'id="{k}-conflict"' in page
     if (d / "post" / "validation" / "joint_validation.json").is_file():
         assert "Joint validation" in page
+
+
+def test_plan_refuses_a_candidate_under_a_shared_error(joint, capsys):
+    """A candidate experiment under the posterior's [[shared]] error is refused in one line naming the field,
+    before any surrogate is fitted (its EIG would treat the learnt common factor as new independent noise)."""
+    d, _, post = joint
+    (d / "cands.toml").write_text('[candidates.again]\nexperiment = "outlet_20mm.toml"\nsigma_rel = 0.01\n')
+    capsys.readouterr()
+    assert main(["plan", str(post), str(d / "cands.toml"), "--draws", "50", "--inner", "200"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and "candidates.again.experiment" in err and "'common'" in err
+    assert "GP on" not in captured.out + captured.err
