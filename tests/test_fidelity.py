@@ -669,3 +669,36 @@ def test_paper_set_gap_and_its_causes_say_either_way(tmp_path, monkeypatch, caus
     assert step["step_over_rayleigh"] == pytest.approx(3.0, abs=0.01)
     assert step["contact_time_s"] == pytest.approx(15.6e-6, abs=0.05e-6)
     assert "not run" not in "\n".join(paper_set.paper_set_markdown(res))
+
+
+def test_next_pair_goes_where_the_posterior_needs_the_ratio():
+    """The next pair's criterion (studies.fidelity.next_pair): with pairs at the box's two ends in mu0 and a
+    posterior in the middle, a pair in the middle removes most of the ratio's posterior-mean variance; one on
+    top of an existing pair removes almost none (its variance there is already small), and one at the far end
+    of the box from the posterior less than the middle one. The latent covariance it rests on has the GP's
+    predictive variance on its diagonal."""
+    from bayescal.emulator.correction import RatioCorrection
+    from studies.fidelity.next_pair import rank_candidates
+
+    names = ["mu0", "mur", "rho", "cr"]
+    lows, highs = [0.05, 0.0, 1500.0, 0.2], [0.8, 0.1, 5500.0, 0.9]
+    rng = np.random.default_rng(0)
+    X = np.array([[0.05, 0.02, 2000, 0.5], [0.06, 0.08, 2000, 0.5], [0.78, 0.03, 2000, 0.5], [0.8, 0.07, 2000, 0.5],
+                  [0.1, 0.05, 2000, 0.5]])
+    ratio_true = 1.1 - 0.12 * X[:, 0]
+    design = np.full(len(X), 0.3)
+    ratio = RatioCorrection(lows, highs, names, over=["mu0", "mur"]).fit(
+        X, design, design * ratio_true, design_stderr_kg_s=np.full(len(X), 3e-4), fine_stderr_kg_s=np.full(len(X), 3e-4))
+    draws = np.column_stack([rng.normal(0.45, 0.04, 500), rng.uniform(0.0, 0.1, 500), np.full(500, 2400.0),
+                             np.full(500, 0.5)])
+    res = rank_candidates(ratio, draws, {"middle": np.array([0.45, 0.05, 2000, 0.5]),
+                                         "on_a_pair": np.array([0.05, 0.02, 2000, 0.5]),
+                                         "far_end": np.array([0.7, 0.05, 2000, 0.5])})
+    order = [c["point"] for c in res["candidates"]]
+    assert order[0] == "middle" and order[-1] == "on_a_pair", res
+    by = {c["point"]: c["reduction"] for c in res["candidates"]}
+    assert 0.0 <= by["on_a_pair"] < 0.05 and by["middle"] > 2 * by["far_end"] and by["middle"] <= 1.0
+    gp = ratio.gp
+    c = np.array([[0.45, 0.05]])
+    var = gp.latent_covariance(c, c)[0, 0]
+    assert var == pytest.approx(gp.predict_transformed(c)[1][0] ** 2, rel=1e-9)

@@ -286,6 +286,16 @@ class RateSurrogate:
             return self.amp_ * (1.0 + s) * np.exp(-s)
         return self.amp_ * np.exp(-r)  # nu = 0.5
 
+    def latent_covariance(self, XA: Any, XB: Any) -> np.ndarray:
+        """Posterior covariance of the latent GP (its own output space, no white noise) between the rows of XA
+        and of XB: k(a, b) - k(a, X) K^-1 k(X, b) (Rasmussen & Williams 2006, eq. 2.24), scaled back by ystd^2;
+        its diagonal at XA = XB is predict_transformed's variance (the exact power term is a known mean, no
+        variance)."""
+        self._check()
+        va = self._matern(self.scale(XA), self.U_) @ self.Linv_.T
+        vb = self._matern(self.scale(XB), self.U_) @ self.Linv_.T
+        return (self._matern(self.scale(XA), self.scale(XB)) - va @ vb.T) * self.ystd_ ** 2
+
     def predict_transformed(self, X: Any, include_noise: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Mean and sd of the GP in its own output space (log rate or rate)."""
         self._check()

@@ -1,6 +1,6 @@
-"""The fidelity study's command line, `python -m studies.fidelity status|run|analyse|pairs|chain-series|chain-check`:
+"""The fidelity study's command line, `python -m studies.fidelity status|run|analyse|pairs|chain-series|chain-check|next-pair`:
 the runs are study.py's, the results analyse.py's, the paired-runs CSV export.py's, the whole-chain validation
-chain.py's; only this module imports them all."""
+chain.py's, the next pair's ranking next_pair.py's; only this module imports them all."""
 
 from __future__ import annotations
 
@@ -31,6 +31,11 @@ def main(argv=None) -> int:
             p.add_argument("--along", default="mu0", help="the parameter whose quantiles they span (default mu0)")
         else:
             p.add_argument("--out", required=True, help="folder for chain.json and chain.md")
+    p = sub.add_parser("next-pair", help="rank the pair points without a fine run by how much of the ratio model's "
+                                          "variance over the posterior a pair there removes (starts no run)")
+    p.add_argument("--experiment", required=True, help="the experiment whose paired-runs correction it is")
+    p.add_argument("--posterior", required=True, help="the posterior file (bayescal fit) of that experiment")
+    p.add_argument("--json", help="also write the ranking here")
     args = ap.parse_args(argv)
     doc, runs = study.load_study()
     if args.command == "analyse":
@@ -41,6 +46,10 @@ def main(argv=None) -> int:
         from studies.fidelity.export import cmd_pairs
 
         return cmd_pairs(doc, runs, args)
+    if args.command == "next-pair":
+        from studies.fidelity.next_pair import cmd_next_pair
+
+        return cmd_next_pair(doc, runs, args)
     if args.command.startswith("chain-"):
         from studies.fidelity import chain
 

@@ -1,0 +1,94 @@
+"""Where the next paired run goes (issue 27 item 2): `python -m studies.fidelity next-pair --experiment E --posterior P`.
+
+The ratio model r(mu0, mu_r) (the experiment's correction, a GP on log r fitted to its paired runs) adds its
+latent variance s_r^2(theta) to the likelihood at every parameter set. What the calibration carries of it is
+its mean over the posterior, V = E_post[s_r^2(theta)]. A new pair at point c, measured with noise variance
+s_c^2, would reduce the latent variance at theta by cov(theta, c)^2 / (s_r^2(c) + s_c^2) (the GP's posterior
+update by one observation; Rasmussen & Williams 2006, eq. 2.24 applied twice), so its value is the share of V
+it removes,
+
+    reduction(c) = E_post[cov(theta, c)^2] / ((s_r^2(c) + s_c^2) V),
+
+the integrated-variance criterion of sequential design (Sacks, Welch, Mitchell & Wynn 1989, Statist. Sci. 4,
+409, "IMSE"), weighted by the posterior rather than uniformly over the box, so it puts pairs where the
+calibration needs the ratio, which is along the ridge. s_c^2: the fitted white noise plus the median known
+variance of the existing pairs (a new pair measured as well as they were). The candidates: the study's pair
+points whose fine half is not done, at the design model's points (their design halves exist); each gets its
+reduction, and the largest is the next pair. Costs: none (no DEM run; a GP and the posterior's draws).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from studies.fidelity.pairs import PAIRS_DESIGN, PAIRS_FINE_MODEL
+from studies.fidelity.records import done_runs
+
+MAX_DRAWS = 2000  # posterior draws the expectation is taken over (a fixed-seed subset of the file's)
+DRAWS_SEED = 0
+
+
+def posterior_draws(path: Path, names: list[str]) -> np.ndarray:
+    """(n, len(names)) draws of the posterior file, a fixed-seed subset of at most MAX_DRAWS."""
+    import arviz as az
+
+    post = az.from_netcdf(path).posterior
+    flat = np.column_stack([post[n].values.reshape(-1) for n in names])
+    rng = np.random.default_rng(DRAWS_SEED)
+    return flat[rng.choice(flat.shape[0], size=min(MAX_DRAWS, flat.shape[0]), replace=False)]
+
+
+def rank_candidates(ratio, draws: np.ndarray, candidates: dict[str, np.ndarray]) -> dict:
+    """Each candidate's reduction of the posterior-mean latent variance of the ratio (module doc), largest
+    first. ``ratio``: a fitted RatioCorrection; ``draws``: (n, d) in the experiment's parameter order;
+    ``candidates``: name -> (d,) parameter vector."""
+    gp = ratio.gp
+    X = draws[:, ratio._idx]
+    _, sd = gp.predict_transformed(X)
+    mean_var = float(np.mean(sd ** 2))
+    noise_c = gp.noise_ * gp.ystd_ ** 2 + float(np.median(gp.known_variance_))
+    rows = []
+    for name, theta in candidates.items():
+        c = np.asarray(theta, dtype=float)[ratio._idx][None, :]
+        cov = gp.latent_covariance(X, c)[:, 0]
+        var_c = float(gp.latent_covariance(c, c)[0, 0])
+        rows.append({"point": name, "fields": {n: float(c[0, k]) for k, n in enumerate(ratio.over)},
+                     "latent_sd_there": math.sqrt(max(var_c, 0.0)),
+                     "reduction": float(np.mean(cov ** 2)) / ((var_c + noise_c) * mean_var)})
+    return {"posterior_mean_latent_var": mean_var, "new_pair_noise_var": noise_c, "n_draws": int(X.shape[0]),
+            "n_pairs": int(gp.X_.shape[0]), "candidates": sorted(rows, key=lambda r: -r["reduction"])}
+
+
+def cmd_next_pair(doc: dict, runs: list, args) -> int:
+    """Rank the pair points whose design half is done and whose fine half is not (module doc)."""
+    from bayescal.emulator.correction import RatioCorrection, correction_for
+    from bayescal.experiment.config import load_experiment
+
+    exp = load_experiment(args.experiment)
+    ratio = correction_for(exp)
+    if not isinstance(ratio, RatioCorrection):
+        raise SystemExit(f"studies.fidelity next-pair: {args.experiment} has no paired-runs correction to place a pair for")
+    names = [p.name for p in exp.parameters]
+    fine_done = {r.point for r, _ in done_runs(runs, PAIRS_FINE_MODEL)}
+    candidates = {}
+    for r, _ in done_runs(runs, PAIRS_DESIGN):
+        if r.point and r.point not in fine_done:
+            candidates[r.point] = np.array([float(r.overrides.get(p.dem_field, np.nan)) for p in exp.parameters])
+    if not candidates:
+        raise SystemExit("studies.fidelity next-pair: every pair point's fine half is done or none has its design half")
+    res = rank_candidates(ratio, posterior_draws(Path(args.posterior), names), candidates)
+    res.update(experiment=str(args.experiment), posterior=str(args.posterior), fine_done=sorted(fine_done))
+    print(f"{res['n_pairs']} pairs in the ratio model; posterior-mean latent sd of log r "
+          f"{math.sqrt(res['posterior_mean_latent_var']):.4f} over {res['n_draws']} draws")
+    for row in res["candidates"]:
+        fields = ", ".join(f"{k} {v:g}" for k, v in row["fields"].items())
+        print(f"  {row['point']} ({fields}): removes {100 * row['reduction']:.1f} % (latent sd there {row['latent_sd_there']:.4f})")
+    if args.json:
+        from dem import atomic
+
+        atomic.write_text(args.json, json.dumps(res, indent=2) + "\n")
+    return 0
