@@ -76,6 +76,19 @@ def member_experiment(config: JointConfig, key: str) -> Any:
     return dataclasses.replace(exp, parameters=params, correction=corr, fit=config.experiment.fit)
 
 
+def condition_last(mean: np.ndarray, C: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Gaussian conditional of the last of k + 1 jointly normal values given the first k equal ``y`` (k,):
+    mean (n, k + 1), C (n, k + 1, k + 1) -> mean m_c + C_cD C_DD^-1 (y - m_D) and variance
+    C_cc - C_cD C_DD^-1 C_Dc, each (n,) (Rasmussen & Williams 2006, Gaussian Processes for Machine Learning,
+    eq. A.6). The variance is a Schur complement: for C = diag(v) + a positive semi-definite sum, as
+    :meth:`JointModel.covariance` is, it is >= the last own variance v_c > 0 (the Schur complement is monotone
+    in the Loewner order; Horn & Johnson 2013, Matrix Analysis, 2nd ed., sec. 7.7)."""
+    k = mean.shape[1] - 1
+    c = C[:, :k, k]
+    sol = np.linalg.solve(C[:, :k, :k], np.stack([np.asarray(y, dtype=float)[None, :] - mean[:, :k], c], axis=2))
+    return mean[:, k] + np.einsum("ni,ni->n", c, sol[:, :, 0]), C[:, k, k] - np.einsum("ni,ni->n", c, sol[:, :, 1])
+
+
 class JointModel:
     """Vectorised joint log prior / likelihood / posterior over rows of theta (n, d) in the joint parameter
     order (``config.experiment.names``); ``members`` maps each experiment's name to its PosteriorModel (over
@@ -107,21 +120,42 @@ class JointModel:
         m = np.empty((theta.shape[0], len(self.keys)))
         v = np.empty_like(m)
         for i, (k, mod) in enumerate(self.members.items()):
-            rate, sd = mod.rate(self.member_theta(k, theta))
-            m[:, i], sd = self.factor[i] * rate, self.factor[i] * sd
-            v[:, i] = mod.total_variance(m[:, i], sd)
+            m[:, i], v[:, i] = self._scaled(k, mod, theta)
         return m, v
 
-    def covariance(self, m: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """C (n, k, k) of all the experiments' measured values given :meth:`predictions`' output."""
+    def _scaled(self, key: str, mod: Any, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(m', v) of one measured value of experiment ``key`` by ``mod`` (a PosteriorModel of that experiment,
+        in its own parameter order) at rows of theta in the joint order: its corrected prediction times the
+        experiment's shared factors, and its own total variance there."""
+        cols = [self.experiment.names.index(n) for n in mod.experiment.names]
+        rate, sd = mod.rate(np.atleast_2d(theta)[:, cols])
+        f = self.factor[self.keys.index(key)]
+        return f * rate, mod.total_variance(f * rate, f * sd)
+
+    def covariance(self, m: np.ndarray, v: np.ndarray, keys: list[str] | None = None) -> np.ndarray:
+        """C (n, k, k) of measured values given their (m', v) (n, k), column j a value of experiment
+        ``keys[j]`` (default :attr:`keys`, :meth:`predictions`' columns): own variances on the diagonal, the
+        rank-one term of every shared error over the columns of its experiments."""
+        keys = self.keys if keys is None else keys
         C = np.zeros(m.shape + (m.shape[1],))
         idx = np.arange(m.shape[1])
         C[:, idx, idx] = v
         for s in self.config.shared:
-            sel = np.array([k in s.members for k in self.keys], dtype=float)
+            sel = np.array([k in s.members for k in keys], dtype=float)
             mg = m * sel
             C += s.sigma ** 2 * mg[:, :, None] * mg[:, None, :]
         return C
+
+    def conditional(self, theta: np.ndarray, key: str, mod: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and variance (n,) of a new measured value of experiment ``key`` by ``mod`` (that experiment's
+        PosteriorModel with the new measurement's own sigma) given theta (n, d; joint order) AND every
+        experiment's measured value :attr:`y`: the joint model's Gaussian over (y, y_new) given theta
+        (:meth:`covariance` with one more column of ``key``; its own errors independent of the others'),
+        conditioned on y (:func:`condition_last`). Without a shared error of ``key`` it is (m', v) itself."""
+        m, v = self.predictions(theta)
+        mc, vc = self._scaled(key, mod, theta)
+        C = self.covariance(np.column_stack([m, mc]), np.column_stack([v, vc]), self.keys + [key])
+        return condition_last(np.column_stack([m, mc]), C, self.y)
 
     def _own_loglik(self, key: str, theta: np.ndarray, rate_term: bool) -> np.ndarray:
         """One experiment's log-likelihood (its rate and observables), or its observables only."""
@@ -138,7 +172,7 @@ class JointModel:
         if self.grouped:
             m, v = self.predictions(theta)
             g = self.grouped
-            C = self.covariance(m[:, g], v[:, g])
+            C = self.covariance(m[:, g], v[:, g], [self.keys[i] for i in g])
             r = self.y[g] - m[:, g]
             sign, logdet = np.linalg.slogdet(C)
             q = np.einsum("ni,ni->n", r, np.linalg.solve(C, r[:, :, None])[:, :, 0])

@@ -3,14 +3,18 @@
 A posterior file is joint when its attributes hold ``joint_experiments`` (:func:`bayescal.joint.fit.joint_inference_data`).
 The commands that describe a posterior (analyse, plot, export-sets, validate, report) then run on every
 experiment's own file, ``<stem>.joint.KEY.nc`` (:func:`bayescal.joint.fit.member_path`), and add what only the
-joint fit has: its conflict checks (``joint_checks``) and its shared errors (``joint``).
+joint fit has: its conflict checks (``joint_checks``) and its shared errors (``joint``). :func:`joint_model`
+rebuilds the joint likelihood's model of the measured values from the file (what `bayescal plan` conditions a
+candidate under a shared error on).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from bayescal.errors import BayescalError
 from bayescal.joint.fit import member_path
@@ -97,3 +101,25 @@ def summary_lines(jp: JointPosterior) -> list[str]:
                      + ("" if not c else f"; prior-data check p = {c.get('prior_predictive_tail_p', float('nan')):.3g}"
                         + (" (CONFLICT)" if c.get("conflict") else "")))
     return lines + list(jp.checks.get("lines", []))
+
+
+def joint_model(jp: JointPosterior) -> Any:
+    """The :class:`bayescal.joint.model.JointModel` of the measured values of a joint posterior: its stored joint
+    file (every experiment's resolved document, the shared errors) and each experiment's surrogate (beside its
+    own posterior file), as the fit built it. Only the measured values' predictions and covariance are meant
+    to be used (the experiments' further observables are left out); one-line BayescalError when a file is
+    missing."""
+    from bayescal.experiment.config import experiment_from_dict
+    from bayescal.inference.likelihood import PosteriorModel
+    from bayescal.inference.netcdf import load_posterior
+    from bayescal.joint.config import make_joint
+    from bayescal.joint.model import JointModel
+
+    docs = jp.config.get("experiments", [])
+    exps = [experiment_from_dict(d, base_dir=None, source=f"{jp.path} (stored experiment {k})")
+            for k, d in zip(jp.keys, docs)]
+    shared = [{"experiments": s["members"], **{k: v for k, v in s.items() if k != "members"}} for s in jp.shared]
+    config = make_joint(exps, shared, name=jp.name, source=str(jp.path))
+    members = {e.name: PosteriorModel(dataclasses.replace(e, observables=()),
+                                      load_posterior(jp.members[e.name]).surrogate) for e in exps}
+    return JointModel(config, members)

@@ -287,31 +287,40 @@ def _quantity_runs(store: Any, exp: Any, quantity: str) -> int:
 @dataclass
 class CandidateModel:
     """A ready candidate's Gaussian predictive in the posterior's parameter order: ``predictive(theta)`` gives
-    the mean and total variance of the measured value (n,), in ``spec.unit``."""
+    the mean and total variance of the measured value (n,), in ``spec.unit``; for what the experiment measures,
+    ``measured`` is its PosteriorModel with the candidate's sigma (what a joint posterior's shared error
+    conditions: :mod:`bayescal.planning.plan`)."""
 
     spec: CandidateSpec
     predictive: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     sigma: float  # the measurement's standard uncertainty used, in spec.unit
     provenance: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    measured: Any = None  # what the experiment measures: its PosteriorModel with this sigma (None: an observable)
 
 
 def build_model(prep: Prepared, posterior_names: list[str], draws: np.ndarray, settings: Any = None,
-                log: Callable[[str], None] | None = None) -> CandidateModel:
+                log: Callable[[str], None] | None = None, factor: float = 1.0) -> CandidateModel:
     """Fit a ready candidate's surrogate on its campaign and wrap its predictive (the module doc). ``draws``
-    (posterior order) fix a relative sigma at the median predicted value and say how much of the posterior
-    lies outside the candidate's box."""
+    (posterior order) fix a relative sigma at the median predicted value (times ``factor``: the shared factors
+    a joint model multiplies it by) and say how much of the posterior lies outside the candidate's box."""
     log = log or (lambda s: None)
     spec, exp = prep.spec, prep.experiment
     fs = settings or exp.fit
     cols = [posterior_names.index(n) for n in exp.names]
+    model_at = None
     if spec.quantity == exp.measurement.quantity:  # the rate, or what the experiment measures
-        mean_var, prov = _rate_model(exp, fs, log)
+        model_at, prov = _rate_model(exp, fs, log)
+
+        def mean_var(theta: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+            model = model_at(sigma)
+            m, sd = model.rate(theta)
+            return m, model.total_variance(m, sd)
     else:
         mean_var, prov = _observable_model(exp, spec, fs, log)
     th = np.atleast_2d(draws)[:, cols]
     probe = th[np.linspace(0, th.shape[0] - 1, min(th.shape[0], 2000)).astype(int)]
-    median_value = float(np.median(mean_var(probe, 0.0)[0]))
+    median_value = factor * float(np.median(mean_var(probe, 0.0)[0]))
     sigma = spec.sigma if spec.sigma is not None else spec.sigma_rel * abs(median_value)
     notes = []
     outside = float(np.mean(np.any((th < exp.lows) | (th > exp.highs), axis=1)))
@@ -324,12 +333,14 @@ def build_model(prep: Prepared, posterior_names: list[str], draws: np.ndarray, s
 
     prov.update({"n_runs": prep.n_runs, "campaign": prep.campaign, "experiment": str(spec.experiment_file),
                  "median_predicted": median_value})
-    return CandidateModel(spec=spec, predictive=predictive, sigma=float(sigma), provenance=prov, notes=notes)
+    return CandidateModel(spec=spec, predictive=predictive, sigma=float(sigma), provenance=prov, notes=notes,
+                          measured=None if model_at is None else model_at(sigma))
 
 
 def _rate_model(exp: Any, fs: Any, log: Callable[[str], None]):
     """The experiment's corrected rate (or the quantity it measures) from its campaign (bayescal.joint's
-    per-experiment fit), with the likelihood's total variance and the candidate's sigma as the measurement's."""
+    per-experiment fit): ``model_at(sigma)``, its PosteriorModel with the candidate's sigma as the
+    measurement's (the likelihood's total variance), and the provenance."""
     from bayescal.inference.likelihood import PosteriorModel
     from bayescal.joint.fit import fit_member
 
@@ -337,15 +348,13 @@ def _rate_model(exp: Any, fs: Any, log: Callable[[str], None]):
     member = fit_member(bare, fs, log)
     base = member.model
 
-    def mean_var(theta: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    def model_at(sigma: float) -> Any:
         meas = dataclasses.replace(base.measurement, sigma_kg_s=max(sigma, 1e-300), sigma_is="mean", repeats=1)
-        model = PosteriorModel(bare, base.rate_model, measurement=meas, correction=base.correction,
-                               discrepancy=base.discrepancy)
-        m, sd = model.rate(theta)
-        return m, model.total_variance(m, sd)
+        return PosteriorModel(bare, base.rate_model, measurement=meas, correction=base.correction,
+                              discrepancy=base.discrepancy)
 
     m = exp.measurement  # the rate, or what the experiment measures (a heap angle, deg)
-    return mean_var, {"surrogate": member.surrogate.describe(quantity=m.quantity.replace("_", " "), unit=f" {m.unit}"),
+    return model_at, {"surrogate": member.surrogate.describe(quantity=m.quantity.replace("_", " "), unit=f" {m.unit}"),
                       "cv": member.cv.text(unit=m.unit), **member.provenance}
 
 

@@ -10,13 +10,41 @@ surrogate rests on; candidates that cannot be computed yet say what they need.
 
 A candidate that shares an error with the posterior's experiments. In a joint posterior a ``[[shared]]`` error
 (:mod:`bayescal.joint.config`: a common factor F (1 + epsilon), epsilon ~ N(0, s^2), over the experiments it
-names) was learnt from their measurements D too, so for a candidate under it epsilon is not new noise: its
-predictive given theta is the Gaussian conditional of the joint model y ~ N(m', C) (:mod:`bayescal.joint.model`)
-given the earlier values, mean m'_c + C_co C_oo^-1 (y_o - m'_o), variance C_cc - C_co C_oo^-1 C_oc (e.g.
-Rasmussen & Williams 2006, Gaussian Processes for Machine Learning, eq. A.6), where taking it as independent
-(variance C_cc) overstates the candidate's noise and understates its EIG. That conditional is not built here
-yet, so such a candidate (its experiment named by a ``[[shared]]`` error of the posterior's joint file) is
-refused in one line before any compute (:func:`refuse_shared`), rather than given a wrong EIG.
+names) was learnt from their measured values y_D too, so for a candidate y_c under it (a new measurement of
+what one of those experiments measures) epsilon is not new noise. Given theta, the joint model has (y_D, y_c)
+jointly normal (:mod:`bayescal.joint.model`: means F m(theta), each value's own variance on the diagonal, the
+rank-one term s^2 m' m'^T over the group; exactly normal given theta, y being linear in epsilon), so
+
+    p(y_c | theta, y_D) = N(m'_c + C_cD C_DD^-1 (y_D - m'_D),  C_cc - C_cD C_DD^-1 C_Dc)
+
+(Rasmussen & Williams 2006, Gaussian Processes for Machine Learning, eq. A.6;
+:meth:`bayescal.joint.model.JointModel.conditional`), with epsilon integrated out. That is what the EIG
+needs, exactly: the quantity wanted is the conditional mutual information I(theta; y_c | y_D) = E[log
+p(y_c | theta, y_D) - log p(y_c | y_D)] over p(theta, y_c | y_D) (Cover & Thomas 2006, Elements of
+Information Theory, 2nd ed., eq. 2.61), and by the chain rule p(theta, y_c | y_D) = p(theta | y_D) p(y_c |
+theta, y_D) and p(y_c | y_D) = E_{theta ~ p(theta | y_D)} p(y_c | theta, y_D). The posterior draws are
+p(theta | y_D) under that same joint model, so :func:`bayescal.planning.eig.nested_mc_eig` with p(y | theta)
+:= p(y_c | theta, y_D) estimates I(theta; y_c | y_D) with no further approximation, and its re-weighted
+draws are p(theta | y_D, y_c), since p(y_D, y_c | theta) = p(y_D | theta) p(y_c | theta, y_D). Taking
+instead N(m'_c, C_cc), as if epsilon were drawn anew, is the EIG of another model, one in which the
+candidate shares nothing with y_D: it discards what y_D told about epsilon (and the conditional mean's
+dependence on theta through m'_D), and it is wrong in either direction: too low where y_D has pinned epsilon
+and the candidate's sensitivity to theta differs from theirs (tests/calibration/test_bayescal_planning.py:
+0.12 nats against the exact 1.23), too high for a candidate with their sensitivity, whose difference from
+them is little more than noise. The EIG is about theta: epsilon is a
+nuisance, integrated out, and what the candidate tells about it alone is not counted.
+
+What this assumes, as the plan does for every candidate: the candidate's own errors (its measurement, its
+surrogate's GP error, its own correction and discrepancy) are independent of the earlier values' given
+theta. For a repeat of an experiment already in the posterior the GP error at theta and the own correction
+are in fact common to both, which no candidate's EIG here models (typically overstating a repeat's EIG).
+A candidate measuring a further observable of a shared experiment's campaign is independent given theta in
+the joint model (shared errors act on the measured values only) and is computed as any other.
+
+Given one experiment's own file of a joint posterior (``<stem>.joint.KEY.nc``: the same draws, its shared
+errors folded in as if independent), the joint posterior beside it gives the conditioning. Refused, in one
+line before any surrogate is fitted (:func:`shared_conditioning`), only such a file whose joint posterior is
+not beside it: which errors its experiments share is then unknown.
 """
 
 from __future__ import annotations
@@ -87,23 +115,31 @@ def _progress_bar(total: int, enabled: bool):
                 leave=False)
 
 
-def refuse_shared(prepared: list[Prepared], bundle: Any, source: str) -> None:
-    """A one-line BayescalError for a ready candidate whose experiment a ``[[shared]]`` error of the
-    posterior's joint file names (the module doc: its EIG would need that error's conditional)."""
-    import json
+def shared_conditioning(prepared: list[Prepared], bundle: Any) -> tuple[Any, dict[str, list[str]]]:
+    """(the joint model of the measured values, {candidate: the shared errors it is under}) for the ready
+    candidates whose experiment's measured value a ``[[shared]]`` error of the posterior names, read from the
+    joint posterior (the posterior itself, or the one beside an experiment's own file of it); (None, {}) when
+    there are none. Before any surrogate is fitted; the one refusal of the module doc in one line."""
+    from bayescal.joint.posterior import joint_model, joint_posterior
 
-    shared = json.loads(bundle.idata.posterior.attrs.get("joint", "{}")).get("shared", [])
-    for p in prepared:
-        if p.status != "ready":
-            continue
-        for s in shared:
-            if p.experiment.name in s["members"]:
-                raise BayescalError(
-                    f"{source}: candidates.{p.spec.name}.experiment: experiment {p.experiment.name!r} is under the "
-                    f"shared error {s['name']!r} ([[shared]] of the posterior's joint file), which its measurements "
-                    f"have informed; its EIG would need that error conditioned on them and is not computed: give a "
-                    f"candidate experiment outside [[shared]] {s['name']!r}, or plan against a posterior fitted "
-                    f"without it")
+    measured = [p for p in prepared if p.status == "ready" and p.spec.quantity == p.experiment.measurement.quantity]
+    a = bundle.idata.posterior.attrs
+    if not measured or not ("joint_member" in a or "joint_experiments" in a):
+        return None, {}
+    path = bundle.path
+    if "joint_member" in a:
+        path = bundle.path.parent / str(a.get("joint_posterior", ""))
+        if not path.is_file():
+            raise BayescalError(f"{bundle.path}: experiment {a['joint_member']!r}'s own file of the joint posterior "
+                                f"{path.name}, which is not beside it, so the errors its experiments share are "
+                                f"unknown; plan against the joint posterior (refit the joint file if it is gone)")
+    jp = joint_posterior(path)
+    under = {}
+    for p in measured:
+        errors = [s["name"] for s in jp.shared if p.experiment.name in s["members"]]
+        if errors:
+            under[p.spec.name] = errors
+    return (joint_model(jp) if under else None), under
 
 
 def plan_experiments(posterior: str | Path, candidates: str | Path, *, n_outer: int = DEFAULT_OUTER,
@@ -124,17 +160,29 @@ def plan_experiments(posterior: str | Path, candidates: str | Path, *, n_outer: 
         raise BayescalError(f"{posterior} has {bundle.draws.shape[0]} draws, fewer than --draws {n_outer} + "
                             f"{n_inner} inner draws; ask for fewer")
     prepared = [prepare(c, exp, plan.min_pilot_runs) for c in plan.candidates]  # every check before compute
-    refuse_shared(prepared, bundle, plan.source)
+    joint, under = shared_conditioning(prepared, bundle)
+    cols = [names.index(n) for n in joint.experiment.names] if joint is not None else None
     ready = [p for p in prepared if p.status == "ready"]
     rows = []
     with _progress_bar(n_outer * len(ready), progress) as bar:
         for k, p in enumerate(ready):
-            model = build_model(p, names, bundle.draws, log=log)
+            shared, key = under.get(p.spec.name), p.experiment.name
+            factor = float(joint.factor[joint.keys.index(key)]) if shared else 1.0
+            model = build_model(p, names, bundle.draws, log=log, factor=factor)
             log(f"{p.spec.name}: {p.n_runs} runs of {p.campaign}; measurement sd {model.sigma:.4g} {p.spec.unit} "
                 f"({p.spec.sigma_source})")
-            res = nested_mc_eig(bundle.draws, model.predictive, n_outer=n_outer, n_inner=n_inner, seed=seed + k,
+            predictive = model.predictive
+            if shared:  # the module doc: conditioned on the measured values that share an error with it
+                predictive = lambda th, key=key, mod=model.measured: joint.conditional(  # noqa: E731
+                    np.atleast_2d(th)[:, cols], key, mod)
+                groups = [s for s in joint.config.shared if s.name in shared]
+                sharing = [e for e in joint.keys if any(e in s.members for s in groups)]
+                model.notes.append(f"under the shared error {', '.join(map(repr, shared))} of the posterior: its "
+                                   f"predictive given the parameters is conditioned on the measured values of "
+                                   f"{', '.join(sharing)} (the joint model's Gaussian conditional)")
+            res = nested_mc_eig(bundle.draws, predictive, n_outer=n_outer, n_inner=n_inner, seed=seed + k,
                                 names=names, quantity=q, quantity_name=quantity, progress=bar.update)
-            rows.append(_ready_row(p, model, res))
+            rows.append({**_ready_row(p, model, res), "shared_errors": shared or []})
     rows.sort(key=lambda r: -r["eig_nats"])
     rows += [{"name": p.spec.name, "label": p.spec.label, "status": "needs", "needs": p.message,
               "experiment": str(p.spec.experiment_file), "n_runs": p.n_runs} for p in prepared if p.status != "ready"]
@@ -154,7 +202,7 @@ def _ready_row(p: Prepared, model: Any, res: EIGResult) -> dict:
             "unit": p.spec.unit, "sigma": model.sigma, "sigma_source": p.spec.sigma_source, "note": p.spec.note,
             "experiment": str(p.spec.experiment_file), "campaign": p.campaign, "n_runs": p.n_runs,
             "dem_versions": prov.get("dem_versions"), "surrogate": prov.get("surrogate"),
-            "notes": model.notes + res.notes, **res.as_dict()}
+            **res.as_dict(), "notes": model.notes + res.notes}
 
 
 def _sd(v: float) -> str:

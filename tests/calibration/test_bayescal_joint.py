@@ -9,6 +9,7 @@ arXiv:1804.06788), judged two-sided against the central 99 % binomial band.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -122,6 +123,55 @@ def test_shared_correction_is_one_correlated_term():
         diff.append(abs(want - per_term))
     # both rates 25 % below the measured ones at (0.3, 1700): one common 2.5 sd deviation, not two
     assert diff[2] > 2.0, diff  # so the test tells the two readings apart
+
+
+def test_a_third_experiment_outside_the_shared_error_stays_its_own_term():
+    """With the common factor over two of three experiments, the third's rate is its own univariate term."""
+    theta = np.array([[0.3, 2000.0], [0.6, 3500.0]])
+    rates = {"outlet_35mm": 0.40, "outlet_20mm": 0.075, "outlet_35mm_b": 0.41}
+    exps = [experiment_from_dict(doc(k, r, SIGMA_REL * r)) for k, r in rates.items()]
+    exps[2] = dataclasses.replace(exps[2], simulator=exps[0].simulator)
+    cfg = make_joint(exps, [{"name": "common", "kind": "correction", "sigma": SHARED_REL,
+                             "experiments": ["outlet_35mm", "outlet_20mm"]}])
+    outlet = {"outlet_35mm": 0.035, "outlet_20mm": 0.020, "outlet_35mm_b": 0.035}
+    model = JointModel(cfg, {e.name: PosteriorModel(e, TwoOutletModel(e.names, outlet[e.name])) for e in exps})
+    two = joint_model({k: rates[k] for k in OUTLETS})
+    third = {e.name: e for e in exps}["outlet_35mm_b"]
+    own = PosteriorModel(third, TwoOutletModel(third.names, 0.035))
+    np.testing.assert_allclose(model.loglik(theta), two.loglik(theta) + own.rate_loglik(*own.rate(theta)), rtol=1e-12)
+
+
+def test_a_new_measurement_under_the_shared_error_is_conditioned_on_the_measured_values():
+    """JointModel.conditional (what `bayescal plan` gives a candidate under a shared error): a new 20 mm
+    measurement (its own 0.5 % sd) under the common factor x1.1 +- 10 % given both measured values, against
+    a regression of y_c on y_D over values simulated from the joint model at fixed theta (y is linear in the
+    common epsilon, so the regression line and its residual variance are the exact conditional, up to Monte
+    Carlo); its variance is far below the marginal one, which counts the common error as new."""
+    theta = np.array([[0.3, 2000.0], [0.45, 2600.0]])
+    rates = {k: 1.1 * 1.05 * float(two_outlet_rate(0.3, 2000.0, d)) for k, d in OUTLETS.items()}  # 5 % common
+    exps = [experiment_from_dict(doc(k, r, SIGMA_REL * r)) for k, r in rates.items()]
+    cfg = make_joint(exps, [{"name": "common", "kind": "correction", "factor": 1.1, "sigma": SHARED_REL}])
+    model = JointModel(cfg, {e.name: PosteriorModel(e, TwoOutletModel(e.names, OUTLETS[e.name], 0.02)) for e in exps})
+    e20 = exps[1]
+    sigma_c = 0.005 * rates["outlet_20mm"]
+    new = PosteriorModel(e20, TwoOutletModel(e20.names, OUTLETS["outlet_20mm"], 0.02),
+                         measurement=dataclasses.replace(e20.measurement, sigma_kg_s=sigma_c, sigma_is="mean"))
+    mean, var = model.conditional(theta, "outlet_20mm", new)
+    m, v = model.predictions(theta)
+    rng = np.random.default_rng(0)
+    n = 400_000
+    for i in range(theta.shape[0]):
+        mc = 1.1 * float(two_outlet_rate(theta[i, 0], theta[i, 1], OUTLETS["outlet_20mm"]))
+        vc = sigma_c ** 2 + (0.02 * mc) ** 2  # its own: measurement and latent sd, at the shared factor
+        eps = SHARED_REL * rng.standard_normal(n)
+        y_d = m[i] * (1.0 + eps[:, None]) + np.sqrt(v[i]) * rng.standard_normal((n, 2))
+        y_c = mc * (1.0 + eps) + math.sqrt(vc) * rng.standard_normal(n)
+        X = np.column_stack([np.ones(n), y_d])
+        beta = np.linalg.lstsq(X, y_c, rcond=None)[0]
+        assert mean[i] == pytest.approx(beta @ np.concatenate([[1.0], model.y]), abs=0.03 * math.sqrt(var[i]))
+        assert var[i] == pytest.approx(np.var(y_c - X @ beta), rel=0.02)
+        assert var[i] < 0.2 * (vc + (SHARED_REL * mc) ** 2)
+        assert abs(mean[i] - mc) > 0.5 * math.sqrt(var[i])  # the conditioning moves the mean too
 
 
 def test_shared_correction_entered_once_is_calibrated_and_per_term_is_not():

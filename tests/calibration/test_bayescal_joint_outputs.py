@@ -121,14 +121,33 @@ def test_report_of_the_joint_file(joint):
         assert "Joint validation" in page
 
 
-def test_plan_refuses_a_candidate_under_a_shared_error(joint, capsys):
-    """A candidate experiment under the posterior's [[shared]] error is refused in one line naming the field,
-    before any surrogate is fitted (its EIG would treat the learnt common factor as new independent noise)."""
+def test_plan_conditions_a_candidate_under_a_shared_error(joint, capsys):
+    """A candidate experiment under the posterior's [[shared]] error is planned with its predictive conditioned
+    on the measured values that share it (bayescal.planning.plan): it runs and reports so, the same against
+    an experiment's own file of the joint posterior (the same draws and seed: the same EIG); such a file
+    without its joint posterior beside it is refused in one line, before any surrogate is fitted."""
+    import shutil
+
     d, _, post = joint
     (d / "cands.toml").write_text('[candidates.again]\nexperiment = "outlet_20mm.toml"\nsigma_rel = 0.01\n')
+    args = ["--draws", "50", "--inner", "200"]
     capsys.readouterr()
-    assert main(["plan", str(post), str(d / "cands.toml"), "--draws", "50", "--inner", "200"]) == 2
+    assert main(["plan", str(post), str(d / "cands.toml"), *args, "--json", str(d / "plan.json")]) == 0
+    text = capsys.readouterr().out
+    assert "under the shared error 'common'" in text and "outlet_35mm, outlet_20mm" in text
+    row = json.loads((d / "plan.json").read_text())["ranking"][0]
+    assert row["status"] == "ready" and row["shared_errors"] == ["common"] and row["eig_nats"] > 0
+    member = post.with_suffix(".joint.outlet_20mm.nc")
+    assert main(["plan", str(member), str(d / "cands.toml"), *args, "--json", str(d / "plan_member.json")]) == 0
+    assert json.loads((d / "plan_member.json").read_text())["ranking"][0]["eig_nats"] == pytest.approx(
+        row["eig_nats"], rel=1e-9)
+    alone = d / "alone"
+    alone.mkdir(exist_ok=True)
+    for f in (member, member.with_suffix(".surrogate.json")):
+        shutil.copy(f, alone / f.name)
+    capsys.readouterr()
+    assert main(["plan", str(alone / member.name), str(d / "cands.toml"), *args]) == 2
     captured = capsys.readouterr()
     err = captured.err.strip()
-    assert len(err.splitlines()) == 1 and "candidates.again.experiment" in err and "'common'" in err
+    assert len(err.splitlines()) == 1 and "not beside it" in err and "plan against the joint posterior" in err
     assert "GP on" not in captured.out + captured.err

@@ -1,6 +1,6 @@
 """`bayescal plan` (bayescal.planning): the nested Monte Carlo EIG against the linear-Gaussian closed form, two-
-sided; the ranking of candidates built from real (cheap-simulator) campaigns; one-line errors of the candidates
-file; the command end to end."""
+sided, without and with an error the candidate shares with the data; the ranking of candidates built from
+real (cheap-simulator) campaigns; one-line errors of the candidates file; the command end to end."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import pytest
 from bayescal.cli import main
 from bayescal.errors import BayescalError, ExperimentConfigError
 from bayescal.planning.candidates import build_model, load_candidates, prepare
+from bayescal.joint.model import condition_last
 from bayescal.planning.eig import linear_gaussian_eig, linear_gaussian_posterior_cov, nested_mc_eig
 from bayescal.planning.plan import derived_quantity
 
@@ -69,6 +70,54 @@ def test_too_few_draws_and_a_bad_quantity_are_refused(gaussian_draws):
     for bad, what in (("rho + x", "'x' is not a parameter"), ("__import__('os')", "only"), ("rho +", "not an")):
         with pytest.raises(BayescalError, match=what):
             derived_quantity(bad, names)
+
+
+# ---- a candidate sharing an error with the data: the conditional predictive ----------------------------
+# y_D = A_D theta + g + e_D (two earlier experiments), y_c = a_c theta + g + e_c (the candidate), one g ~ N(0,
+# TAU2) common to all three, e ~ N(0, SIG2) each: linear-Gaussian, so I(theta; y_c | y_D) has a closed form.
+SH_PRIOR = np.array([[1.0, 0.3], [0.3, 0.5]])
+SH_A_D = np.array([[1.0, 0.5], [0.2, 1.0]])
+SH_A_C = np.array([0.5, -1.0])
+SH_Y_D = np.array([0.4, -0.3])
+SIG2, TAU2 = 0.05, 0.6  # the common error dominates, so treating it as new noise is far off
+
+
+def shared_closed_form() -> tuple[float, np.ndarray, np.ndarray]:
+    """(I(theta; y_c | y_D), posterior mean, posterior covariance of theta given y_D), from the joint Gaussian of
+    (theta, y_D, y_c): I = 0.5 log(Var(y_c | y_D) / Var(y_c | theta, y_D)) (Cover & Thomas 2006, eq. 8.56 and
+    2.61), each a Schur complement of its covariance."""
+    A = np.vstack([SH_A_D, SH_A_C])  # (3, 2): the earlier two, then the candidate
+    noise = SIG2 * np.eye(3) + TAU2 * np.ones((3, 3))
+    Z = np.block([[SH_PRIOR, SH_PRIOR @ A.T], [A @ SH_PRIOR, A @ SH_PRIOR @ A.T + noise]])  # (theta, y_D, y_c)
+
+    def cond_var(target: int, given: list[int]) -> float:
+        g = np.array(given)
+        return float(Z[target, target] - Z[target, g] @ np.linalg.solve(Z[np.ix_(g, g)], Z[g, target]))
+
+    eig = 0.5 * math.log(cond_var(4, [2, 3]) / cond_var(4, [0, 1, 2, 3]))
+    g, t = [2, 3], [0, 1]
+    K = Z[np.ix_(t, g)] @ np.linalg.inv(Z[np.ix_(g, g)])
+    return eig, K @ SH_Y_D, Z[np.ix_(t, t)] - K @ Z[np.ix_(g, t)]
+
+
+def test_eig_of_a_candidate_sharing_an_error_agrees_with_the_closed_form():
+    """The plan's conditional predictive (bayescal.joint.model.condition_last, the joint model's Gaussian given
+    the earlier values) gives the closed-form I(theta; y_c | y_D) within 3 Monte Carlo se; the candidate's
+    marginal, as if the common error were new noise, is rejected by the same check."""
+    exact, mean, cov = shared_closed_form()
+    draws = np.random.default_rng(3).multivariate_normal(mean, cov, size=12000)  # p(theta | y_D), exact
+    C = SIG2 * np.eye(3) + TAU2 * np.ones((3, 3))
+
+    def conditional(th):
+        m = np.column_stack([th @ SH_A_D.T, th @ SH_A_C])
+        return condition_last(m, np.broadcast_to(C, (th.shape[0], 3, 3)), SH_Y_D)
+
+    res = nested_mc_eig(draws, conditional, n_outer=1500, n_inner=4000, seed=0)
+    assert abs(res.eig_nats - exact) <= K_SE * res.mc_se_nats, (res.eig_nats, res.mc_se_nats, exact)
+    assert res.mc_se_nats < 0.05
+    independent = nested_mc_eig(draws, lambda th: (th @ SH_A_C, np.full(th.shape[0], SIG2 + TAU2)), n_outer=1500,
+                                n_inner=4000, seed=0)
+    assert abs(independent.eig_nats - exact) > K_SE * independent.mc_se_nats, (independent.eig_nats, exact)
 
 
 # ---- candidates on campaigns of the cheap two-outlet simulator (bayescal.testing) --------------------
