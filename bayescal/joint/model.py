@@ -15,6 +15,8 @@ with relative sd s_G, or a shared relative discrepancy s_G; Kennedy & O'Hagan 20
 s_G^2 m'_i^2 on each diagonal only, treats the common error as independent and averages it away).
 Each experiment's further observables stay independent terms, as in the single fit. The log-likelihood is
 the sum of the independent experiments' own log-likelihoods and one multivariate normal over the grouped ones.
+A new measured value of one experiment given all the measured ones and theta is that normal's conditional
+(:meth:`JointModel.conditional`, what `bayescal plan` gives a candidate under a shared error).
 """
 
 from __future__ import annotations
