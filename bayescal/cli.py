@@ -1,4 +1,4 @@
-"""``bayescal`` command line: design / export / fit / plot / analyse / report / plan.
+"""``bayescal`` command line: design / export / fit / plot / analyse / report / plan / gain.
 
     bayescal design CONFIG [--n N] [--out CAMPAIGN] [--replicates R] [--workers W] [--threads-per-run T]
                            [--scheduler ADDRESS]
@@ -15,6 +15,7 @@
                     [--analysis DIR]
     bayescal plan POSTERIOR.nc CANDIDATES.toml [--draws N] [--inner M] [--seed S] [--quantity EXPR]
                   [--json OUT]
+    bayescal gain BEFORE.nc AFTER.nc [--json OUT]
 
 Errors a user can cause (a bad argument included) print one line, ``bayescal: error: ...``, and exit with
 status 2, before any work starts; an output path is checked for writability before any compute. The exit
@@ -531,6 +532,19 @@ def cmd_plan(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_gain(a: argparse.Namespace) -> int:
+    from bayescal.planning.gain import posterior_gain
+
+    doc = posterior_gain(a.before, a.after)
+    print(f"KL(after || before) = {doc['kl_nats']:.3f} +- {doc['mc_se_nats']:.3f} nats over "
+          f"{', '.join(doc['parameters'])} (kNN estimate, half-sample bias {doc['half_sample_bias_nats']:+.3f})")
+    for n in doc["parameters"]:
+        print(f"  {n}: sd {doc['sd_before'][n]:.4g} -> {doc['sd_after'][n]:.4g}")
+    if a.json:
+        atomic.write_text(a.json, json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
+    return 0
+
+
 def _add_plan_parser(sub) -> None:
     """The `plan` subcommand's arguments (bayescal.planning)."""
     from bayescal.planning.plan import DEFAULT_INNER, DEFAULT_OUTER
@@ -555,6 +569,12 @@ def _add_plan_parser(sub) -> None:
     pn.add_argument("--json", type=OUT_FILE, metavar="OUT", help="write the ranking as one JSON document to OUT")
     pn.add_argument("--no-progress", action="store_true", help="no progress bar")
     pn.set_defaults(func=cmd_plan)
+    pg = sub.add_parser("gain", help="the information a fitted measurement gave: KL(after || before) between two "
+                                     "posterior files, to set beside plan's prediction (docs/planning.md)")
+    pg.add_argument("before", metavar="BEFORE.nc")
+    pg.add_argument("after", metavar="AFTER.nc")
+    pg.add_argument("--json", type=OUT_FILE, metavar="OUT", help="also write it as JSON to OUT")
+    pg.set_defaults(func=cmd_gain)
 
 
 def _verbosity(p: argparse.ArgumentParser, default: int | str) -> None:
@@ -574,7 +594,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"bayescal {__version__}")
     _verbosity(p, 0)
     sub = p.add_subparsers(dest="command", required=True,
-                           metavar="{design,validate,export,fit,export-sets,plot,analyse,report,plan}")
+                           metavar="{design,validate,export,fit,export-sets,plot,analyse,report,plan,gain}")
 
     d = sub.add_parser("design", help="run (or resume / extend) a Latin-hypercube design of simulator runs",
                        description="Run a design campaign; rerunning the same command resumes it, a larger --n "

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -84,3 +85,28 @@ def realised_gain(after: np.ndarray, before: np.ndarray, *, k: int = K_NEIGHBOUR
     halves = np.asarray(halves)
     return GainResult(full, float(halves.std(ddof=1) / math.sqrt(2.0)), float(full - halves.mean()),
                       int(a.shape[0]), int(b.shape[0]), k)
+
+
+def posterior_gain(before: str | Path, after: str | Path, *, seed: int = 0) -> dict:
+    """KL(after || before) over the parameters the two posterior files share (their posterior groups' draws,
+    every chain and draw), as a JSON-able dict."""
+    import arviz as az
+
+    from bayescal.errors import BayescalError
+
+    groups = []
+    for path in (before, after):
+        try:
+            groups.append(az.from_netcdf(path).posterior)
+        except (OSError, ValueError) as exc:
+            raise BayescalError(f"{path}: cannot read a posterior ({exc})") from None
+    names = [n for n in groups[0].data_vars if n in groups[1].data_vars and groups[0][n].ndim == 2]
+    if not names:
+        raise BayescalError(f"{before} and {after} share no parameter")
+    draws = [np.column_stack([g[n].values.reshape(-1) for n in names]) for g in groups]
+    res = realised_gain(draws[1], draws[0], seed=seed)
+    return {"before": str(before), "after": str(after), "parameters": names, "kl_nats": res.kl_nats,
+            "mc_se_nats": res.mc_se_nats, "half_sample_bias_nats": res.half_sample_bias_nats,
+            "n_after": res.n_after, "n_before": res.n_before, "k": res.k,
+            "sd_before": dict(zip(names, draws[0].std(axis=0, ddof=1).tolist())),
+            "sd_after": dict(zip(names, draws[1].std(axis=0, ddof=1).tolist()))}

@@ -42,3 +42,29 @@ def test_gain_of_a_measurement_that_pins_two_of_four_parameters():
 def test_gain_refuses_mismatched_parameters():
     with pytest.raises(ValueError, match="parameters"):
         realised_gain(np.zeros((100, 3)), np.zeros((100, 4)))
+
+
+def test_gain_command_between_two_posterior_files(tmp_path, capsys):
+    """`bayescal gain BEFORE AFTER` on two posterior files (ArviZ layout, chain x draw) reads the parameters
+    they share, prints the divergence and each sd before and after, and writes the JSON; a file that is no
+    posterior is one line, exit 2."""
+    import json
+
+    import arviz as az
+
+    from bayescal.cli import main
+
+    rng = np.random.default_rng(2)
+    before = az.from_dict(posterior={"mu0": rng.normal(0, 1, (4, 1000)), "rho": rng.normal(0, 1, (4, 1000))})
+    after = az.from_dict(posterior={"mu0": rng.normal(0, 0.3, (4, 1000)), "rho": rng.normal(0, 1, (4, 1000))})
+    before.to_netcdf(tmp_path / "before.nc")
+    after.to_netcdf(tmp_path / "after.nc")
+    out = tmp_path / "gain.json"
+    assert main(["gain", str(tmp_path / "before.nc"), str(tmp_path / "after.nc"), "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    exact = 0.5 * (0.09 - 1 - np.log(0.09))  # one parameter shrunk to 0.3 sd, the other unchanged: 0.75 nats
+    assert doc["parameters"] == ["mu0", "rho"] and abs(doc["kl_nats"] - exact) < 0.1 + 3 * doc["mc_se_nats"]
+    assert "mu0: sd" in capsys.readouterr().out
+    (tmp_path / "bad.nc").write_text("not a posterior")
+    assert main(["gain", str(tmp_path / "before.nc"), str(tmp_path / "bad.nc")]) == 2
+    assert "cannot read a posterior" in capsys.readouterr().err
