@@ -91,8 +91,8 @@ class Phase:
             report, n_rec = sim.run(todo, **kw)
             done += report.steps
             self.steps += report.steps
-            if self.bar is not None:
-                self.bar.update(report.steps * sim.dt_s)
+            if self.bar is not None:  # never past its total: the rounded total can sit below n_max * dt
+                self.bar.update(min(report.steps * sim.dt_s, self.bar.total - self.bar.n))
             if self.vtk is not None and self.vtk_every and int(sim.counters[engine.C_STEPS]) % self.vtk_every == 0:
                 write_frame(self.vtk, sim)
             if not report.ok:
