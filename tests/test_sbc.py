@@ -178,3 +178,22 @@ def test_the_committed_power_table_is_its_replications():
         for rule in ("data_informed", "parameters_only"):
             assert committed["pipelines"][p][rule]["rejected"] == row[rule]["rejected"], (p, rule)
     assert committed["defects_rejected"] == t["defects_rejected"]
+
+
+def test_the_pairs_sweep_puts_the_twins_pairs_where_it_is_told():
+    """The pairs sweep (studies/sbc/pairs_sweep.py): its pair points start with the committed four and go on
+    in the next-pair ranking's order; a replication with K of them has K twin pairs there (ratio model fitted
+    on exactly those), with data of its own (another seed than the power study's)."""
+    from studies.sbc import pairs_sweep, power
+    from studies.sbc.sbc import experiment, simulate
+
+    st = power.settings()
+    exp = experiment(st)
+    pts = pairs_sweep.pair_points(exp)
+    committed = np.array(exp.correction.paired.theta)
+    assert np.array_equal(pts[: len(committed)], committed) and len(pts) == len(committed) + 6
+    ranked = json.loads(pairs_sweep.NEXT_PAIR.read_text())["candidates"]
+    assert pts[len(committed), 0] == pytest.approx(ranked[0]["fields"]["mu0"])
+    data = simulate(st, np.random.default_rng(0), pairs_theta=pts[:6])
+    assert np.array_equal(np.array(data["exp"].correction.paired.theta), pts[:6])
+    assert data["exp"].correction.paired.n == 6

@@ -1,5 +1,6 @@
-"""The SBC study's command line, `python -m studies.sbc run|summarise|power`: the replications are sbc.py's,
-the power table power.py's (which builds on sbc.py); only this module imports both."""
+"""The SBC study's command line, `python -m studies.sbc run|summarise|power|pairs-sweep`: the replications are
+sbc.py's, the power table power.py's (which builds on sbc.py), the pairs sweep pairs_sweep.py's (on power.py);
+only this module imports them all."""
 
 from __future__ import annotations
 
@@ -20,15 +21,19 @@ def main(argv: list[str] | None = None) -> int:
                        help="silo: the earlier experiment (default); column: the shipped one")
     pw = sub.add_parser("power", help="the power table: the SBC on deliberately wrong pipelines (studies/sbc/power.py)")
     pw.add_argument("action", choices=("run", "summarise"))
-    pw.add_argument("--studies", type=int, default=None, help="repeated studies (default: power.STUDIES)")
-    pw.add_argument("--reps", type=int, default=None, help="replications per study (default: power.REPS)")
+    sw = sub.add_parser("pairs-sweep", help="the correct pipeline's SBC against the number of paired runs "
+                                            "(studies/sbc/pairs_sweep.py)")
+    sw.add_argument("action", choices=("run", "summarise"))
+    for q in (pw, sw):
+        q.add_argument("--studies", type=int, default=None, help="repeated studies (default: the module's STUDIES)")
+        q.add_argument("--reps", type=int, default=None, help="replications per study (default: the module's REPS)")
     a = ap.parse_args(argv)
-    if a.command == "power":
-        from studies.sbc import power
+    if a.command in ("power", "pairs-sweep"):
+        from studies.sbc import pairs_sweep, power
 
         if (a.studies is not None and a.studies < 1) or (a.reps is not None and a.reps < power.MIN_REPS):
             ap.error(f"--studies must be >= 1 and --reps >= {power.MIN_REPS}")
-        return power.main(a.action, a.studies, a.reps)
+        return (power if a.command == "power" else pairs_sweep).main(a.action, a.studies, a.reps)
     if a.command == "run":
         if a.reps < 1 or a.workers < 1:
             ap.error("--reps and --workers must be >= 1")

@@ -117,11 +117,14 @@ def study_campaign(study: int, st: SBCSettings):
     return X, fit_surrogate(data["exp"], data, st, study)
 
 
-def replicate(study: int, rep: int, st: SBCSettings, X: np.ndarray, sur0, only: tuple | None = None) -> dict:
+def replicate(study: int, rep: int, st: SBCSettings, X: np.ndarray, sur0, only: tuple | None = None,
+              pairs_theta: np.ndarray | None = None, seed_key: tuple = ()) -> dict:
     """One replication of one study: every pipeline's (or those named in ``only``) ranks and posterior CDF
-    at the truth, per parameter and data-informed quantity, from the importance sampler."""
-    rng = np.random.default_rng([POWER_SEED, study, rep])
-    data = simulate(st, rng, X=X)
+    at the truth, per parameter and data-informed quantity, from the importance sampler. ``pairs_theta``:
+    the twin's pairs at these points instead of the committed pairs' (with ``seed_key`` in the seed, so such
+    a study has data of its own)."""
+    rng = np.random.default_rng([POWER_SEED, *seed_key, study, rep])
+    data = simulate(st, rng, X=X, pairs_theta=pairs_theta)
     exp, truth = data["exp"], data["truth"]
     sur = conditioned(sur0, data["X"], data["rates"])
     theta = exp.sample_prior(st.is_draws, rng)

@@ -167,12 +167,18 @@ def design_points(exp, settings: SBCSettings, rng: np.random.Generator) -> np.nd
     return np.vstack([X] + [X[: settings.replicated_points]] * (settings.replicates - 1))
 
 
-def simulate(settings: SBCSettings, rng: np.random.Generator, X: np.ndarray | None = None) -> dict:
+def simulate(settings: SBCSettings, rng: np.random.Generator, X: np.ndarray | None = None,
+             pairs_theta: np.ndarray | None = None) -> dict:
     """One replication's data: the truth, the measurement, the design runs (at ``X``, or a fresh design) and,
-    in the column layout, the experiment with the fine twin's paired runs in place of the committed ones."""
+    in the column layout, the experiment with the fine twin's paired runs in place of the committed ones (at
+    the committed pairs' points, or at the rows of ``pairs_theta``)."""
     from studies.sbc import simulator
 
     exp = experiment(settings)
+    if pairs_theta is not None:
+        points = tuple(tuple(map(float, row)) for row in np.atleast_2d(pairs_theta))
+        exp = replace(exp, correction=replace(exp.correction, paired=replace(exp.correction.paired, theta=points,
+                                                                             groups=None)))
     truth = exp.sample_prior(1, rng)[0]
     g = float(design_rates(exp, truth, settings.layout)[0])
     if settings.layout == "column":  # the measurement comes from the fine twin; the pairs are the twin's
