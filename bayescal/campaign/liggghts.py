@@ -26,6 +26,9 @@ whose defaults are ``bench/liggghts/in.silo``'s. Derived per run (:meth:`Liggght
 * ``px py pz``: the ``processors`` grid of the run's ``threads`` MPI ranks, :func:`processor_grid` of the box
   (1 1 1 for one thread). A run on more than one rank whose output does not show that grid (``mpirun`` started
   separate serial copies: a ``liggghts`` built without MPI, or against another MPI) is recorded failed.
+
+The options, checks, geometry and step counts it shares with the YADE preset (:mod:`bayescal.campaign.yade`)
+are :mod:`bayescal.campaign.silo_preset`'s.
 """
 
 from __future__ import annotations
@@ -33,57 +36,39 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import field
-from importlib.resources import files
 from pathlib import Path
 from typing import Annotated, Any
 
-from bayescal.experiment.spec import Experiment
-from bayescal.campaign.command import CommandSimulator, CommandSpec, OUTPUT_LOG
+from bayescal.campaign import silo_preset
+from bayescal.campaign.command import CommandSpec, OUTPUT_LOG
 from bayescal.campaign.runner import RunOutcome
+from bayescal.campaign.silo_preset import BOX_BOTTOM_DEPTH_M, SiloOptions, SiloPreset
 from dem.materials import rayleigh_time_s
-from dem.schema import Field, FractionWindow, Integer, Number, Text, TimeWindow, table
+from dem.schema import Field, Number, Text, table
 from dem.stl import hopper_triangles, stl_text
-from dem.geometry import hopper_height_m
 
 DECK = "liggghts_silo.in"  # in bayescal/campaign/decks/
 INPUT, MESH, RECORD, LOG = "in.silo", "cone.stl", "mass.csv", "log.liggghts"  # names in the run folder (the deck's)
 INSTALL_HINT = "install LIGGGHTS 3.8 (Debian / Ubuntu: apt-get install liggghts) or set simulator.options.binary"
 CALIBRATABLE = ("friction", "rolling_friction", "restitution", "density_kg_m3", "wall_friction",
                 "wall_rolling_friction", "wall_restitution", "youngs_modulus_pa", "poisson_ratio")
-BOX_MARGIN_M = 0.005  # the simulation box reaches this far beyond the cylinder
-BOX_BOTTOM_DEPTH_M = 0.03  # and this far below the outlet (the deck's region box): grains below it are lost
+BOX_MARGIN_M = 0.005  # the simulation box reaches this far beyond the cylinder, and BOX_BOTTOM_DEPTH_M below the outlet
 SEED_BASE = 10007  # the smallest prime above 10000
 GRID_MIN_WIDTH_DIAMETERS = 4.0  # a sub-domain cut across is at least this many grains wide (see processor_grid)
 
 
 @table
-class LiggghtsOptions:
-    """``[simulator.options]`` of ``name = "liggghts"``; defaults: ``bench/liggghts/in.silo``'s silo-8k."""
+class LiggghtsOptions(SiloOptions):
+    """``[simulator.options]`` of ``name = "liggghts"``: the silo's (:class:`SiloOptions`) and LIGGGHTS' own;
+    defaults: ``bench/liggghts/in.silo``'s silo-8k."""
 
-    grains: Annotated[Integer, Field(ge=1, description="grains inserted")] = 8000
-    diameter_m: Annotated[Number, Field(gt=0, description="grain diameter")] = 0.003
-    cylinder_diameter_m: Annotated[Number, Field(gt=0, description="silo cylinder")] = 0.110
-    outlet_diameter_m: Annotated[Number, Field(gt=0, description="outlet, less than the cylinder")] = 0.035
-    hopper_half_angle_deg: Annotated[Number, Field(gt=0, lt=90, description="hopper half angle from the axis")] = 60.0
-    friction: Annotated[Number, Field(ge=0, description="grain-grain static friction")] = 0.3
     rolling_friction: Annotated[Number, Field(ge=0, description="grain-grain rolling friction (CDT)")] = 0.01
     restitution: Annotated[Number, Field(gt=0, le=1, description="grain-grain restitution")] = 0.5
-    density_kg_m3: Annotated[Number, Field(gt=0, description="grain density")] = 2500.0
-    youngs_modulus_pa: Annotated[Number, Field(gt=0, description="grains' Young's modulus")] = 8.95e8
     poisson_ratio: Annotated[Number, Field(gt=0, lt=0.5, description="grains' Poisson ratio")] = 0.25
-    wall_friction: Annotated[Number, Field(ge=0, description="grain-wall static friction")] = 0.25
     wall_rolling_friction: Annotated[Number, Field(ge=0, description="grain-wall rolling friction")] = 0.01
     wall_restitution: Annotated[Number, Field(gt=0, le=1, description="grain-wall restitution")] = 0.6
-    wall_youngs_modulus_pa: Annotated[Number, Field(gt=0, description="walls' Young's modulus")] = 2.08e9
     wall_poisson_ratio: Annotated[Number, Field(gt=0, lt=0.5, description="walls' Poisson ratio")] = 0.3
-    settle_s: Annotated[Number, Field(gt=0, description="settling on the plug")] = 0.2
-    discharge_s: Annotated[Number, Field(gt=0, description="discharge after the plug is removed")] = 0.3
-    record_hz: Annotated[Number, Field(ge=10, le=1000, description="mass samples per second")] = 50.0
     dt_fraction_of_rayleigh: Annotated[Number, Field(gt=0, le=0.4, description="time step / Rayleigh time")] = 0.2
-    fill_packing_fraction: Annotated[Number, Field(gt=0, le=0.3, description=(
-        "solid share of the fill region (LIGGGHTS inserts fewer grains above about 0.3)"))] = 0.2
-    fit_fraction: Annotated[FractionWindow, Field(description="fit where this share of the mass change has happened")] = (0.2, 0.8)
-    fit_time_s: Annotated[TimeWindow | None, Field(description="fit over this time window instead")] = None
     binary: Annotated[Text, Field(description="the LIGGGHTS program")] = "liggghts"
     mpirun: Annotated[list[Text], Field(min_length=1, description=(
         "launcher put before it with threads > 1, followed by -np THREADS"))] = field(default_factory=lambda: ["mpirun"])
@@ -129,59 +114,36 @@ def processor_grid(ranks: int, extents_m: tuple[float, float, float], min_width_
 
 def deck_text() -> str:
     """The shipped LIGGGHTS deck (a template of :mod:`bayescal.campaign.command`)."""
-    return files("bayescal.campaign").joinpath("decks", DECK).read_text()
+    return silo_preset.deck_text(DECK)
 
 
-class LiggghtsSimulator(CommandSimulator):
-    """The command simulator with the shipped deck, the hopper mesh and the derived values (module docstring)."""
+class LiggghtsSimulator(SiloPreset):
+    """The silo preset with the shipped deck, the hopper mesh and the derived values (module docstring)."""
 
     name = "liggghts"
+    options_class = LiggghtsOptions
+    calibratable = CALIBRATABLE
+    fixed = ("grains", "wall_youngs_modulus_pa", "wall_poisson_ratio")
+    template_label = "the LIGGGHTS deck"
+    install_hint = INSTALL_HINT
 
-    def build_spec(self, experiment: Experiment) -> CommandSpec:
-        o = self.options(LiggghtsOptions)
-        if not o.outlet_diameter_m < o.cylinder_diameter_m:
-            raise self._error(f"simulator.options.outlet_diameter_m = {o.outlet_diameter_m:g} is out of range: must be "
-                              f"< simulator.options.cylinder_diameter_m = {o.cylinder_diameter_m:g}")
-        given = experiment.simulator.options
-        for name in experiment.names:
-            if name not in CALIBRATABLE:
-                raise self._error(f"parameters.{name}: the LIGGGHTS deck has no value {name!r}; name the parameter "
-                                  f"after one of {', '.join(CALIBRATABLE)}")
-            if name in given:
-                raise self._error(f"simulator.options.{name} is not allowed: parameters.{name} calibrates it")
-        self.opts = o
+    def silo_spec(self, o: LiggghtsOptions, calibrated: list[str]) -> CommandSpec:
         mesh = stl_text(hopper_triangles(o.cylinder_diameter_m, o.outlet_diameter_m, o.hopper_half_angle_deg))
         command = (o.binary, "-in", INPUT, "-echo", "none", "-log", LOG)  # no -screen none: 3.8 crashes reading a mesh
-        return CommandSpec(command=command, templates={INPUT: deck_text()}, values=self._fixed_values(o, experiment.names),
-                           output=RECORD, fit_fraction=tuple(o.fit_fraction), fit_time_s=o.fit_time_s,
-                           files={MESH: mesh})
-
-    @staticmethod
-    def _fixed_values(o: LiggghtsOptions, calibrated: list[str]) -> dict[str, Any]:
-        """The deck's values that do not change from run to run: the materials not calibrated, the geometry."""
-        r_cyl = 0.5 * o.cylinder_diameter_m
-        fill_bottom = hopper_height_m(o.cylinder_diameter_m, o.outlet_diameter_m, o.hopper_half_angle_deg) \
-            + 0.5 * o.diameter_m
-        fill_radius = r_cyl - o.diameter_m
-        solid_m3 = o.grains * math.pi * o.diameter_m ** 3 / 6.0
-        fill_top = fill_bottom + solid_m3 / o.fill_packing_fraction / (math.pi * fill_radius ** 2)
-        values = {k: getattr(o, k) for k in (*CALIBRATABLE, "grains", "wall_youngs_modulus_pa", "wall_poisson_ratio")
-                  if k not in calibrated}
-        return {**values, "radius_m": 0.5 * o.diameter_m, "skin_m": 0.5 * o.diameter_m, "cylinder_radius_m": r_cyl,
-                "box_half_width_m": r_cyl + BOX_MARGIN_M, "fill_radius_m": fill_radius, "fill_bottom_m": fill_bottom,
-                "box_top_m": fill_top + o.diameter_m}
+        values = self.fixed_values(o, calibrated)
+        values.update(skin_m=0.5 * o.diameter_m, box_half_width_m=values["cylinder_radius_m"] + BOX_MARGIN_M)
+        return CommandSpec(command=command, templates={INPUT: deck_text()}, values=values, output=RECORD,
+                           fit_fraction=tuple(o.fit_fraction), fit_time_s=o.fit_time_s, files={MESH: mesh})
 
     def run_values(self, params: dict[str, float], seed: int, threads: int) -> dict[str, Any]:
         v = super().run_values(params, seed, threads)
         o = self.opts
         dt = o.dt_fraction_of_rayleigh * rayleigh_time_s(v["radius_m"], v["density_kg_m3"], v["youngs_modulus_pa"],
                                                          v["poisson_ratio"])
-        record = max(1, round(1.0 / (o.record_hz * dt)))
+        steps = self.step_values(dt)
         grid = processor_grid(int(threads), self.box_extents_m(), GRID_MIN_WIDTH_DIAMETERS * o.diameter_m)
-        return {**v, "dt_s": dt, "record_steps": record, "thermo_steps": record, "insert_seed": insert_seed(seed),
-                "px": grid[0], "py": grid[1], "pz": grid[2],
-                "settle_steps": record * math.ceil(o.settle_s / (dt * record)),
-                "discharge_steps": record * math.ceil(o.discharge_s / (dt * record))}
+        return {**v, **steps, "thermo_steps": steps["record_steps"], "insert_seed": insert_seed(seed),
+                "px": grid[0], "py": grid[1], "pz": grid[2]}
 
     def box_extents_m(self) -> tuple[float, float, float]:
         """The x, y, z extents of the deck's simulation box (``region box``)."""
@@ -192,9 +154,6 @@ class LiggghtsSimulator(CommandSimulator):
         base = super().argv(values)
         threads = int(values["threads"])
         return base if threads == 1 else [*self.opts.mpirun, "-np", str(threads), *base]
-
-    def missing_program(self, program: str) -> str:
-        return f"simulator.options.binary: {program!r} not found on PATH; {INSTALL_HINT}"
 
     def _run(self, folder: Path, values: dict[str, Any], threads: int) -> RunOutcome:
         out = super()._run(folder, values, threads)
