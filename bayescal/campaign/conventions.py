@@ -33,6 +33,12 @@ FIELDS = ("model", "rolling_model", "tangential_cap", "wall_stiffness")
 LIGGGHTS_CONTACT = {"rolling_model": "cdt_liggghts", "tangential_cap": "spring"}
 LIGGGHTS_38 = {"code": "LIGGGHTS 3.8 (pair_style gran model hertz tangential history rolling_friction cdt)",
                "model": "hertz_mindlin", **LIGGGHTS_CONTACT}
+# YADE's linear "ball" model as the shipped YADE script builds it (bayescal/campaign/decks/yade_silo.py.in):
+# FrictMat series springs, Cundall-Strack Coulomb cap on the whole shear force (no dashpot), no rolling resistance,
+# the silo's walls facets (Ig2_Facet_Sphere_ScGeom's 4/3 E R); docs/physics.md, "YADE's linear ball model"
+YADE_BALL = {"code": "YADE (FrictMat, Law2_ScGeom_FrictPhys_CundallStrack, facet walls)",
+             "model": "linear_cundall_strack", "rolling_model": "none", "tangential_cap": "total",
+             "wall_stiffness": "yade_facet"}
 EDEM = {"code": "EDEM (Hertz-Mindlin no slip, rolling friction type A)", "model": "hertz_mindlin",
         "rolling_model": "cdt", "tangential_cap": "total"}
 
@@ -62,7 +68,7 @@ def dem_conventions(dem_model: dict | None) -> dict | None:
 def simulator_conventions(simulator: Any, experiment: Any) -> dict | None:
     """The conventions of a resolved simulator: its own ``contact_conventions`` attribute (a dict, or None when
     it cannot say) where it has one; the built-in DEM's from the experiment's DEM model; LIGGGHTS 3.8's for the
-    LIGGGHTS preset; None (unknown) for any other program or function."""
+    LIGGGHTS preset (the YADE preset carries its own); None (unknown) for any other program or function."""
     own = getattr(simulator, "contact_conventions", None)
     if callable(own):
         own = own()
@@ -79,11 +85,13 @@ def simulator_conventions(simulator: Any, experiment: Any) -> dict | None:
 def conventions_for(simulator_name: str, experiment: Any) -> dict | None:
     """The conventions a campaign made with ``simulator_name`` (its store's ``simulator``) used, for a store or
     posterior written before they were recorded: the built-in DEM's from the stored DEM model, LIGGGHTS 3.8's
-    for the preset, None for anything else."""
+    and YADE's for the presets, None for anything else."""
     if simulator_name == "dem":
         return dem_conventions(experiment.dem_model)
     if simulator_name == "liggghts":
         return dict(LIGGGHTS_38)
+    if simulator_name == "yade":
+        return dict(YADE_BALL)
     return None
 
 
