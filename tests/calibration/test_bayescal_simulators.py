@@ -160,7 +160,7 @@ def test_the_builtin_dem_still_needs_dem_field(tmp_path):
 # ---- the registry ------------------------------------------------------------------------------------
 def test_entry_points_register_the_builtin_simulators(toy_experiment, tmp_path):
     known = registered_simulators()
-    assert {"dem", "command", "liggghts"} <= set(known)
+    assert {"dem", "command", "liggghts", "yade"} <= set(known)
     assert isinstance(resolve_simulator("dem", toy_experiment), DemSimulator)
     assert isinstance(resolve_simulator("command", load_experiment(command_experiment(tmp_path))), CommandSimulator)
     with pytest.raises(SimulatorError, match=r"'nosuch' is not registered in the entry-point group bayescal\.simulators "
