@@ -3,7 +3,7 @@
 A posterior file keeps the experiment it was fitted on, simulator name and options included, and a campaign
 store keeps the name of the simulator its runs came from. ``bayescal validate`` and ``bayescal design --refine``
 rerun a simulator from such a record; a record someone else edited could name a program of theirs (the command
-simulator's ``options.command``, the LIGGGHTS preset's ``options.binary``) or a module to import
+simulator's ``options.command``, the LIGGGHTS and YADE presets' ``options.binary``) or a module to import
 (``"package.module:callable"``, a plug-in's entry point). :func:`stored_simulator` makes the simulator and
 refuses, in one line that shows what it would execute, one that runs anything but this package's own code,
 unless the user allowed it (``--use-stored-simulator``) or named the simulator and options themselves (an
