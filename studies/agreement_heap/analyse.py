@@ -61,6 +61,30 @@ def window_angles(doc: dict, run) -> list[float]:
                            height_fraction=w)["angle_deg"] for w in WINDOWS]
 
 
+def common_window_angles(doc: dict, set_runs: list, heights_m: dict) -> dict:
+    """A diagnostic beside the fit (not the observable): each run's angle refitted with ONE flank window in
+    height for every run of the set, both codes: the study's fractions (the config's fit_height_fraction) of
+    the set's mean heap height over all its runs, instead of each heap's own highest grain. The study's
+    window follows each heap's single highest surface grain, so two codes whose heaps top out a fraction of a
+    grain apart read their flanks over different heights. {code: {seed: angle}}."""
+    from dem.config import heap_base_top_m
+    from dem.heap import fit_heap_angle
+    from studies.agreement_heap.study import FINAL, read_final, run_config
+
+    mean_h = float(np.mean(list(heights_m.values())))
+    out: dict = {code: {} for code in CODES}
+    for run in set_runs:
+        cfg = run_config(doc, run)
+        _, radius, pos = read_final(run.folder / FINAL)
+        lo, hi = cfg.heap.fit_height_fraction
+        scale = mean_h / heights_m[run.name]
+        bin_m = cfg.heap.surface_bin_m or 2.0 * float(radius.mean())
+        out[run.code][run.seed] = fit_heap_angle(pos, radius, heap_base_top_m(cfg), bin_m=bin_m,
+                                                 sectors=cfg.heap.azimuth_sectors,
+                                                 height_fraction=(lo * scale, min(1.0, hi * scale)))["angle_deg"]
+    return out
+
+
 def profile_angle(profile: dict, window_m: tuple[float, float]) -> float:
     """A diagnostic beside the fit (not the study's observable): the angle of the least-squares line through
     the run's surface profile (the sectors' mean height per radial bin) over the fixed radii window_m. The
@@ -115,6 +139,12 @@ def table(doc: dict, runs: list) -> dict:
                                                                             list(pa["ours"].values()), threshold),
                                         "paired_diff_deg": {str(k): pa["ours"][k] - pa["liggghts"][k]
                                                             for k in sorted(set(pa["liggghts"]) & set(pa["ours"]))}}
+            done_here = [r for r in runs if r.series == series and r.set_name == set_name
+                         and any(e["run"] == r.name for e in out["runs"])]
+            heights = {e["run"]: e["heap_height_m"] for e in out["runs"] if e["series"] == series and e["set"] == set_name}
+            cw = common_window_angles(doc, done_here, heights)
+            row["common_window"] = {**compare(list(cw["liggghts"].values()), list(cw["ours"].values()), threshold),
+                                    "mean_height_m": float(np.mean(list(heights.values())))}
             row["window_diff_deg"] = {f"{w[0]:g}-{w[1]:g}": float(np.mean([a[k] for a in windows["ours"]])
                                                                   - np.mean([a[k] for a in windows["liggghts"]]))
                                       for k, w in enumerate(WINDOWS)}
@@ -164,6 +194,17 @@ def markdown(res: dict, doc: dict) -> str:
                   "|---|" + "---|" * len(WINDOWS)]
         for r in rows:
             lines.append(f"| {r['label']} | " + " | ".join(f"{d:+.2f}" for d in r["window_diff_deg"].values()) + " |")
+        lines.append("")
+        lines += ["Diagnostic, not the observable: the same fit with one flank window in height for all the set's "
+                  "runs of both codes (the study's fractions of the set's mean heap height, not of each heap's own "
+                  "highest grain; `common_window_angles`):", "",
+                  "| set | mean heap height (mm) | LIGGGHTS (deg) | ours (deg) | ours - LIGGGHTS (deg) |",
+                  "|---|---|---|---|---|"]
+        for r in rows:
+            c = r["common_window"]
+            se = f" ± {c['diff_se_deg']:.2f}" if c["diff_se_deg"] is not None else ""
+            lines.append(f"| {r['label']} | {1e3 * c['mean_height_m']:.2f} | {_pm(c['liggghts'])} | {_pm(c['ours'])} | "
+                         f"{c['diff_deg']:+.2f}{se} |")
         lines.append("")
         if "profile_angle" not in rows[0]:
             continue
