@@ -226,7 +226,10 @@ class RunCheckpoint:
     def open(cls, path: str | Path, every_s: float, sim: Any, cfg: SiloConfig, *, seed: int, version: str,
              resume_across_versions: bool = False) -> RunCheckpoint:
         """The checkpoints of the run of `cfg` and `seed` that DEM `version` has built in `sim`, continuing the
-        saved run in `sim` when the file holds one; ConfigError (before any compute) when it is another run's."""
+        saved run in `sim` when the file holds one; ConfigError (before any compute) when it is another run's.
+        `path`: the checkpoint file, or an existing folder to hold it as FILE_NAME (as `dem run` keeps it)."""
+        if Path(path).is_dir():
+            path = Path(path) / FILE_NAME
         identity = {"config": config_to_dict(cfg), "seed": seed, "threads": sim.threads, "dem_version": version}
         try:
             ckpt = cls(path, every_s, sim.dt_s, identity, seed, RESUMABLE_CHANGES if resume_across_versions else ())

@@ -137,3 +137,18 @@ def test_resume_on_more_threads_only_when_asked_and_recorded(tmp_path, monkeypat
     with pytest.raises(ConfigError, match="another run .*seed"):  # the physics must still match
         silo.run_silo(cfg, threads=1, seed=5, checkpoint=_interrupted_checkpoint(tmp_path, monkeypatch, cfg),
                       checkpoint_every_s=0.01, resume_across_versions=True)
+
+
+def test_a_folder_given_as_the_checkpoint_holds_checkpoint_npz(tmp_path, monkeypatch):
+    """run_silo(checkpoint=FOLDER) keeps its checkpoint as FOLDER/checkpoint.npz (as `dem run` does), where it
+    raised IsADirectoryError; the interrupted run resumes from it."""
+    cfg = with_overrides(load_config(TINY), SHORT)
+    folder = tmp_path / "run"
+    folder.mkdir()
+    with monkeypatch.context() as m:
+        _interrupt_after(m, 2)
+        with pytest.raises(Interrupt):
+            silo.run_silo(cfg, threads=1, seed=4, checkpoint=folder, checkpoint_every_s=0.01)
+    assert (folder / checkpoint.FILE_NAME).exists()
+    res = silo.run_silo(cfg, threads=1, seed=4, checkpoint=folder, checkpoint_every_s=0.01)
+    assert res.status == "ok" and res.summary["checkpoint"]["resumed"] == 1
