@@ -125,7 +125,7 @@ def test_the_cli_refuses_a_heap_model_with_a_rate_measurement_before_anything_ru
 
 
 # ---- the shipped heap experiment and its candidate --------------------------------------------------------
-def test_proppant_heap_is_the_columns_calibration_on_the_heap_with_a_labelled_placeholder():
+def test_proppant_heap_is_the_columns_calibration_on_the_heap_with_a_labelled_synthetic_measurement():
     from bayescal.campaign.design import replicate_count
     from bayescal.joint.config import joint_parameters
 
@@ -136,7 +136,16 @@ def test_proppant_heap_is_the_columns_calibration_on_the_heap_with_a_labelled_pl
     assert heap.exact_powers == {"rho": 0.0} and heap.parameters[heap.names.index("rho")].held_value == 2000.0
     m = heap.measurement
     assert (m.quantity, m.unit, m.sigma_kg_s) == ("heap_angle", "deg", 1.0)
-    assert m.synthetic and "NOT A MEASUREMENT" in m.note and "PLACEHOLDER" in heap.description
+    assert m.synthetic and "NOT A MEASUREMENT" in m.note and "SYNTHETIC" in heap.description
+    # the value is the synthetic run's angle (studies.synthetic_heap), at the set its truth.json records
+    synthetic = EXPERIMENTS.parent / "results" / "proppant_heap" / "synthetic"
+    run = json.loads((synthetic / "run" / "summary.json").read_text())
+    truth = json.loads((synthetic / "truth.json").read_text())["parameters"]
+    assert run["status"] == "ok" and m.rate_kg_s == pytest.approx(run["angle_deg"], abs=0.005)
+    assert all(run["parameters"][sec][key] == pytest.approx(truth[name]) for name, (sec, key) in {
+        "mu0": ("particle_particle", "static_friction"), "mur": ("particle_particle", "rolling_friction"),
+        "rho": ("particles", "density_kg_m3"), "cr": ("particle_particle", "restitution")}.items())
+    assert f"mu0 {truth['mu0']:.4f}" in m.note.replace("\n", " ")
     d = heap.design
     runs = sum(replicate_count(i, d.replicates, d.replicated_points) for i in range(d.n))
     assert runs >= 16
@@ -154,9 +163,12 @@ def test_the_heap_candidate_points_at_proppant_heap_and_waits_for_its_pilot_camp
     assert not spec.planned and spec.experiment_file.name == "proppant_heap.toml"
     assert (spec.quantity, spec.unit, spec.sigma) == ("heap_angle", "deg", 1.0)
     prep = prepare(spec, load_experiment(EXPERIMENTS / "proppant_column.toml"), plan.min_pilot_runs)
-    if prep.n_runs < plan.min_pilot_runs:
-        assert prep.status == "needs" and "proppant_heap.toml` (no campaign store yet)" in prep.message
+    if prep.n_runs < plan.min_pilot_runs:  # no store yet, or a pilot campaign under way
+        assert prep.status == "needs" and ("proppant_heap.toml` (no campaign store yet)" in prep.message
+                                           or f"(its campaign has {prep.n_runs} done run(s)" in prep.message)
         assert prep.message.startswith("needs a pilot campaign of >= 16 runs: `bayescal design ")
+    else:
+        assert prep.status == "ready"
 
 
 # ---- stand-ins of bayescal.testing: a heap campaign, its candidate, and a joint fit on the CLI ------------------
