@@ -97,9 +97,7 @@ def test_an_interrupted_campaign_ends_its_commands_before_exit_130(tmp_path, sig
     everyone = [*commands, *commands.values()]
     try:
         proc.send_signal(sig)
-        # generous: with the machine's two cores loaded by other jobs (load 3) the exit once took over 30 s;
-        # a command left running, or a hang, still fails below or here
-        _, err = proc.communicate(timeout=90)
+        _, err = proc.communicate(timeout=30)
         assert proc.returncode == 130
         assert err.splitlines() == ["bayescal: interrupted (completed runs are kept; rerun the same command to "
                                     "resume)"], err
