@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studies.sbc.power import as_sbc, by_truth, clopper_pearson, replicate, settings, study_campaign
+from studies.sbc.power import as_sbc, by_truth, clopper_pearson, load as load_jsonl, replicate, settings, study_campaign
 from studies.sbc.sbc import FAMILY_ALPHA, HERE, QUANTITIES, experiment, verdict
 
 RESULTS = HERE / "pairs_sweep.jsonl"
@@ -62,18 +62,12 @@ def _name_of(exp, key: str) -> str:
     raise SystemExit(f"studies.sbc pairs-sweep: {NEXT_PAIR} names {key!r}, not a parameter of the experiment")
 
 
-def load() -> list[dict]:
-    if not RESULTS.exists():
-        return []
-    return [json.loads(line) for line in RESULTS.read_text().splitlines() if line.strip()]
-
-
 def run(studies: int = STUDIES, reps: int = REPS) -> int:
     st = settings()
     points = pair_points(experiment(st))
     if points.shape[0] < max(K_VALUES):
         raise SystemExit(f"studies.sbc pairs-sweep: {points.shape[0]} pair points, K up to {max(K_VALUES)}")
-    done = {(r["k_pairs"], r["study"], r["rep"]) for r in load()}
+    done = {(r["k_pairs"], r["study"], r["rep"]) for r in load_jsonl(RESULTS)}
     t0 = time.perf_counter()
     with open(RESULTS, "a") as fh:
         for s in range(studies):
@@ -96,7 +90,7 @@ def summarise() -> dict:
     st = settings()
     exp = experiment(st)
     names = list(exp.names) + list(QUANTITIES)
-    recs = load()
+    recs = load_jsonl(RESULTS)
     out: dict = {"pipeline": PIPELINE, "family_alpha": FAMILY_ALPHA, "pair_points": pair_points(exp).tolist(),
                  "names": list(exp.names), "rows": []}
     for k in K_VALUES:

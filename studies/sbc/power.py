@@ -39,6 +39,7 @@ import copy
 import json
 import time
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 
@@ -142,10 +143,11 @@ def replicate(study: int, rep: int, st: SBCSettings, X: np.ndarray, sur0, only: 
     return out
 
 
-def load() -> list[dict]:
-    if not RESULTS.exists():
+def load(path: Path = RESULTS) -> list[dict]:
+    """The replications of a JSON-lines results file (none when it does not exist yet)."""
+    if not path.exists():
         return []
-    return [json.loads(line) for line in RESULTS.read_text().splitlines() if line.strip()]
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def run(studies: int = STUDIES, reps: int = REPS) -> int:
