@@ -25,6 +25,7 @@ n^(-1/d)) is not removed, and is reported as the difference between the full and
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,8 +89,8 @@ def realised_gain(after: np.ndarray, before: np.ndarray, *, k: int = K_NEIGHBOUR
 
 
 def posterior_gain(before: str | Path, after: str | Path, *, seed: int = 0) -> dict:
-    """KL(after || before) over the parameters the two posterior files share (their posterior groups' draws,
-    every chain and draw), as a JSON-able dict."""
+    """KL(after || before) over the calibrated parameters the two posterior files share (their
+    ``parameter_names``; every chain and draw), as a JSON-able dict."""
     import arviz as az
 
     from bayescal.errors import BayescalError
@@ -100,7 +101,11 @@ def posterior_gain(before: str | Path, after: str | Path, *, seed: int = 0) -> d
             groups.append(az.from_netcdf(path).posterior)
         except (OSError, ValueError) as exc:
             raise BayescalError(f"{path}: cannot read a posterior ({exc})") from None
-    names = [n for n in groups[0].data_vars if n in groups[1].data_vars and groups[0][n].ndim == 2]
+    # the calibrated parameters (a bayescal posterior's parameter_names), not derived quantities such as the
+    # model rate: a deterministic function of them adds a degenerate dimension to the neighbour search
+    declared = [json.loads(g.attrs["parameter_names"]) if "parameter_names" in g.attrs else list(g.data_vars)
+                for g in groups]
+    names = [n for n in declared[0] if n in declared[1] and n in groups[0].data_vars and n in groups[1].data_vars]
     if not names:
         raise BayescalError(f"{before} and {after} share no parameter")
     draws = [np.column_stack([g[n].values.reshape(-1) for n in names]) for g in groups]

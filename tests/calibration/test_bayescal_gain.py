@@ -55,8 +55,13 @@ def test_gain_command_between_two_posterior_files(tmp_path, capsys):
     from bayescal.cli import main
 
     rng = np.random.default_rng(2)
-    before = az.from_dict(posterior={"mu0": rng.normal(0, 1, (4, 1000)), "rho": rng.normal(0, 1, (4, 1000))})
-    after = az.from_dict(posterior={"mu0": rng.normal(0, 0.3, (4, 1000)), "rho": rng.normal(0, 1, (4, 1000))})
+    names = '["mu0", "rho"]'  # a derived quantity beside them (here 'rate_model') is left out
+    before = az.from_dict(posterior={"mu0": rng.normal(0, 1, (4, 1000)), "rho": rng.normal(0, 1, (4, 1000)),
+                                     "rate_model": rng.normal(0, 1, (4, 1000))})
+    after = az.from_dict(posterior={"mu0": rng.normal(0, 0.3, (4, 1000)), "rho": rng.normal(0, 1, (4, 1000)),
+                                    "rate_model": rng.normal(0, 0.1, (4, 1000))})
+    for idata in (before, after):
+        idata.posterior.attrs["parameter_names"] = names
     before.to_netcdf(tmp_path / "before.nc")
     after.to_netcdf(tmp_path / "after.nc")
     out = tmp_path / "gain.json"
