@@ -30,6 +30,8 @@ MEASURED_DENSITY_EXPERIMENT = Path("experiments/proppant_column_measured_density
 FIDELITY = Path("studies/fidelity/results.json")
 SBC = Path("studies/sbc/sbc_column.json")
 PLAN = Path("results/proppant_column/plan/plan.json")
+JOINT_GAIN = Path("results/proppant_column_heap/gain.json")
+HEAP_EXPERIMENT = Path("experiments/proppant_heap.toml")
 FIELD_SYMBOL = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
 START, END = "<!-- result:start -->", "<!-- result:end -->"
 SYMBOL = {"mu0": "μ0", "mur": "μr", "rho": "ρ", "cr": "Cr"}
@@ -232,6 +234,23 @@ def _plan_line(plan: dict, path: Path) -> str:
             + ".")
 
 
+def _joint_gain_line(gain: dict, plan: dict, root: Path) -> str:
+    """The joint fit with the heap angle against the silo alone (bayescal gain), beside what plan predicted."""
+    import tomllib
+
+    heap = next((r for r in plan["ranking"] if r["name"] == "heap_angle" and r["status"] == "ready"), None)
+    m = tomllib.loads((root / HEAP_EXPERIMENT).read_text())["measurement"]
+    label = "a SYNTHETIC heap angle (a DEM run at a set on the ridge)" if m.get("synthetic") else "the heap angle"
+    unit = {"rho": " kg/m³"}
+    sds = ", ".join(f"{SYMBOL.get(n, n)} {_num(gain['sd_before'][n])} → {_num(gain['sd_after'][n])}{unit.get(n, '')}"
+                    for n in gain["parameters"] if n in ("mu0", "rho"))
+    predicted = (f" against the {heap['eig_nats']:.2f} ± {heap['mc_se_nats']:.2f} nats `bayescal plan` predicted "
+                 f"(the mean over the angles it could have been)" if heap else "")
+    return (f"- With {label}, {m['value']:g} ± {m['sigma']:g} deg, fitted jointly with the silo "
+            f"(`experiments/proppant_column_heap.toml`, `{JOINT_GAIN.parent}/`): posterior sd {sds}; the information "
+            f"it gave, {gain['kl_nats']:.2f} ± {gain['mc_se_nats']:.2f} nats (`bayescal gain`, `{JOINT_GAIN}`){predicted}.")
+
+
 def committed_paragraph(root: Path = Path(".")) -> str:
     """The paragraph from the committed files under ``root`` (the repository): the calibration's lines, then
     the fidelity study's, the measured-density check and the shipped layout's SBC."""
@@ -249,6 +268,8 @@ def committed_paragraph(root: Path = Path(".")) -> str:
     lines.append(_measured_density_line(read(MEASURED_DENSITY)["prior_data_check"], MEASURED_DENSITY))
     lines.append(_sbc_line(read(SBC), SBC))
     lines.append(_plan_line(read(PLAN), PLAN))
+    if (root / JOINT_GAIN).exists():
+        lines.append(_joint_gain_line(read(JOINT_GAIN), read(PLAN), root))
     return "\n".join(lines)
 
 
