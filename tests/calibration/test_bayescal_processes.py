@@ -73,9 +73,13 @@ def _alive(pid: int) -> bool:
 def _start_with_two_commands_running(tmp: Path) -> tuple[subprocess.Popen, dict[int, int]]:
     cfg = _experiment(tmp)
     (tmp / "scratch").mkdir()
+    # started with SIGINT at its default, as from a terminal: a child inherits an ignored SIGINT (pytest run in
+    # the background of a non-interactive shell has it ignored), and Python then installs no KeyboardInterrupt
+    # handler, so the interrupt this test sends would never arrive
     proc = subprocess.Popen([PY, "-m", "bayescal", "-q", "design", str(cfg), "--workers", "2", "--no-progress"],
                             cwd=REPO, env=subprocess_env(TMPDIR=str(tmp / "scratch")), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60
     while len(list((tmp / "pids").glob("*.pid"))) < 2:
         assert proc.poll() is None and time.time() < deadline, proc.communicate()
