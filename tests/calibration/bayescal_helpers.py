@@ -134,3 +134,45 @@ def one_line_error(path, *needles: str) -> str:
         assert needle in msg, msg
     return msg
 
+
+
+def small_silo_campaign(tmp_path, monkeypatch, stem: str, text: str):
+    """`bayescal design` of a small silo experiment (its TOML text) with one worker in ``tmp_path``, a failed
+    run's scratch folder kept there; returns (its done runs, the design's wall seconds, the config path)."""
+    import tempfile
+    import time
+
+    from bayescal.campaign.store import CampaignStore
+    from bayescal.cli import main
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    cfg = tmp_path / f"{stem}.toml"
+    cfg.write_text(text)
+    t0 = time.perf_counter()
+    assert main(["-q", "design", str(cfg), "--workers", "1", "--threads-per-run", "1", "--no-progress"]) == 0
+    design_s = time.perf_counter() - t0
+    with CampaignStore.open(tmp_path / f"{stem}_campaign.sqlite", read_only=True) as st:
+        return st.runs("done"), design_s, cfg
+
+
+def check_silo_rates_and_fit(runs, cfg, tmp_path, capsys, rate_range: tuple[float, float]):
+    """The campaign's rates behave like a silo's and the campaign fits; returns the rates (kg/s)."""
+    import numpy as np
+
+    from bayescal.cli import main
+
+    rho = np.array([r.params["density_kg_m3"] for r in runs])
+    mu = np.array([r.params["friction"] for r in runs])
+    rate = np.array([r.rate_kg_s for r in runs])
+    # the rate is close to proportional to the density (Beverloo; W ~ rho) and falls with friction: rate / rho
+    # varies far less than the rate itself does, and it is lower at the higher friction
+    per_rho = rate / rho
+    assert np.all((rate > rate_range[0]) & (rate < rate_range[1])), rate
+    assert per_rho.std() / per_rho.mean() < 0.5 * rate.std() / rate.mean()
+    assert np.corrcoef(mu, per_rho)[0, 1] < 0
+    assert all(0 < r.rate_stderr_kg_s < 0.05 * r.rate_kg_s for r in runs)
+    post = tmp_path / "posterior.nc"
+    assert main(["fit", str(cfg), "--out", str(post)]) in (0, 1)  # 1: short of the convergence bar, said so
+    out = capsys.readouterr().out
+    assert post.exists() and "density_kg_m3" in out and "friction" in out
+    return rate

@@ -6,14 +6,11 @@ friction and density calibrated; about 10 s a run on one core. Skipped, saying w
 from __future__ import annotations
 
 import shutil
-import tempfile
-import time
 
-import numpy as np
 import pytest
 
-from bayescal.campaign.store import CampaignStore
-from bayescal.cli import main
+from bayescal_helpers import check_silo_rates_and_fit, small_silo_campaign
+
 
 pytestmark = pytest.mark.skipif(shutil.which("liggghts") is None,
                                 reason="liggghts is not on PATH (Debian / Ubuntu: apt-get install liggghts)")
@@ -62,28 +59,8 @@ prior_draws = 500
 
 
 def test_a_small_liggghts_campaign_designs_and_fits(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # a failed run keeps its scratch folder: here
-    cfg = tmp_path / "liggghts_small.toml"
-    cfg.write_text(EXPERIMENT)
-    t0 = time.perf_counter()
-    assert main(["-q", "design", str(cfg), "--workers", "1", "--threads-per-run", "1", "--no-progress"]) == 0
-    design_s = time.perf_counter() - t0
-    with CampaignStore.open(tmp_path / "liggghts_small_campaign.sqlite", read_only=True) as st:
-        runs = st.runs("done")
+    runs, design_s, cfg = small_silo_campaign(tmp_path, monkeypatch, "liggghts_small", EXPERIMENT)
     assert len(runs) == 7 and all(r.dem_version == "LIGGGHTS-PUBLIC 3.8.0" for r in runs)
-    rho = np.array([r.params["density_kg_m3"] for r in runs])
-    mu = np.array([r.params["friction"] for r in runs])
-    rate = np.array([r.rate_kg_s for r in runs])
-    # the rate is close to proportional to the density (Beverloo; W ~ rho) and falls with friction: rate / rho
-    # varies far less than the rate itself does, and it is lower at the higher friction
-    per_rho = rate / rho
-    assert np.all((rate > 0.1) & (rate < 0.6)), rate
-    assert per_rho.std() / per_rho.mean() < 0.5 * rate.std() / rate.mean()
-    assert np.corrcoef(mu, per_rho)[0, 1] < 0
-    assert all(0 < r.rate_stderr_kg_s < 0.05 * r.rate_kg_s for r in runs)
-    post = tmp_path / "posterior.nc"
-    assert main(["fit", str(cfg), "--out", str(post)]) in (0, 1)  # 1: short of the convergence bar, said so
-    out = capsys.readouterr().out
-    assert post.exists() and "density_kg_m3" in out and "friction" in out
+    rate = check_silo_rates_and_fit(runs, cfg, tmp_path, capsys, (0.1, 0.6))
     print(f"LIGGGHTS campaign: {len(runs)} runs in {design_s:.0f} s; rates "
           + ", ".join(f"{w:.3f}" for w in rate) + " kg/s")
