@@ -183,7 +183,8 @@ def _owner_alive(owner: str) -> bool:
 def _live_owner_error(path: Path, owner: str) -> StoreError:
     host, pid, _ = owner.rsplit(":", 2)
     return StoreError(f"{path} is being run by another live process (pid {pid} on {host}); wait for it or stop "
-                      f"it first")
+                      f"it first (one process runs a store: for more parallel runs, stop it, which keeps every "
+                      f"finished run, and start again with --workers N)")
 
 
 @dataclass

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dem import atomic
 from studies.agreement.study import CODES, read_summary, run_rate
 
 HERE = Path(__file__).resolve().parent
@@ -176,8 +177,8 @@ def figure(res: dict, out_dir: Path) -> list[Path]:
 
 def analyse(doc: dict, runs: list, out_dir: Path = HERE) -> int:
     res = {"note": "computed by studies/agreement/analyse.py from runs/*/mass_time.csv", **table(doc, runs)}
-    (out_dir / "results.json").write_text(json.dumps(res, indent=1) + "\n")
-    (out_dir / "results.md").write_text(markdown(res))
+    atomic.write_text((out_dir / "results.json"), json.dumps(res, indent=1) + "\n")
+    atomic.write_text((out_dir / "results.md"), markdown(res))
     files = ["results.json", "results.md"]
     if res["series"]:
         files += [p.name for p in figure(res, out_dir)]

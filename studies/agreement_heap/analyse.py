@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dem import atomic
 from studies.agreement_heap.study import CODES, read_summary, run_angle
 
 HERE = Path(__file__).resolve().parent
@@ -262,7 +263,7 @@ def markdown(res: dict, doc: dict) -> str:
 
 def analyse(doc: dict, runs: list) -> int:
     res = table(doc, runs)
-    (HERE / "results.json").write_text(json.dumps(res, indent=1) + "\n")
-    (HERE / "results.md").write_text(markdown(res, doc))
+    atomic.write_text((HERE / "results.json"), json.dumps(res, indent=1) + "\n")
+    atomic.write_text((HERE / "results.md"), markdown(res, doc))
     print((HERE / "results.md").read_text())
     return 0

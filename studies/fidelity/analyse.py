@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dem import atomic
 from studies.fidelity.figures import MEASURED, figures
 from studies.fidelity.pairs import (END_TO_END_Z, PAIRS_DESIGN, PAIRS_FINE, PAIRS_FINE_MODEL, PAIRS_POINTS,
                                     SAME_RATIO_P, WALL_FRICTION, end_to_end, held_out_pairs, paired_runs,
@@ -187,8 +188,8 @@ def analyse(doc: dict, runs: list) -> int:
     results["compute"] = compute_time(doc, runs)
 
     out = HERE / "results.json"
-    out.write_text(json.dumps(results, indent=2) + "\n")
-    (HERE / "results.md").write_text(markdown(results) + "\n")
+    atomic.write_text(out, json.dumps(results, indent=2) + "\n")
+    atomic.write_text((HERE / "results.md"), markdown(results) + "\n")
     files = [out, HERE / "results.md"] + figures(results, fits, runs, HERE)
     for f in files:
         print(f)

@@ -17,6 +17,7 @@ import io
 from pathlib import Path
 
 from bayescal.experiment.paired_runs import GROUP, RATES, STDERRS
+from dem import atomic
 from studies.fidelity.pairs import PAIRS_DESIGN, PAIRS_FINE_MODEL, paired_runs
 from studies.fidelity.study import run_config
 
@@ -95,8 +96,6 @@ def cmd_pairs(doc: dict, runs: list, args) -> int:
     if not out.parent.is_dir():
         raise SystemExit(f"studies.fidelity pairs: --out {out}: folder {out.parent} does not exist")
     rows = pairs_rows(doc, runs, experiment)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(pairs_csv(rows, experiment.names))
-    tmp.replace(out)
+    atomic.write_text(out, pairs_csv(rows, experiment.names))
     print(f"{out}: {len(rows)} pairs")
     return 0

@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dem import atomic
 from studies.sbc.sbc import (FAMILY_ALPHA, HERE, LEVELS, QUANTITIES, SBCSettings, covered_from_u, design_points,
                              experiment, fit_surrogate, importance_weights, measurement, quantities, simulate,
                              verdict, weighted_ranks)
@@ -315,8 +316,8 @@ def summarise() -> dict:
     if not records:
         raise SystemExit(f"{RESULTS}: no replications; run `python -m studies.sbc power run` first")
     t = table(records)
-    (HERE / "power.json").write_text(json.dumps(t, indent=2) + "\n")
-    (HERE / "power.md").write_text(write_md(t))
+    atomic.write_text((HERE / "power.json"), json.dumps(t, indent=2) + "\n")
+    atomic.write_text((HERE / "power.md"), write_md(t))
     figure(t)
     return t
 

@@ -59,6 +59,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dem import atomic
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "replications.jsonl"
 LAYOUTS = ("silo", "column")
@@ -420,7 +422,7 @@ def summarise(layout: str = "silo") -> dict:
     agree = sampler_agreement(reps)
     if agree:
         table["importance_sampler_vs_emcee"] = agree
-    (HERE / f"{stem}.json").write_text(json.dumps(table, indent=2) + "\n")
+    atomic.write_text((HERE / f"{stem}.json"), json.dumps(table, indent=2) + "\n")
     what = ("the earlier layout (experiments/proppant_silo.toml: the GP over all four parameters, one constant "
             "factor, one emcee ensemble; the simulator has the surrogate's own form)" if layout == "silo" else
             "the shipped layout (experiments/proppant_column.toml: rho exact, the paired runs' ratio model over "
@@ -447,7 +449,7 @@ def summarise(layout: str = "silo") -> dict:
                       f"from emcee's by at most " + ", ".join(f"{agree[q]['max_abs_diff']:.3f} ({q})" for q in QUANTITIES)
                       + f" (RMS " + ", ".join(f"{agree[q]['rms_diff']:.3f}" for q in QUANTITIES)
                       + f"); its effective sample size was at least {agree['is_ess_min']:.0f}."]
-    (HERE / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    atomic.write_text((HERE / f"{stem}.md"), "\n".join(lines) + "\n")
     figure(table, stem)
     return table
 
