@@ -27,6 +27,14 @@ beside it (``<stem>.surrogate.json``) and puts together
 
 Everything goes to ``DIR/analysis.json`` and, for reading, ``DIR/analysis.md``; the figures (``effect``,
 ``sobol``, ``ridge``; PNG and PDF) beside them.
+
+"Rate" above is the experiment's measured quantity: the texts name it by
+:func:`bayescal.experiment.observables.quantity_label` in its unit (a heap experiment's "heap angle" in deg;
+the JSON keys keep their ``rate`` / ``_kg_s`` names, as the campaign store's columns do). On one experiment's
+file of a joint posterior (:func:`bayescal.joint.posterior.member_partners`) the posterior's shape is the
+joint one: a parameter determined although this measurement hardly moves with it
+(:func:`bayescal.diagnostics.verdict.determined_elsewhere`) is said to be determined by the other
+experiments, named.
 """
 
 from __future__ import annotations
@@ -46,7 +54,7 @@ from dem import atomic
 from bayescal import __version__
 from bayescal.errors import BayescalError
 from bayescal.diagnostics.verdict import (CONFOUNDED, DETERMINED, INERT, WEAK, Thresholds, classify,
-                                         determined_only_given, on_ridge, reported_as)
+                                         determined_elsewhere, determined_only_given, on_ridge, reported_as)
 
 
 def _rate_fn(surrogate: Any, correction: Any) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
@@ -134,10 +142,11 @@ def _not_only_given(n: str, v: dict[str, Any], per: dict[str, dict[str, Any]], t
 
 
 def _sobol_scaled(res: Any, factor: float, sigma: float, box: str, box_lows: Any, box_highs: Any,
-                  per_theta: bool = False) -> dict[str, Any]:
+                  per_theta: bool, label: str, unit: str) -> dict[str, Any]:
     """Sobol' result as a dict, plus the scale in sigma_meas: the corrected rate's sd over the box and, per
     parameter, sqrt(ST V) (the part of that sd x_i is involved in). ``per_theta``: ``res`` is already of the
-    corrected rate f(theta) mu(theta) (a ratio correction; ``factor`` 1)."""
+    corrected rate f(theta) mu(theta) (a ratio correction; ``factor`` 1). ``label`` / ``unit``: the measured
+    quantity's words and unit."""
     d = res.as_dict()
     sd = factor * math.sqrt(max(res.output_var, 0.0)) / sigma
     d["box"] = box
@@ -149,9 +158,9 @@ def _sobol_scaled(res: Any, factor: float, sigma: float, box: str, box_lows: Any
     d["scale_note"] = ("corrected_rate_sd_sigma_meas = f sqrt(Var of the surrogate mean over the box) / sigma_meas; "
                        "ST_sd_sigma_meas = that times sqrt(ST)")
     if per_theta:
-        d["output"] = "corrected mean rate f(theta) mu(theta) (kg/s)"
-        d["scale_note"] = ("the indices are of the corrected mean rate f(theta) mu(theta), f the paired runs' ratio "
-                           "model; corrected_rate_sd_sigma_meas = sqrt(its Var over the box) / sigma_meas; "
+        d["output"] = f"corrected mean {label} f(theta) mu(theta) ({unit})"
+        d["scale_note"] = (f"the indices are of the corrected mean {label} f(theta) mu(theta), f the paired runs' "
+                           "ratio model; corrected_rate_sd_sigma_meas = sqrt(its Var over the box) / sigma_meas; "
                            "ST_sd_sigma_meas = that times sqrt(ST)")
     return d
 
@@ -273,10 +282,27 @@ def assess(rate_fn: Callable[[np.ndarray], np.ndarray], draws: Any, lows: Any, h
                       at_fixed_partner=spreads, thresholds=th)
 
 
+def _elsewhere_source(partners: list[str] | None, extra_observables: list[str]) -> str:
+    """Where a parameter's narrowing comes from when this measurement cannot tell its values apart
+    (:func:`bayescal.diagnostics.verdict.determined_elsewhere`): the other experiments of a joint posterior,
+    the further observables, else the prior."""
+    src = []
+    if partners is not None:
+        others = ", ".join(partners) or "not recorded in the file"
+        src.append(f"the posterior is a joint one, so the narrowing comes from its other experiments ({others})")
+    if extra_observables:
+        src.append(f"{'and' if src else 'it comes from'} the further observable(s) {', '.join(extra_observables)} "
+                   f"the posterior also used")
+    return (" ".join(src) if src else "this posterior has no other experiment and no further observable, so the "
+                                      "narrowing is the prior's, not the data's")
+
+
 def _verdict(names: list[str], units: list[str], lows: np.ndarray, highs: np.ndarray, sob_prior: dict,
-             sob_post: dict, ass: Assessment, profiles: list[Any], extra_observables: list[str]) -> dict[str, Any]:
+             sob_post: dict, ass: Assessment, profiles: list[Any], extra_observables: list[str], label: str,
+             partners: list[str] | None) -> dict[str, Any]:
     """Phrase the assessment; every sentence quotes the numbers it rests on and the threshold it was judged
-    by."""
+    by. ``label``: the measured quantity's words (``quantity_label``); ``partners``: the other experiments
+    when the file is one experiment's of a joint posterior (``member_partners``), else None."""
     th, effects, axes = ass.thresholds, ass.effects, ass.axes
     sobol_prior, sobol_post = sob_prior["indices"], sob_post["indices"]
     per = {n: {**v, "ST": sobol_prior[n]["ST"], "ST_conf": sobol_prior[n]["ST_conf"], "S1": sobol_prior[n]["S1"],
@@ -290,7 +316,7 @@ def _verdict(names: list[str], units: list[str], lows: np.ndarray, highs: np.nda
         u = units[i]
         e5, e95 = v["effect_sigma_90"]
         eff_txt = (f"sweeping it over its box ({_fmt(lows[i])} to {_fmt(highs[i], u)}) with the others at {m} "
-                   f"posterior draws moves the corrected rate by {_sig(v['effect_sigma'])} σ_meas (median; 90 % of "
+                   f"posterior draws moves the corrected {label} by {_sig(v['effect_sigma'])} σ_meas (median; 90 % of "
                    f"the draws {_sig(e5)} to {_sig(e95)})")
         ratio_txt = f"posterior sd {v['marginal_sd_ratio']:.2f} of the prior's"
         ratio_is = f"posterior sd is {v['marginal_sd_ratio']:.2f} of the prior's"
@@ -298,7 +324,13 @@ def _verdict(names: list[str], units: list[str], lows: np.ndarray, highs: np.nda
         r, pn, cond = v["correlation"], v["most_correlated_with"], v["conditional_sd_ratio"]
         if v.get("only_given"):
             sentences.append(_only_given_sentence(n, v, per, u, th))
-        if v["class"] == DETERMINED:
+        v["determined_elsewhere"] = determined_elsewhere(v["class"], v["effect_sigma"], th)
+        if v["determined_elsewhere"]:
+            sentences.append(f"{n} is determined, but not by this measurement: {ratio_is}, below "
+                             f"{th.determined_sd_ratio:g} ({ci}), yet {eff_txt}, below {th.inert_effect_sigma:g} "
+                             f"σ_meas, so the measured {label} cannot tell its values apart; "
+                             f"{_elsewhere_source(partners, extra_observables)}.")
+        elif v["class"] == DETERMINED:
             sentences.append(f"{n} is determined: {ratio_is}, below {th.determined_sd_ratio:g} ({ci}); "
                              f"{eff_txt}{_not_only_given(n, v, per, th)}.")
         elif v["class"] == INERT:
@@ -358,18 +390,19 @@ def _verdict(names: list[str], units: list[str], lows: np.ndarray, highs: np.nda
     post_list = ", ".join(f"{n} {sobol_post[n]['ST']:.3f} ({_sig(sobol_post[n]['ST_sd_sigma_meas'])} σ_meas)"
                           for n in order)
     sd_prior, sd_post = (_sig(d["corrected_rate_sd_sigma_meas"]) for d in (sob_prior, sob_post))
-    sentences.append(f"Sobol' total indices of the rate over the prior box, where the corrected rate's sd is "
-                     f"{sd_prior} σ_meas (each index with sqrt(ST) times that sd): {prior_list}; over the bounding box "
-                     f"of the posterior's central 95 %, where that sd is {sd_post} σ_meas: {post_list}. A small share "
-                     f"of the prior-box variance can still be several σ_meas; the verdicts rest on the effects, not on "
-                     f"these shares.")
+    sentences.append(f"Sobol' total indices of the {label} over the prior box, where the corrected {label}'s sd "
+                     f"is {sd_prior} σ_meas (each index with sqrt(ST) times that sd): {prior_list}; over the bounding "
+                     f"box of the posterior's central 95 %, where that sd is {sd_post} σ_meas: {post_list}. A small "
+                     f"share of the prior-box variance can still be several σ_meas; the verdicts rest on the effects, "
+                     f"not on these shares.")
     # principal axes
     ratio = axes.ratio
     det = [k for k in range(len(names)) if ratio[k] < th.determined_sd_ratio]
     d = len(names)
     if det:
         axes_txt = "; ".join(f"{axes.composition(k)} (sd {ratio[k]:.2f} of the prior's)" for k in det)
-        txt = (f"Of the {d} directions of the unit box the measurement determines {len(det)} (sd below "
+        who = "measurement" if partners is None else "joint posterior"
+        txt = (f"Of the {d} directions of the unit box the {who} determines {len(det)} (sd below "
                f"{th.determined_sd_ratio:g} of the prior's): {axes_txt}")
     else:
         txt = (f"No direction of the unit box is determined (every principal sd is at least "
@@ -388,14 +421,14 @@ def _verdict(names: list[str], units: list[str], lows: np.ndarray, highs: np.nda
         sentences.append("Profile " + pc.summary() + ".")
     if extra_observables:
         sentences.append(f"The posterior also used the observable(s) {', '.join(extra_observables)}; the effects, "
-                         f"Sobol' indices and profiles are of the rate alone.")
+                         f"Sobol' indices and profiles are of the {label} alone.")
     return {"parameters": per,
             **{k: [n for n in by_effect if per[n]["class"] == c]
                for k, c in (("determined", DETERMINED), ("confounded", CONFOUNDED), ("weak", WEAK),
                             ("inert", INERT))},
             "determined_axes": [axes.composition(k) for k in det],
             "statement": " ".join(sentences), "sentences": sentences,
-            "thresholds": th.as_dict(), "rules": th.rules_text()}
+            "thresholds": th.as_dict(label), "rules": th.rules_text(label)}
 
 
 def _json_default(o: Any) -> Any:
@@ -434,7 +467,9 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     :class:`bayescal.diagnostics.verdict.Thresholds`).
     """
     from bayescal.emulator.correction import correction_record, correction_text
+    from bayescal.experiment.observables import quantity_label
     from bayescal.inference.netcdf import load_posterior
+    from bayescal.joint.posterior import member_partners
     from bayescal.diagnostics.ridge import profile_curve
     from bayescal.diagnostics.sensitivity import posterior_box, surrogate_effects, surrogate_sobol
 
@@ -450,6 +485,9 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     units = [p.unit for p in exp.parameters]
     labels = json.loads(a.get("labels", json.dumps([p.axis_label for p in exp.parameters])))
     measured, sigma, correction = _measurement(bundle)
+    quantity, unit = exp.measurement.quantity, exp.measurement.unit
+    label = quantity_label(quantity)
+    partners = member_partners(a)
     per_theta = hasattr(correction, "predict")  # paired runs: f(theta), folded into the rate the effects see
     if per_theta:
         factor, rel_sigma, mean_model = 1.0, None, _CorrectedMean(sur, correction)
@@ -463,7 +501,7 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
     prior = (np.column_stack([np.asarray(idata.prior[n].values, dtype=float).ravel() for n in names])
              if "prior" in idata.groups() else None)
     log(f"analysing {posterior_path}: {flat.shape[0]} posterior draws of {', '.join(names)}; sigma_meas "
-        f"{sigma:g} kg/s, {corr_txt}")
+        f"{sigma:g} {unit}, {corr_txt}")
 
     t = time.perf_counter()
     effects = surrogate_effects(mean_model, exp, flat, sigma, factor, n_draws=n_effect_draws, n_grid=n_effect_grid,
@@ -479,12 +517,12 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
                     f"{100 * posterior_level:g} % (per parameter the {50 * (1 - posterior_level):g} and "
                     f"{50 * (1 + posterior_level):g} % quantiles of the draws); not the posterior itself, whose "
                     f"draws are correlated along a ridge (a Saltelli scheme needs independent inputs over a box): "
-                    f"the indices split the rate's variance over the region the posterior occupies")
+                    f"the indices split the {label}'s variance over the region the posterior occupies")
     log("posterior box: " + sobol_p.table())
     sobol_s = time.perf_counter() - t
-    sob_prior = _sobol_scaled(sobol, factor, sigma, "prior", lows, highs, per_theta)
+    sob_prior = _sobol_scaled(sobol, factor, sigma, "prior", lows, highs, per_theta, label, unit)
     sob_post = _sobol_scaled(sobol_p, factor, sigma, f"posterior central {100 * posterior_level:g} % bounding box",
-                             plo, phi, per_theta)
+                             plo, phi, per_theta, label, unit)
     ass = assess(mean_model.predict, flat, lows, highs, names, sigma, factor=factor, prior_draws=prior,
                  thresholds=th, effects=effects)
     median = np.median(flat, axis=0)
@@ -498,9 +536,9 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
                 raise BayescalError(f"profile pair: unknown parameter {nm!r} (known: {', '.join(names)})")
     t = time.perf_counter()
     profiles = [profile_curve(rate, lows, highs, names, x_name, y_name, median, measured, sigma, n_x=n_x, n_y=n_y,
-                              k=k) for x_name, y_name in pairs]
+                              k=k, quantity_label=label) for x_name, y_name in pairs]
     profile_s = time.perf_counter() - t
-    verdict = _verdict(names, units, lows, highs, sob_prior, sob_post, ass, profiles, extra_obs)
+    verdict = _verdict(names, units, lows, highs, sob_prior, sob_post, ass, profiles, extra_obs, label, partners)
 
     out_dir = Path(out_dir)
     try:
@@ -512,12 +550,15 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
         "surrogate_description": sur.describe(),
         "experiment": exp.name, "parameters": names, "labels": labels, "units": units,
         "bounds_low": lows.tolist(), "bounds_high": highs.tolist(),
-        "measurement": {"rate_kg_s": measured, "sigma_kg_s": sigma,
+        # rate_kg_s / sigma_kg_s hold the measured quantity's value and sigma in `unit` (deg for a heap angle)
+        "measurement": {"rate_kg_s": measured, "sigma_kg_s": sigma, "quantity": quantity, "label": label,
+                        "unit": unit,
                         # the constant factor as always; a ratio model's record where it depends on the parameters
                         **({"correction": record} if per_theta else
                            {"correction_factor": factor, "correction_sigma": rel_sigma}),
                         "source": "the experiment stored in the posterior file (the likelihood's), checked against "
                                   "the file's attributes"},
+        "joint_partners": partners,  # the other experiments of the joint posterior; None: a single experiment's
         "converged": bool(int(a.get("converged", 0))), "n_draws": int(flat.shape[0]),
         "posterior_median": {n: float(v) for n, v in zip(names, median)},
         "references": json.loads(a.get("references", "[]")),
@@ -586,10 +627,13 @@ def analysis_markdown(result: dict[str, Any], out_dir: str | Path | None = None)
     m, V = result["measurement"], result["verdict"]
     per, eff = V["parameters"], result["effects"]
     sp, so = result["sobol"], result["sobol_posterior"]
-    L = [f"# What the measured rate determines: {result['experiment']}", "",
-         f"Posterior `{result['posterior']}` ({result['n_draws']} draws, "
+    label = m["label"]
+    joint = ("" if result["joint_partners"] is None else
+             f"one experiment's file of a joint posterior with {', '.join(result['joint_partners']) or 'others'}, ")
+    L = [f"# What the measured {label} determines: {result['experiment']}", "",
+         f"Posterior `{result['posterior']}` ({joint}{result['n_draws']} draws, "
          f"{'converged' if result.get('converged') else 'NOT converged'}); measured "
-         f"{_md_num(m['rate_kg_s'])} ± {_md_num(m['sigma_kg_s'])} kg/s (σ_meas of the likelihood), correction "
+         f"{_md_num(m['rate_kg_s'])} ± {_md_num(m['sigma_kg_s'])} {m['unit']} (σ_meas of the likelihood), correction "
          + (f"factor f = {_md_num(m['correction_factor'], 4)} ± {_md_num(100 * m['correction_sigma'], 3)} %. "
             if "correction" not in m else _correction_md(m["correction"]) + ". ")
          + f"bayescal {result.get('bayescal_version', '?')}.", "", "## Verdict", ""]
@@ -623,7 +667,7 @@ def analysis_markdown(result: dict[str, Any], out_dir: str | Path | None = None)
                  f"{_md_sig(a['ST_sd_sigma_meas'])} | {_md_num(b['low'])} – {_md_num(b['high'])} | "
                  f"{_md_num(b['S1'], 3)} ± {_md_num(b['S1_conf'], 2)} | {_md_num(b['ST'], 3)} ± "
                  f"{_md_num(b['ST_conf'], 2)} | {_md_sig(b['ST_sd_sigma_meas'])} |")
-    L += ["", f"Corrected rate sd over the prior box {_md_num(sp['corrected_rate_sd_sigma_meas'], 3)} σ_meas, over "
+    L += ["", f"Corrected {label} sd over the prior box {_md_num(sp['corrected_rate_sd_sigma_meas'], 3)} σ_meas, over "
               f"the posterior box {_md_num(so['corrected_rate_sd_sigma_meas'], 3)} σ_meas ({sp['scale_note']}). "
               f"{sp['n_evaluations']} evaluations per box, seed {sp['seed']}; {sp['estimators']}. Posterior box: "
               f"{so['note']}.", "", "## Thresholds", "", V["rules"], ""]

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from bayescal.errors import BayescalError
+from bayescal.experiment.observables import RATE
 
 UNIFORM_SD_UNIT = 1.0 / math.sqrt(12.0)  # sd of U(0, 1): the uniform prior's sd along any unit-box direction
 
@@ -301,7 +302,9 @@ class ProfileCurve:
     does not, but comes within the band), ``"none"`` (no y in the box is within the band). ``y_lo`` /
     ``y_hi`` are the lowest / highest y inside the band (NaN for "none"); ``lo_at_edge`` / ``hi_at_edge``
     flag a band that is cut by the box, i.e. the data would allow values beyond it. ``band_gaps[i]`` is true
-    where the in-band y do not form one interval (then [y_lo, y_hi] is its hull).
+    where the in-band y do not form one interval (then [y_lo, y_hi] is its hull). ``quantity_label`` names
+    the measured quantity in :meth:`summary` ("rate"; "heap angle" for a heap experiment, whose ``*_kg_s``
+    numbers are in deg: :class:`bayescal.experiment.spec.Measurement`).
     """
 
     x_name: str
@@ -321,6 +324,7 @@ class ProfileCurve:
     sigma_meas_kg_s: float
     k: float
     extra: dict = field(default_factory=dict)
+    quantity_label: str = RATE
 
     @property
     def has_solution(self) -> np.ndarray:
@@ -344,15 +348,15 @@ class ProfileCurve:
         if xb is None:
             return (f"{self.y_name}({self.x_name}): no solution in the box: no {self.y_name} in "
                     f"[{self.y_box[0]:.4g}, {self.y_box[1]:.4g}] brings the model within {self.k:g} sd of the "
-                    f"measured rate at any {self.x_name} (others fixed at {self._fixed_text()})")
+                    f"measured {self.quantity_label} at any {self.x_name} (others fixed at {self._fixed_text()})")
         txt = f"{self.y_name}({self.x_name}): "
         if xs is not None:
             ok = self.has_solution
             where = f"= {xs[0]:.4g}" if xs[0] == xs[1] else f"in [{xs[0]:.4g}, {xs[1]:.4g}]"
-            txt += (f"the measured rate is reached for {self.x_name} {where} "
+            txt += (f"the measured {self.quantity_label} is reached for {self.x_name} {where} "
                     f"({self.y_name} from {np.nanmin(self.y[ok]):.3g} to {np.nanmax(self.y[ok]):.3g})")
         else:
-            txt += "the measured rate itself is not reached in the box"
+            txt += f"the measured {self.quantity_label} itself is not reached in the box"
         txt += f"; within {self.k:g} sd for {self.x_name} in [{xb[0]:.4g}, {xb[1]:.4g}]"
         full = self.in_band & self.lo_at_edge & self.hi_at_edge
         if full.any():
@@ -402,7 +406,7 @@ def _refine(fun: Callable[[float], float], a: float, b: float, ga: float, gb: fl
 def profile_curve(rate_fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], lows: Any, highs: Any,
                   names: list[str], x_name: str, y_name: str, fixed: Any, measured_kg_s: float,
                   sigma_meas_kg_s: float, *, x: Any = None, n_x: int = 41, n_y: int = 401, k: float = 2.0,
-                  y_ref: float | None = None) -> ProfileCurve:
+                  y_ref: float | None = None, quantity_label: str = RATE) -> ProfileCurve:
     """Solve ``rate(x, y, others = fixed) = measured`` for y on a grid of x, with the band
     ``|measured - rate| <= k sqrt(sigma_meas^2 + sd^2)``.
 
@@ -412,7 +416,8 @@ def profile_curve(rate_fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     (default ``n_x`` points over the box). y is scanned on ``n_y`` points over its box and every sign change
     of the residual (root) or of the band criterion (band edge) is refined with Brent's method, so the answer
     is exact to rounding for a smooth model, not to the scan step; several roots are counted, and the one
-    nearest ``y_ref`` (default ``fixed[y]``) is reported.
+    nearest ``y_ref`` (default ``fixed[y]``) is reported. ``quantity_label``: what the model gives, for the
+    curve's summary (a measured quantity other than the rate works the same, in its own unit).
     """
     names = list(names)
     if x_name not in names or y_name not in names:
@@ -495,4 +500,5 @@ def profile_curve(rate_fn: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     fixed_others = {names[j]: float(fixed[j]) for j in range(len(names)) if j not in (ix, iy)}
     return ProfileCurve(x_name=x_name, y_name=y_name, x=xs, y=y_sol, y_lo=y_lo, y_hi=y_hi, status=status,
                         n_roots=nroots, lo_at_edge=lo_edge, hi_at_edge=hi_edge, band_gaps=gaps, y_box=(ylo, yhi),
-                        fixed=fixed_others, measured_kg_s=meas, sigma_meas_kg_s=float(sigma_meas_kg_s), k=float(k))
+                        fixed=fixed_others, measured_kg_s=meas, sigma_meas_kg_s=float(sigma_meas_kg_s), k=float(k),
+                        quantity_label=quantity_label)

@@ -42,6 +42,7 @@ by the widest input (a density spanning x3.7 there). Two views at the measuremen
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from collections.abc import Callable
@@ -51,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from bayescal.errors import BayescalError
+from bayescal.experiment.observables import RATE, RATE_UNIT, quantity_label
 
 
 def _next_pow2(n: int) -> int:
@@ -173,8 +175,9 @@ def sobol_indices(f: Callable[[np.ndarray], np.ndarray], lows: Any, highs: Any, 
 def surrogate_sobol(surrogate: Any, experiment: Any = None, *, lows: Any = None, highs: Any = None,
                     n_base: int = 8192, seed: int = 0, conf_level: float = 0.95,
                     num_resamples: int = 200) -> SobolResult:
-    """Sobol' indices of a surrogate's mean rate (kg/s) over the experiment's box (``lows`` / ``highs``
-    default to ``experiment``'s, else to the surrogate's own box).
+    """Sobol' indices of a surrogate's mean rate (kg/s; or of the experiment's measured quantity, in its unit)
+    over the experiment's box (``lows`` / ``highs`` default to ``experiment``'s, else to the surrogate's own
+    box).
 
     The indices are of the surrogate *mean* (the GP's best estimate of the rate), not of its uncertainty; a
     constant correction factor would not change them. With priors other than uniform the box-uniform
@@ -200,7 +203,8 @@ def surrogate_sobol(surrogate: Any, experiment: Any = None, *, lows: Any = None,
 
     with _one_blas_thread():
         res = sobol_indices(mean_rate, lows, highs, names, n_base=n_base, seed=seed, conf_level=conf_level,
-                            num_resamples=num_resamples, output="surrogate mean rate (kg/s)", batch_rows=8192)
+                            num_resamples=num_resamples, output="surrogate mean {} ({})".format(*_quantity(experiment)),
+                            batch_rows=8192)
     res.note = note
     return res
 
@@ -221,10 +225,20 @@ def posterior_box(draws: Any, lows: Any, highs: Any, level: float = 0.95) -> tup
     return np.where(flat, lows, lo), np.where(flat, highs, hi)
 
 
+def _quantity(experiment: Any) -> tuple[str, str]:
+    """(label, unit) of what an experiment measured (:func:`bayescal.experiment.observables.quantity_label`),
+    the rate's without one: the words the indices' and effects' texts use."""
+    if experiment is None:
+        return RATE, RATE_UNIT
+    m = experiment.measurement
+    return quantity_label(m.quantity), m.unit
+
+
 @dataclass
 class EffectResult:
     """Per parameter, the range (max - min) of the corrected model rate as that parameter sweeps its box
-    with the others held at each of ``n_draws`` posterior draws; ``ranges_kg_s[k, i]`` for draw k, input i."""
+    with the others held at each of ``n_draws`` posterior draws; ``ranges_kg_s[k, i]`` for draw k, input i
+    (in ``unit``: the measured quantity's, kg/s for the rate; ``quantity_label`` names it in the texts)."""
 
     names: list[str]
     lows: np.ndarray
@@ -235,6 +249,8 @@ class EffectResult:
     n_grid: int
     seed: int
     n_draws_available: int
+    quantity_label: str = RATE
+    unit: str = RATE_UNIT
 
     @property
     def n_draws(self) -> int:
@@ -260,13 +276,14 @@ class EffectResult:
                 "n_draws_available": self.n_draws_available, "n_grid": self.n_grid, "seed": self.seed,
                 "definition": "for each of n_draws posterior draws (a seeded random subset), the parameter sweeps "
                               "n_grid evenly spaced values over its box [low, high] with the others held at the "
-                              "draw; effect = (max - min) of the corrected model rate f mu over the sweep (f: the "
-                              "correction factor, mu: the surrogate mean), / sigma_meas (the likelihood's); "
-                              "effect_sigma is the median over draws, effect_sigma_90 the 5 and 95 % quantiles"}
+                              f"draw; effect = (max - min) of the corrected model {self.quantity_label} f mu over the "
+                              "sweep (f: the correction factor, mu: the surrogate mean), / sigma_meas (the "
+                              "likelihood's); effect_sigma is the median over draws, effect_sigma_90 the 5 and 95 % "
+                              "quantiles"}
 
     def table(self) -> str:
-        lines = [f"Effect of each parameter over its box at {self.n_draws} posterior draws (corrected rate, "
-                 f"sigma_meas = {self.sigma_meas_kg_s:g} kg/s)",
+        lines = [f"Effect of each parameter over its box at {self.n_draws} posterior draws (corrected "
+                 f"{self.quantity_label}, sigma_meas = {self.sigma_meas_kg_s:g} {self.unit})",
                  f"  {'parameter':<10} {'median':>8} {'90 % range':>18}"]
         for n, v in self.per_parameter().items():
             lo, hi = v["effect_sigma_90"]
@@ -323,16 +340,19 @@ def parameter_effects(rate_fn: Callable[[np.ndarray], np.ndarray], draws: Any, l
 
 def surrogate_effects(surrogate: Any, experiment: Any, draws: Any, sigma_meas_kg_s: float, factor: float, *,
                       n_draws: int = 400, n_grid: int = 33, seed: int = 0) -> EffectResult:
-    """:func:`parameter_effects` of a surrogate's mean rate over the experiment's box."""
+    """:func:`parameter_effects` of a surrogate's mean rate (or of the experiment's measured quantity, named so
+    in the result's texts) over the experiment's box."""
     from bayescal.emulator.surrogate import _one_blas_thread
 
     def mean_rate(X: np.ndarray) -> np.ndarray:
         return np.asarray(surrogate.predict(X), dtype=float)
 
     with _one_blas_thread():
-        return parameter_effects(mean_rate, draws, experiment.lows, experiment.highs, experiment.names,
-                                 sigma_meas_kg_s, factor=factor, n_draws=n_draws, n_grid=n_grid, seed=seed,
-                                 batch_rows=8192)
+        res = parameter_effects(mean_rate, draws, experiment.lows, experiment.highs, experiment.names,
+                                sigma_meas_kg_s, factor=factor, n_draws=n_draws, n_grid=n_grid, seed=seed,
+                                batch_rows=8192)
+    label, unit = _quantity(experiment)
+    return dataclasses.replace(res, quantity_label=label, unit=unit)
 
 
 def ishigami(X: np.ndarray, a: float = 7.0, b: float = 0.1) -> np.ndarray:

@@ -35,6 +35,16 @@ correlated partner (:func:`bayescal.diagnostics.ridge.conditional_spread`) below
 posterior variance from where the partner lies, and the partner itself not determined (its posterior sd
 ratio at or above :attr:`Thresholds.determined_sd_ratio`, so its spread is its prior box, not the data).
 
+And one note on the word (:func:`determined_elsewhere`): a parameter that is ``determined`` although its
+effect is below :attr:`Thresholds.inert_effect_sigma` was not narrowed by this measurement, which cannot
+tell its values apart. On a joint posterior that is the other experiments' doing (the heap angle does not
+depend on ρ; the silo's rate narrows it), on a posterior with further observables theirs; with neither,
+the prior's (a prior narrower than the one the sd ratio is taken against). The analysis says which; the
+class stays ``determined``, judged by the same two thresholds.
+
+The effect is of the experiment's own measured quantity: the discharge rate, or e.g. the heap angle
+(:func:`bayescal.experiment.observables.quantity_label`); the texts below name it.
+
 :class:`Thresholds` holds the numbers; :meth:`Thresholds.as_dict` is what an analysis writes into
 ``verdict.thresholds`` and :meth:`Thresholds.from_dict` what a report reads back, so both judge by the same
 rules; :func:`classify` applies them; :meth:`Thresholds.rules_text` says them in words.
@@ -45,6 +55,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import Any
+
+from bayescal.experiment.observables import RATE
 
 DETERMINED_SD_RATIO = 0.5  # posterior sd / prior sd below this: the measurement determines the parameter
 INERT_EFFECT_SIGMA = 0.5  # effect over the box below this many sigma_meas (others at posterior draws): inert
@@ -71,10 +83,12 @@ class Thresholds:
     ridge_conditional_ratio: float = RIDGE_CONDITIONAL_RATIO
     mostly_share: float = MOSTLY_SHARE
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self, quantity: str = RATE) -> dict[str, Any]:
+        """The numbers under their written keys and the words' definitions; ``quantity``: how the texts name
+        the measured quantity (:func:`bayescal.experiment.observables.quantity_label`)."""
         return {key: getattr(self, attr) for attr, key in _KEYS.items()} | {
             "sd_ratio": "posterior sd / prior sd of the parameter (marginal), or along a principal axis",
-            "effect": "median over posterior draws of (max - min) of the corrected model rate f mu as the "
+            "effect": f"median over posterior draws of (max - min) of the corrected model {quantity} f mu as the "
                       "parameter sweeps its box, the others at the draw, divided by the likelihood's sigma_meas",
             "order": "determined, else inert, else confounded (ridge) or weak (no ridge)"}
 
@@ -93,11 +107,12 @@ class Thresholds:
                 kw[attr] = v
         return cls(**kw)
 
-    def rules_text(self) -> str:
+    def rules_text(self, quantity: str = RATE) -> str:
+        """The rules in words; ``quantity`` as in :meth:`as_dict`."""
         return (f"A parameter is determined when its posterior sd is below {self.determined_sd_ratio:g} of its "
                 f"prior sd; otherwise inert when sweeping it over its box (the others at posterior draws) moves "
-                f"the corrected model rate by less than {self.inert_effect_sigma:g} σ_meas (median over the draws); "
-                f"otherwise confounded when it trades off along a ridge (|posterior correlation| with another "
+                f"the corrected model {quantity} by less than {self.inert_effect_sigma:g} σ_meas (median over the "
+                f"draws); otherwise confounded when it trades off along a ridge (|posterior correlation| with another "
                 f"parameter at least {self.trade_off_corr:g}, or its conditional sd given the others below "
                 f"{self.ridge_conditional_ratio:g} of the prior sd), else weak. A share of a variance from "
                 f"{self.mostly_share:g} on is called most of it. A parameter is determined only given another "
@@ -147,6 +162,14 @@ def determined_only_given(conditional_sd_ratio: Any, share_from_given: Any, give
     if c is None or s is None or g is None:
         return False
     return c < th.determined_sd_ratio and s >= th.mostly_share and g >= th.determined_sd_ratio
+
+
+def determined_elsewhere(cls: str, effect_sigma: Any, th: Thresholds = Thresholds()) -> bool:
+    """True when a ``determined`` parameter's effect is below ``th.inert_effect_sigma`` (see the module
+    docstring): this measurement cannot tell its values apart, so its narrowing comes from elsewhere (other
+    experiments of a joint posterior, further observables, or the prior). No effect number: False."""
+    eff = _finite(effect_sigma)
+    return cls == DETERMINED and eff is not None and eff < th.inert_effect_sigma
 
 
 def reported_as(cls: str, only_given: str | None) -> str:

@@ -12,7 +12,8 @@ store keeps in ``runs.summary``). Sources are
 
 The same names are the *quantities* an experiment's ``[measurement]`` can measure (``quantity``, default
 :data:`RATE`, the discharge rate) and a plan's candidates (``bayescal.planning.candidates``): one name, one
-unit (:func:`quantity_unit`) and, for an extractor, the DEM scenario whose runs give it (``Extractor.scenario``,
+unit (:func:`quantity_unit`), one label for sentences about it (:func:`quantity_label`: "rate", "heap
+angle") and, for an extractor, the DEM scenario whose runs give it (``Extractor.scenario``,
 :func:`quantity_scenario`: ``"silo"`` or ``"heap"``, the DEM config without or with a ``[heap]`` table), which
 the experiment's loading checks against its DEM model before anything runs.
 
@@ -53,13 +54,15 @@ class ObservableError(BayescalError):
 
 @dataclass(frozen=True)
 class Extractor:
-    """How one observable is read from a run summary: ``func(summary) -> float`` in ``unit``."""
+    """How one observable is read from a run summary: ``func(summary) -> float`` in ``unit``; ``label`` is how
+    a sentence names it ("the measured heap angle")."""
 
     name: str
     unit: str
     description: str
     func: Callable[[dict], float]
     scenario: str | None = None  # the DEM scenario whose runs give it (SCENARIOS); None: any
+    label: str = ""  # words for the quantity in a sentence; "": the name with spaces (quantity_label)
 
     def __call__(self, summary: dict) -> float:
         return self.func(summary)
@@ -68,9 +71,11 @@ class Extractor:
 EXTRACTORS: dict[str, Extractor] = {}
 
 
-def register_extractor(name: str, unit: str, description: str = "", scenario: str | None = None) -> Callable:
-    """Decorator: register ``func(summary: dict) -> float`` as the extractor ``name`` (unit ``unit``), read from
-    the runs of the DEM ``scenario`` (one of :data:`SCENARIOS`, or None for any)."""
+def register_extractor(name: str, unit: str, description: str = "", scenario: str | None = None,
+                       label: str = "") -> Callable:
+    """Decorator: register ``func(summary: dict) -> float`` as the extractor ``name`` (unit ``unit``, named
+    ``label`` in sentences, default the name with spaces), read from the runs of the DEM ``scenario`` (one of
+    :data:`SCENARIOS`, or None for any)."""
     if scenario is not None and scenario not in SCENARIOS:
         raise ValueError(f"observable extractor {name!r}: scenario {scenario!r} is none of {SCENARIOS}")
 
@@ -78,7 +83,7 @@ def register_extractor(name: str, unit: str, description: str = "", scenario: st
         if name in EXTRACTORS or name == RATE:
             raise ValueError(f"observable extractor {name!r} is already registered")
         EXTRACTORS[name] = Extractor(name=name, unit=unit, description=description or (func.__doc__ or "").strip(),
-                                     func=func, scenario=scenario)
+                                     func=func, scenario=scenario, label=label)
         return func
 
     return deco
@@ -103,7 +108,8 @@ def _positive(summary: dict, dotted: str) -> float:
 
 # ---- extractors ----------------------------------------------------------------------------------
 @register_extractor("settled_bed_top", "m", "height of the settled bed: 99th percentile of the grain centres' "
-                                             "heights after settling (z = 0 at the outlet plane)", scenario="silo")
+                                             "heights after settling (z = 0 at the outlet plane)", scenario="silo",
+                    label="settled bed height")
 def settled_bed_top_m(summary: dict) -> float:
     """Height of the settled bed (m): the 99th percentile of the grain centres' heights after settling.
 
@@ -166,7 +172,8 @@ def settled_bulk_density_kg_m3(summary: dict) -> float:
 
 
 @register_extractor("heap_angle", "deg", "angle of repose of a heap run (dem.heap): the free surface's slope "
-                                         "over the flank, mean over azimuth sectors", scenario="heap")
+                                         "over the flank, mean over azimuth sectors", scenario="heap",
+                    label="heap angle")
 def heap_angle_deg(summary: dict) -> float:
     """The angle of repose of a heap run (deg): the summary's ``angle_deg`` (``dem.heap.run_heap``: Theil-Sen
     slope of the surface grains' height against radius over the flank window, per azimuth sector, the mean
@@ -183,6 +190,17 @@ def quantity_unit(quantity: str) -> str:
     """The unit of a measured quantity: :data:`RATE_UNIT` for the rate, else the source's ("" for a
     ``summary:`` path); ValueError if the source is unknown."""
     return RATE_UNIT if quantity == RATE else resolve_source(quantity).unit
+
+
+def quantity_label(quantity: str) -> str:
+    """How a sentence names a measured quantity ("the measured {label}", "the corrected {label}"): "rate" for
+    the rate (the wording the silo's texts always had), an extractor's label ("heap angle"; without one its name
+    with spaces), or "summary value KEY" for a ``summary:`` path; ValueError if the source is unknown. Analyses
+    and figures take it from here so that a heap-angle experiment is not described as a discharge rate."""
+    if quantity == RATE:
+        return RATE
+    e = resolve_source(quantity)
+    return e.label or e.name.replace("_", " ")
 
 
 def quantity_scenario(quantity: str) -> str | None:
@@ -209,7 +227,8 @@ def resolve_source(source: str) -> Extractor:
                 raise ObservableError(f"run summary {_dotted!r} must be a finite number, got {v!r}")
             return float(v)
 
-        return Extractor(name=source, unit="", description=f"the summary field {dotted}", func=read)
+        return Extractor(name=source, unit="", description=f"the summary field {dotted}", func=read,
+                         label=f"summary value {dotted}")
     if source not in EXTRACTORS:
         known = ", ".join(repr(k) for k in sorted(EXTRACTORS))
         raise ValueError(f"unknown source {source!r} (known: {known}, or 'summary:DOTTED.KEY')")

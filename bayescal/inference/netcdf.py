@@ -18,6 +18,7 @@ import numpy as np
 from bayescal import __version__
 from bayescal.campaign.store import utc_now
 from bayescal.experiment.config import Experiment
+from bayescal.experiment.observables import quantity_label
 from bayescal.inference.likelihood import PosteriorModel
 from bayescal.inference.sampling import PosteriorResult
 
@@ -128,7 +129,7 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
     add_to_inference_data(idata, result)  # per-ensemble diagnostics, cross-ensemble R-hat / ESS, the verdict
     # units / labels; "rate" is the measured quantity's variable whatever it is (a heap angle: its unit, deg)
     meas_q = model.measurement.quantity
-    meas_name = "rate" if meas_q == "rate" else meas_q.replace("_", " ")
+    meas_name = quantity_label(meas_q)
     for grp in (idata.posterior, idata.prior):
         for p in exp.parameters:
             # netCDF attributes cannot be None: a parameter of another simulator than the DEM has no dem_field

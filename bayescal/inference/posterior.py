@@ -20,6 +20,7 @@ import numpy as np
 from dem import atomic
 
 from bayescal.experiment.config import MIN_FIT_STEPS, Experiment
+from bayescal.experiment.observables import quantity_label
 from bayescal.inference.conflict import (CHECK_PRIOR_DRAWS, CONFLICT_P, EDGE_FRACTION, EDGE_MASS,  # noqa: F401
                                          PRIOR_SD_RANGE, REACH_Z, ConflictCheck, closest_parameter_set, edge_mass,
                                          prior_data_check, search_box)
@@ -121,7 +122,7 @@ def fit_campaign(store: Any, experiment: Experiment, out: str | Path, *, progres
     sur = RateSurrogate(experiment.lows, experiment.highs, experiment.names, n_restarts_optimizer=fs.gp_restarts,
                         random_state=fs.seed, exact_powers=experiment.exact_powers).fit(X, y, groups=points)
     m = experiment.measurement  # what the runs' values are: the rate, or e.g. the heap angle (deg)
-    log(sur.describe(quantity=m.quantity.replace("_", " "), unit=f" {m.unit}"))
+    log(sur.describe(quantity=quantity_label(m.quantity), unit=f" {m.unit}"))
     for w in sur.fit_warnings_:
         log(f"  note: {w}")
     cv = sur.cross_validate()

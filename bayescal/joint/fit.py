@@ -35,6 +35,7 @@ import numpy as np
 from dem import atomic
 
 from bayescal.errors import BayescalError
+from bayescal.experiment.observables import quantity_label
 from bayescal.joint.config import JointConfig
 from bayescal.joint.model import JointModel, member_experiment
 
@@ -105,7 +106,7 @@ def fit_member(experiment: Any, settings: Any, log: Callable[[str], None]) -> Me
                             n_restarts_optimizer=settings.gp_restarts, random_state=settings.seed,
                             exact_powers=experiment.exact_powers).fit(X, y, groups=points)
         m = experiment.measurement  # the rate, or e.g. the heap angle (deg)
-        log(f"{experiment.name}: {sur.describe(quantity=m.quantity.replace('_', ' '), unit=f' {m.unit}')}")
+        log(f"{experiment.name}: {sur.describe(quantity=quantity_label(m.quantity), unit=f' {m.unit}')}")
         cv = sur.cross_validate()
         log(f"{experiment.name}: {cv.text(unit=m.unit)}")
         extra = fit_observable_surrogates(store, experiment, settings, log)

@@ -63,6 +63,17 @@ def joint_posterior(path: str | Path) -> JointPosterior | None:
                           checks=json.loads(a.get("joint_checks", "{}")), config=cfg)
 
 
+def member_partners(attrs: Any) -> list[str] | None:
+    """The other experiments of the joint posterior whose own file has these posterior attributes (it carries
+    ``joint_member``, :func:`bayescal.joint.fit.member_inference_data`), or None for a single experiment's
+    posterior. Read from the fit's provenance ``joint_campaigns`` (every experiment's campaign by key), which
+    each member file holds, so that an analysis of the member names them without the joint file beside it."""
+    key = attrs.get("joint_member")
+    if key is None:
+        return None
+    return [k for k in json.loads(attrs.get("joint_campaigns", "{}")) if k != key]
+
+
 def experiment_summary(jp: JointPosterior) -> dict[str, dict]:
     """Per experiment of a joint posterior: its measured value and sd (unit, quantity), its prediction at the
     joint posterior (median and central 90 % of ``rate_model__KEY``: the corrected model value with the shared

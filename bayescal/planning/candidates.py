@@ -50,7 +50,7 @@ import numpy as np
 
 from bayescal.errors import ExperimentConfigError
 from bayescal.experiment.config import read_toml
-from bayescal.experiment.observables import RATE, RATE_UNIT
+from bayescal.experiment.observables import RATE, RATE_UNIT, quantity_label
 
 MIN_PILOT_RUNS = 16  # the pilot campaign: >= 16 DEM runs (4 x 4 parameters, a space-filling start)
 PLAN_KEYS = ("description", "min_pilot_runs")
@@ -354,7 +354,7 @@ def _rate_model(exp: Any, fs: Any, log: Callable[[str], None]):
                               discrepancy=base.discrepancy)
 
     m = exp.measurement  # the rate, or what the experiment measures (a heap angle, deg)
-    return model_at, {"surrogate": member.surrogate.describe(quantity=m.quantity.replace("_", " "), unit=f" {m.unit}"),
+    return model_at, {"surrogate": member.surrogate.describe(quantity=quantity_label(m.quantity), unit=f" {m.unit}"),
                       "cv": member.cv.text(unit=m.unit), **member.provenance}
 
 

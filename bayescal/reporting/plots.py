@@ -11,8 +11,11 @@
 
 Everything is drawn from the netCDF alone (the surrogate maps were evaluated by ``bayescal fit``).
 
-``bayescal analyse`` adds two figures, drawn from its analysis dict (``analysis.json``):
+``bayescal analyse`` adds three figures, drawn from its analysis dict (``analysis.json``), each naming the
+experiment's measured quantity as the analysis does (``measurement.label`` / ``unit``: the rate in kg/s, a
+heap angle in deg):
 
+* ``effect`` (:func:`effect_plot`): each parameter's effect over its box in sigma_meas, by verdict;
 * ``sobol`` (:func:`sobol_plot`): first-order and total Sobol' indices of the surrogate rate with their
   confidence intervals;
 * ``ridge`` (:func:`ridge_plot`): profile curves (the parameter value that reproduces the measured rate as a
@@ -423,6 +426,7 @@ def sobol_plot(analysis: dict, out_dir: str | Path, stem: str = "sobol") -> list
     and, when the analysis has it (``sobol_posterior``), over the bounding box of the posterior's central
     region; each panel's title gives the corrected rate's sd over its box in sigma_meas."""
     plt = _mpl()
+    label = analysis["measurement"]["label"]
     panels = [("prior box", analysis["sobol"])]
     if analysis.get("sobol_posterior"):
         panels.append(("posterior 95 % box", analysis["sobol_posterior"]))
@@ -448,11 +452,11 @@ def sobol_plot(analysis: dict, out_dir: str | Path, stem: str = "sobol") -> list
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_xticks(x)
         ax.set_xticklabels([lab.get(n, n) for n in names])
-        ax.set_ylabel("Sobol' index (share of rate variance)")
+        ax.set_ylabel(f"Sobol' index (share of {label} variance)")
         ax.set_ylim(min(-0.05, float(np.min(np.r_[S1 - S1c, ST - STc])) - 0.02), 1.12 * top + 0.02)
         pct = f"{100 * sob['conf_level']:.0f} %"
         sd = sob.get("corrected_rate_sd_sigma_meas")
-        ax.set_title(f"over the {title}" + (f": rate sd {sd:.3g} $\\sigma_{{meas}}$" if sd is not None else "")
+        ax.set_title(f"over the {title}" + (f": {label} sd {sd:.3g} $\\sigma_{{meas}}$" if sd is not None else "")
                      + f"\n{sob['n_evaluations']} evaluations, bars: {pct} CI", fontsize=7.5)
         ax.legend(frameon=False, loc="upper right")
     fig.tight_layout()
@@ -498,10 +502,11 @@ def effect_plot(analysis: dict, out_dir: str | Path, stem: str = "effect") -> li
     ax.set_ylim(-0.6, len(names) - 0.1)
     ax.set_yticks(y)
     ax.set_yticklabels([lab.get(n, n) for n in names])
-    eff = analysis["effects"]
-    ax.set_xlabel(r"range of the corrected rate over the parameter's box ($\sigma_{meas}$)")
+    eff, meas = analysis["effects"], analysis["measurement"]
+    ax.set_xlabel(f"range of the corrected {meas['label']} over the parameter's box ($\\sigma_{{meas}}$)")
     ax.set_title(f"effect at the posterior: {eff['n_draws']} draws, others held at each draw; "
-                 f"$\\sigma_{{meas}}$ = {eff['sigma_meas_kg_s']:g} kg/s\nbar: median, whisker: 90 % of the draws",
+                 f"$\\sigma_{{meas}}$ = {eff['sigma_meas_kg_s']:g} {meas['unit']}\nbar: median, whisker: 90 % of the "
+                 f"draws",
                  fontsize=7.5)
     present = [c for c in EFFECT_COLORS if any(per[n]["class"] == c for n in names)]
     ax.legend(handles=[Patch(color=EFFECT_COLORS[c], label=c) for c in present], frameon=False, fontsize=7,
@@ -536,6 +541,7 @@ def ridge_plot(analysis: dict, out_dir: str | Path, draws: np.ndarray | None = N
     plt = _mpl()
     names = analysis["parameters"]
     lab = dict(zip(names, analysis.get("labels", names)))
+    meas = analysis["measurement"]
     low = dict(zip(names, analysis["bounds_low"]))
     high = dict(zip(names, analysis["bounds_high"]))
     profiles = analysis.get("profiles", [])
@@ -578,7 +584,8 @@ def ridge_plot(analysis: dict, out_dir: str | Path, draws: np.ndarray | None = N
         ax.set_xlabel(lab.get(xn, xn))
         ax.set_ylabel(lab.get(yn, yn))
         others = ", ".join(f"{n}={v:.3g}" for n, v in pc.get("fixed", {}).items())
-        ax.set_title(f"{yn} giving {pc['measured_kg_s']:.3g} kg/s" + (f"; {others}" if others else ""), fontsize=6.5)
+        ax.set_title(f"{yn} giving {pc['measured_kg_s']:.3g} {meas['unit']}" + (f"; {others}" if others else ""),
+                     fontsize=6.5)
     # principal axes panel
     ax = axes.flat[len(profiles)]
     pa = analysis["principal_axes"]
@@ -603,9 +610,8 @@ def ridge_plot(analysis: dict, out_dir: str | Path, draws: np.ndarray | None = N
     cb.set_label("component", fontsize=7)
     for k in range(npan, nrow * ncol):
         axes.flat[k].set_visible(False)
-    meas = analysis["measurement"]
     kk = profiles[0]["k_sd"] if profiles else 2.0
-    handles = [Line2D([], [], color=POST_COLOR, lw=1.6, label="reproduces the measured rate"),
+    handles = [Line2D([], [], color=POST_COLOR, lw=1.6, label=f"reproduces the measured {meas['label']}"),
                Patch(facecolor=POST_COLOR, alpha=0.22, label=f"|measured - model| ≤ {kk:g} combined sd"),
                Patch(facecolor="0.9", edgecolor="0.7", hatch="\\\\\\", label="no solution in the box")]
     if sub is not None:
@@ -614,7 +620,8 @@ def ridge_plot(analysis: dict, out_dir: str | Path, draws: np.ndarray | None = N
                 for r, (m, c) in zip(refs, zip(MARKERS, REF_COLORS))
                 if any(r["values"].get(p["x_name"]) is not None and r["values"].get(p["y_name"]) is not None
                        for p in profiles)]
-    fig.suptitle(f"Ridge of the posterior: measured {meas['rate_kg_s']:.3g} ± {meas['sigma_kg_s']:.2g} kg/s; "
+    fig.suptitle(f"Ridge of the posterior: measured {meas['rate_kg_s']:.3g} ± {meas['sigma_kg_s']:.2g} "
+                 f"{meas['unit']}; "
                  f"others at the posterior median", x=0.02, ha="left", fontsize=8.5)
     fig.tight_layout(rect=(0, 0.1 if nrow == 1 else 0.07, 1, 0.97))
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), frameon=False,
