@@ -50,6 +50,11 @@ chain, f(theta) mu(theta) against runs of the fine model the correction stands f
 
 Written to DIR: ``validation.json``, ``validation.csv``, ``validation.md`` and the figure
 ``validation.png`` / ``.pdf``.
+
+"Rate" above is the experiment's measured quantity (the campaign store's rate columns hold each run's value of
+it): the texts name it and its unit by :func:`bayescal.experiment.observables.quantity_words` (a heap angle in
+deg), validation.json's ``measurement`` records ``quantity`` / ``label`` / ``unit``; the keys keep their
+``rate`` / ``_kg_s`` names.
 """
 
 from __future__ import annotations
@@ -66,6 +71,7 @@ import numpy as np
 from dem import atomic
 
 from bayescal.errors import BayescalError
+from bayescal.experiment.observables import RATE_WORDS, QuantityWords
 
 BAND_SIGMAS = 2.0  # verdict (b): a point reproduces the measurement when |f W - y| <= BAND_SIGMAS sigma_tot
 Z_LIMIT = 2.0  # verdict (a): a point agrees with the surrogate when |z| <= Z_LIMIT
@@ -137,7 +143,8 @@ def pick_outside_points(bundle: Any, m: int, hpd: float = HPD_MASS, n_candidates
     far = np.isfinite(lp) & (lp < thr) & (miss >= OUTSIDE_SIGMAS)
     if far.sum() < m:
         raise BayescalError(f"only {int(far.sum())} of {n_candidates} prior-box points lie outside the posterior's "
-                            f"{hpd:.0%} region with the surrogate's rate {OUTSIDE_SIGMAS:g} sd or more from the "
+                            f"{hpd:.0%} region with the surrogate's {exp.measurement.words.label} {OUTSIDE_SIGMAS:g} "
+                            "sd or more from the "
                             f"measurement; ask for --k-outside {int(far.sum())} or fewer")
     return cand[far][spread_picks(exp.to_unit(cand[far]), m)]
 
@@ -276,6 +283,7 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
 
     exp = bundle.experiment
     y, sig = exp.measurement.rate_kg_s, exp.measurement.sigma_eff_kg_s
+    w = exp.measurement.words
     origins = store.point_origins()
     if model is None:
         try:
@@ -330,7 +338,9 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
     meas_v = measurement_verdict(rows)
     return {
         "rows": rows,
-        "measurement": {"rate_kg_s": y, "sigma_kg_s": sig, "band_sigmas": BAND_SIGMAS},
+        # rate_kg_s / sigma_kg_s and every row's *_kg_s hold the measured quantity in `unit` (deg for a heap angle)
+        "measurement": {"rate_kg_s": y, "sigma_kg_s": sig, "band_sigmas": BAND_SIGMAS,
+                        "quantity": exp.measurement.quantity, "label": w.label, "unit": w.unit},
         "correction": correction_record(correction),
         "hpd_mass": HPD_MASS,
         "hpd_log_posterior_threshold": thr,
@@ -342,7 +352,7 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
         "surrogate_rmse_kg_s": float(np.sqrt(np.mean(err ** 2))) if err.size else None,
         "surrogate_max_abs_error_kg_s": float(np.max(np.abs(err))) if err.size else None,
         "surrogate_z": [r["z"] for r in ran],
-        "note": ("rates are corrected (factor x model rate"
+        "note": (f"{w.plural} are corrected (factor x model {w.label}"
                  + ("; f and s_f at each point's parameters, correction_factor / correction_sigma of its row, as in "
                     "the likelihood" if per_theta else "") + "). z = (f W - f mu) / sqrt((f sigma_GP)^2 + "
                  "(f sigma_DEM)^2), sigma_DEM = max(se, run scatter of the GP's white-noise term / sqrt(n runs)), at "
@@ -350,8 +360,8 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
                  "inside_band: |f W - y| <= 2 sqrt(sigma_meas^2 + (s_f f W)^2 + (f se)^2 [+ (sigma_delta f W)^2 with a "
                  "discrepancy]); in_hpd: the posterior "
                  "density there is inside its 95 % region; outside points: prior-box points outside that region "
-                 "where the surrogate's rate is >= 3 sd from the measurement; the surrogate was trained on none of "
-                 "these points"),
+                 f"where the surrogate's {w.label} is >= 3 sd from the measurement; the surrogate was trained on none "
+                 "of these points"),
     }
 
 
@@ -380,8 +390,9 @@ def write_outputs(result: dict, bundle: Any, out_dir: Path,
     return files
 
 
-def surrogate_verdict_text(v: dict) -> str:
-    """Verdict (a) with its numbers, one paragraph (Markdown / plain text)."""
+def surrogate_verdict_text(v: dict, words: QuantityWords = RATE_WORDS) -> str:
+    """Verdict (a) with its numbers, one paragraph (Markdown / plain text); ``words``: the measured quantity's
+    (:func:`bayescal.experiment.observables.quantity_words`), whose unit the mean difference is in."""
     if not v.get("n_points"):
         return v.get("verdict", "not judged")
     kinds = v.get("points_by_kind") or {}
@@ -401,17 +412,17 @@ def surrogate_verdict_text(v: dict) -> str:
     if v.get("mean_difference_kg_s") is not None:
         se = v.get("mean_difference_se_kg_s")
         parts.append(f"Mean DEM − surrogate {v['mean_difference_kg_s']:+.4f}"
-                     + (f" ± {se:.4f}" if se is not None else "") + " kg/s (corrected).")
+                     + (f" ± {se:.4f}" if se is not None else "") + f" {words.unit} (corrected).")
     return " ".join(parts)
 
 
-def measurement_verdict_text(v: dict, y: float, sigma: float) -> str:
-    """Verdict (b) with its numbers, one paragraph."""
+def measurement_verdict_text(v: dict, y: float, sigma: float, words: QuantityWords = RATE_WORDS) -> str:
+    """Verdict (b) with its numbers, one paragraph; ``words`` as in :func:`surrogate_verdict_text`."""
     if not v.get("n_points"):
         return v.get("verdict", "not judged")
     parts = [f"**{v['verdict']}**: {v['n_inside']} of {v['n_points']} posterior members run with the simulator land "
-             f"inside the measurement band {y:g} ± {v['band_sigmas']:g} σ_tot (corrected rates; σ_tot: σ_meas = "
-             f"{sigma:g} kg/s with the correction's and the run's own error)."]
+             f"inside the measurement band {y:g} ± {v['band_sigmas']:g} σ_tot (corrected {words.plural}; σ_tot: "
+             f"σ_meas = {sigma:g} {words.unit} with the correction's and the run's own error)."]
     n_out = v.get("n_outside_points", 0)
     if n_out:
         hit = v.get("outside_points_inside_band") or []
@@ -425,10 +436,10 @@ def markdown_table(result: dict, exp: Any) -> str:
     def num(v, fmt):
         return "-" if v is None else format(v, fmt)
 
-    m = result["measurement"]
+    m, w = result["measurement"], exp.measurement.words
     head = ["point", "kind",
             *[p.name + (f" ({p.unit})" if p.unit and p.unit != "-" else "") for p in exp.parameters],
-            "surrogate (kg/s)", "DEM (kg/s)", "runs", "z", "in 95 % region", "in band"]
+            w.with_unit("surrogate"), w.with_unit("DEM"), "runs", "z", "in 95 % region", "in band"]
     yn = {True: "yes", False: "no", None: "-"}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in result["rows"]:
@@ -438,11 +449,11 @@ def markdown_table(result: dict, exp: Any) -> str:
                                          dem, str(r["n_runs"]), num(r.get("z"), "+.2f"), yn[r.get("in_hpd")],
                                          yn[r["inside_band"]]]) + " |")
     lines += ["", "(a) Emulator check: does the DEM confirm the surrogate? "
-              + surrogate_verdict_text(result["surrogate_check"]),
+              + surrogate_verdict_text(result["surrogate_check"], w),
               "", "(b) Does each posterior point reproduce the measurement? "
-              + measurement_verdict_text(result["measurement_check"], m["rate_kg_s"], m["sigma_kg_s"]), "",
-              f"Measurement {m['rate_kg_s']} ± {m['sigma_kg_s']} kg/s; band ± {m['band_sigmas']:g} σ_tot. Surrogate "
-              f"RMSE at these points {num(result['surrogate_rmse_kg_s'], '.4f')} kg/s (max |error| "
+              + measurement_verdict_text(result["measurement_check"], m["rate_kg_s"], m["sigma_kg_s"], w), "",
+              f"Measurement {m['rate_kg_s']} ± {m['sigma_kg_s']} {w.unit}; band ± {m['band_sigmas']:g} σ_tot. "
+              f"Surrogate RMSE at these points {num(result['surrogate_rmse_kg_s'], '.4f')} {w.unit} (max |error| "
               f"{num(result['surrogate_max_abs_error_kg_s'], '.4f')}). z = (DEM − surrogate) / "
               "sqrt(σ_GP² + σ_DEM²), σ_DEM the larger of the run's standard error and the GP's run scatter "
               "/ √n.", "", EMULATOR_ONLY]

@@ -13,9 +13,10 @@ store keeps in ``runs.summary``). Sources are
 The same names are the *quantities* an experiment's ``[measurement]`` can measure (``quantity``, default
 :data:`RATE`, the discharge rate) and a plan's candidates (``bayescal.planning.candidates``): one name, one
 unit (:func:`quantity_unit`), one label for sentences about it (:func:`quantity_label`: "rate", "heap
-angle") and, for an extractor, the DEM scenario whose runs give it (``Extractor.scenario``,
-:func:`quantity_scenario`: ``"silo"`` or ``"heap"``, the DEM config without or with a ``[heap]`` table), which
-the experiment's loading checks against its DEM model before anything runs.
+angle"; with its plural, name and unit: :func:`quantity_words`) and, for an extractor, the DEM scenario whose
+runs give it (``Extractor.scenario``, :func:`quantity_scenario`: ``"silo"`` or ``"heap"``, the DEM config
+without or with a ``[heap]`` table), which the experiment's loading checks against its DEM model before
+anything runs.
 
 :func:`observable_training_data` turns a campaign's done runs into ``(X, y)`` for a surrogate of one
 observable (the posterior reuses :class:`bayescal.emulator.surrogate.RateSurrogate`, which models any positive
@@ -201,6 +202,46 @@ def quantity_label(quantity: str) -> str:
         return RATE
     e = resolve_source(quantity)
     return e.label or e.name.replace("_", " ")
+
+
+@dataclass(frozen=True)
+class QuantityWords:
+    """Every word a report, a figure or a verdict uses for a measured quantity, from one place
+    (:func:`quantity_words`), so that a heap-angle experiment is not described as a discharge rate anywhere and
+    a silo rate reads as it always did: ``label`` in "the measured {label}" (:func:`quantity_label`),
+    ``plural`` in "the runs' {plural}", ``name`` where it stands alone (a heading, an axis), ``unit``."""
+
+    label: str
+    plural: str
+    name: str
+    unit: str
+
+    def with_unit(self, text: str) -> str:
+        """``text (unit)``, or ``text`` alone for a quantity without a unit (a ``summary:`` path's)."""
+        return f"{text} ({self.unit})" if self.unit else text
+
+    @property
+    def per_unit(self) -> str:
+        """The unit of a probability density over the quantity: "s/kg" for kg/s, "1/deg" for deg ("" without
+        a unit)."""
+        if not self.unit:
+            return ""
+        num, slash, den = self.unit.partition("/")
+        return f"{den}/{num}" if slash and "/" not in den else f"1/{self.unit}"
+
+
+def quantity_words(quantity: str, unit: str | None = None) -> QuantityWords:
+    """The words for a measured quantity (:class:`QuantityWords`): the rate's "rate" / "rates" / "discharge
+    rate" in kg/s, else :func:`quantity_label`'s label ("heap angle", "heap angle values") in ``unit`` (default
+    :func:`quantity_unit`; an experiment's measurement states the unit of a ``summary:`` path)."""
+    unit = quantity_unit(quantity) if unit is None else unit
+    if quantity == RATE:
+        return QuantityWords(label=RATE, plural="rates", name="discharge rate", unit=unit)
+    label = quantity_label(quantity)
+    return QuantityWords(label=label, plural=f"{label} values", name=label, unit=unit)
+
+
+RATE_WORDS = quantity_words(RATE)  # the silo's: a text or figure given no experiment reads as it always did
 
 
 def quantity_scenario(quantity: str) -> str | None:

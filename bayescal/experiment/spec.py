@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from bayescal.experiment.observables import QuantityWords, quantity_words
 from bayescal.experiment.paired_runs import PairedRuns
 from bayescal.experiment.tables import (BUILTIN_DEM, Correction, DesignSpec, Discrepancy, FitSettings, ObservableTable,
                                         ParameterTable, SimulatorTable)
@@ -88,6 +89,12 @@ class Measurement:
     @property
     def is_rate(self) -> bool:
         return self.quantity == "rate"
+
+    @property
+    def words(self) -> QuantityWords:
+        """How texts and figures name what was measured, in its unit
+        (:func:`bayescal.experiment.observables.quantity_words`)."""
+        return quantity_words(self.quantity, self.unit)
 
     @property
     def sigma_eff_kg_s(self) -> float:

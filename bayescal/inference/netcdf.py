@@ -205,7 +205,9 @@ def to_inference_data(result: PosteriorResult, model: PosteriorModel, *, surroga
     except Exception:  # pragma: no cover
         pass
     if surrogate is not None:
-        attrs.update({"surrogate": surrogate.describe(), "surrogate_training_hash": surrogate.training_hash_})
+        # the report shows this line: it names the measured quantity as the fit's log does (a heap angle, deg)
+        attrs.update({"surrogate": surrogate.describe(quantity=meas_name, unit=f" {model.measurement.unit}"),
+                      "surrogate_training_hash": surrogate.training_hash_})
     if model.observables:
         attrs["observables"] = json.dumps([{"name": o.name, "value": o.value, "sigma": o.sigma, "unit": o.unit,
                                             "source": o.source, "label": o.label, "synthetic": o.synthetic,

@@ -10,6 +10,11 @@ distance below :data:`MATCH_TOL_UNIT`) and marked ``validated`` with the DEM's r
 validation's K. The marginal median of a ridge-shaped posterior can lie off the ridge: its predicted rate and
 ``z_measurement`` say how well it reproduces the measurement; the members lie on the ridge.
 
+"Rate" here is the experiment's measured quantity: the texts (``liggghts.in`` comments, the printed table,
+sets.json's note) name it in its unit (:func:`bayescal.experiment.observables.quantity_words`: a heap angle in
+deg); sets.json's ``measurement`` records ``quantity`` / ``label`` / ``unit``; the keys keep their
+``rate`` / ``_kg_s`` names.
+
 Predicted rates. The surrogate's mean and latent sd at each set, corrected to the experiment's scale by the
 likelihood's own model (:func:`bayescal.diagnostics.validate.posterior_model`, whose ``rate`` is
 :func:`bayescal.inference.likelihood.corrected_rate`: f mu and sqrt((f sigma_GP)^2 + (s_f f mu)^2), with f and
@@ -56,6 +61,7 @@ from dem import atomic
 
 from bayescal.campaign import conventions as cc
 from bayescal.errors import BayescalError
+from bayescal.experiment.observables import RATE_WORDS, QuantityWords
 
 DEFAULT_MEMBERS = 4  # members besides the median when neither --n-members nor a validation gives K
 MATCH_TOL_UNIT = 1e-9  # unit-box distance under which a set is the point a validation ran
@@ -113,6 +119,7 @@ class ParameterSet:
     predictive_sd_kg_s: float  # sd of the measured mean rate about it (the likelihood's total variance)
     z_measurement: float  # (f mu - y) / predictive sd
     validation: dict = field(default_factory=dict)  # the matched validation row's label and DEM rate, or {}
+    words: QuantityWords = RATE_WORDS  # how the texts name the measured quantity (the *_kg_s values are in its unit)
 
     def dem_value(self, dotted: str) -> float:
         table, key = dotted.split(".", 1)
@@ -199,7 +206,8 @@ def parameter_sets(bundle: Any, n_members: int, validation: dict | None = None) 
                                 rate_kg_s=float(rate[i]),
                                 rate_sd_kg_s=float(rate_sd[i]), predictive_sd_kg_s=float(pred_sd[i]),
                                 z_measurement=float((rate[i] - exp.measurement.rate_kg_s) / pred_sd[i]),
-                                validation=_validation_match(exp.to_unit(th), rows, exp)))
+                                validation=_validation_match(exp.to_unit(th), rows, exp),
+                                words=exp.measurement.words))
     return out
 
 
@@ -208,11 +216,12 @@ def _g(v: float) -> str:
 
 
 def _rate_line(s: ParameterSet) -> str:
-    line = (f"predicted rate {s.rate_kg_s:.4g} +- {s.rate_sd_kg_s:.2g} kg/s (surrogate, corrected as in the "
+    w = s.words
+    line = (f"predicted {w.label} {s.rate_kg_s:.4g} +- {s.rate_sd_kg_s:.2g} {w.unit} (surrogate, corrected as in the "
             f"likelihood; {s.z_measurement:+.2f} sd from the measurement)")
     v = s.validation
     if v:
-        return line + f"; run with the DEM by `bayescal validate` ({v['label']}): {v['dem_rate_kg_s']:.4g} kg/s"
+        return line + f"; run with the DEM by `bayescal validate` ({v['label']}): {v['dem_rate_kg_s']:.4g} {w.unit}"
     return line + "; not run with the DEM"
 
 
@@ -277,7 +286,8 @@ def _csv_text(rows: list[dict[str, Any]]) -> str:
 
 def sets_table(sets: list[ParameterSet], names: list[str]) -> str:
     """The sets as a plain-text table (what `bayescal export-sets` prints)."""
-    head = ["set", *names, "rate (kg/s)", "z", "DEM (kg/s)"]
+    w = sets[0].words if sets else RATE_WORDS
+    head = ["set", *names, w.with_unit(w.label), "z", w.with_unit("DEM")]
     body = [[s.label, *[_g(s.params[n]) for n in names], f"{s.rate_kg_s:.4f} ± {s.rate_sd_kg_s:.4f}",
              f"{s.z_measurement:+.2f}",
              f"{s.validation['dem_rate_kg_s']:.4f}" if s.validation else "-"] for s in sets]
@@ -331,21 +341,22 @@ def export_sets(posterior_path: str | Path, out_dir: str | Path, *, n_members: i
             f"laws with LIGGGHTS' and EDEM's yourself (docs/export-sets.md, 'Contact conventions')")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    names = exp.names
+    names, w = exp.names, exp.measurement.words
     files = [out_dir / "sets.csv", out_dir / "sets.json"]
     files += [out_dir / "liggghts.in", out_dir / "edem_materials.csv"] if dem_files else []
     doc = {"posterior": str(posterior_path), "surrogate_training_hash": bundle.training_hash,
            "validation": None if validation is None else str(validation),
            "parameters": [{"name": p.name, "dem_field": p.dem_field, "unit": p.unit, "low": p.low, "high": p.high}
                           for p in exp.parameters],
-           "measurement": {"rate_kg_s": exp.measurement.rate_kg_s, "sigma_kg_s": exp.measurement.sigma_eff_kg_s},
+           "measurement": {"rate_kg_s": exp.measurement.rate_kg_s, "sigma_kg_s": exp.measurement.sigma_eff_kg_s,
+                           "quantity": exp.measurement.quantity, "label": w.label, "unit": w.unit},
            "correction": correction_record(correction_for(exp)),  # the model's (the sets' rates used it)
            "note": ("rate_kg_s: the surrogate's mean corrected to the experiment (factor x mu), rate_sd_kg_s its "
-                    "model sd (GP and correction), predictive_sd_kg_s the sd of the measured mean rate about it (the "
-                    "likelihood's variance), z_measurement = (rate - measured) / predictive sd; members: "
-                    "farthest-point picks in the unit box among the 95 % highest-density draws, as `bayescal "
-                    "validate` picks them; "
-                    "dem_rate_kg_s: the corrected DEM rate `bayescal validate` measured at that set"),
+                    "model sd (GP and correction), predictive_sd_kg_s the sd of the measured mean "
+                    f"{w.label} about it (the likelihood's variance), z_measurement = ({w.label} - measured) / "
+                    "predictive sd; members: farthest-point picks in the unit box among the 95 % highest-density "
+                    "draws, as `bayescal validate` picks them; "
+                    f"dem_rate_kg_s: the corrected DEM {w.label} `bayescal validate` measured at that set"),
            "simulator": exp.simulator.name,
            "contact_conventions": {
                "calibrated": calibrated,

@@ -9,7 +9,10 @@
 * ``solution_bands``: for each parameter pair, the corrected surrogate mean rate over the pair (other
   parameters at the posterior median) with the measured band (rate +- sigma) drawn and the design points.
 
-Everything is drawn from the netCDF alone (the surrogate maps were evaluated by ``bayescal fit``).
+Everything is drawn from the netCDF alone (the surrogate maps were evaluated by ``bayescal fit``); "rate" above
+is the experiment's measured quantity, which the labels name in its unit as the file records it
+(``measurement_quantity`` / ``measurement_unit``: :func:`bayescal.experiment.observables.quantity_words`; the
+heap angle in deg). So does the ``validation`` figure of ``bayescal validate`` (:func:`validation_plot`).
 
 ``bayescal analyse`` adds three figures, drawn from its analysis dict (``analysis.json``), each naming the
 experiment's measured quantity as the analysis does (``measurement.label`` / ``unit``: the rate in kg/s, a
@@ -32,6 +35,8 @@ from typing import Any
 import numpy as np
 
 from dem import atomic
+
+from bayescal.experiment.observables import RATE, quantity_words
 
 MARKERS = ["*", "D", "s", "^", "v", "P", "X", "o"]
 REF_COLORS = ["#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
@@ -61,7 +66,8 @@ class _Ctx:
         self.high = np.array(json.loads(a["bounds_high"]), dtype=float)
         self.refs: list[dict] = json.loads(a.get("references", "[]"))
         self.y = float(a["measurement_rate_kg_s"])
-        self.sigma = float(a["measurement_sigma_kg_s"])
+        self.sigma = float(a["measurement_sigma_kg_s"])  # y and sigma in the measured quantity's unit (words)
+        self.words = quantity_words(a.get("measurement_quantity", RATE), a.get("measurement_unit"))
         self.converged = bool(int(a.get("converged", 0)))
         self.post = {n: np.asarray(post[n].values) for n in self.names + ["rate_model"]}  # (chain, draw)
         self.flat = np.column_stack([self.post[n].ravel() for n in self.names])
@@ -191,7 +197,8 @@ def corner_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
     handles += [Line2D([], [], marker=m, color=c, mec="k", mew=0.5, ls="none", ms=7, label=r["label"])
                 for r, m, c in ctx.ref_items()]
     fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(0.98, 0.98), frameon=False)
-    title = f"Posterior given the measured rate {ctx.y:.3g} ± {ctx.sigma:.2g} kg/s"
+    w = ctx.words
+    title = f"Posterior given the measured {w.label} {ctx.y:.3g} ± {ctx.sigma:.2g} {w.unit}"
     if not ctx.converged:
         title += "  (sampler NOT converged)"
     fig.suptitle(title, x=0.02, ha="left", y=1.0)
@@ -248,16 +255,17 @@ def predictive_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
     def hist(v: np.ndarray, **kw: Any) -> None:  # densities normalised over all draws, not the visible ones
         ax.hist(v, bins=bins, weights=np.full(v.size, 1.0 / (v.size * width)), **kw)
 
-    hist(ctx.prior_rate, color=PRIOR_COLOR, alpha=0.25, label="prior model rate")
-    hist(ctx.rate_model, histtype="step", color="#2ca02c", lw=1.2, label=r"posterior model rate $f\,\mu_{GP}$")
+    w = ctx.words
+    hist(ctx.prior_rate, color=PRIOR_COLOR, alpha=0.25, label=f"prior model {w.label}")
+    hist(ctx.rate_model, histtype="step", color="#2ca02c", lw=1.2, label=f"posterior model {w.label} $f\\,\\mu_{{GP}}$")
     hist(ctx.y_rep, histtype="step", color=POST_COLOR, lw=1.4, label="posterior predictive (measured mean)")
     ax.axvspan(ctx.y - ctx.sigma, ctx.y + ctx.sigma, color="#d62728", alpha=0.12, label="measurement ± σ")
     ax.axvline(ctx.y, color="#d62728", lw=1.2)
     ax.set_xlim(lo, hi)
-    ax.set_xlabel("discharge rate (kg/s)")
-    ax.set_ylabel("probability density (s/kg)")
+    ax.set_xlabel(w.with_unit(w.name))
+    ax.set_ylabel(f"probability density ({w.per_unit})" if w.unit else "probability density")
     q = np.quantile(ctx.y_rep, [0.05, 0.5, 0.95])
-    ax.set_title(f"predictive median {q[1]:.3f} kg/s, 90 %: [{q[0]:.3f}, {q[2]:.3f}]", fontsize=8)
+    ax.set_title(f"predictive median {q[1]:.3f} {w.unit}, 90 %: [{q[0]:.3f}, {q[2]:.3f}]", fontsize=8)
     ax.legend(frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
     fig.tight_layout()
     return _save(fig, out_dir, "predictive")
@@ -286,11 +294,12 @@ def parity_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
     ax.set_xlim(a - pad, b + pad)
     ax.set_ylim(a - pad, b + pad)
     ax.set_aspect("equal")
-    ax.set_xlabel("design run rate, simulated (kg/s)")
-    ax.set_ylabel("surrogate held-out prediction (kg/s)")
+    w = ctx.words
+    ax.set_xlabel(w.with_unit(f"design run {w.label}, simulated"))
+    ax.set_ylabel(w.with_unit("surrogate held-out prediction"))
     cv = json.loads(cd.attrs.get("cv", "{}"))
     if cv:
-        ax.set_title(f"{cv.get('method', 'LOO')}: RMSE {cv['rmse_kg_s']:.3g} kg/s, "
+        ax.set_title(f"{cv.get('method', 'LOO')}: RMSE {cv['rmse_kg_s']:.3g} {w.unit}, "
                      f"{100 * cv['coverage95']:.0f} % in 95 % band", fontsize=8)
     ax.legend(frameon=False, loc="upper left")
     fig.tight_layout()
@@ -375,12 +384,13 @@ def band_maps_plot(ctx: _Ctx, out_dir: Path) -> list[Path]:
     if cf is not None:
         cax = fig.add_axes((0.93, 0.15, 0.015, 0.7))
         cb = fig.colorbar(cf, cax=cax, format="%.2f")
-        cb.set_label("corrected surrogate rate (kg/s)")
+        cb.set_label(ctx.words.with_unit(f"corrected surrogate {ctx.words.label}"))
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    handles = [Line2D([], [], color="white", lw=1.4, label=f"measured {ctx.y:.3g} kg/s"),
-               Patch(facecolor="white", edgecolor="0.4", ls="--", alpha=0.6, label=f"± σ = {ctx.sigma:.2g} kg/s band"),
+    u = ctx.words.unit
+    handles = [Line2D([], [], color="white", lw=1.4, label=f"measured {ctx.y:.3g} {u}"),
+               Patch(facecolor="white", edgecolor="0.4", ls="--", alpha=0.6, label=f"± σ = {ctx.sigma:.2g} {u} band"),
                Patch(facecolor="none", edgecolor="0.3", hatch="////", label="surrogate sd > σ"),
                Line2D([], [], marker="o", color="k", mec="white", ls="none", ms=4, label="design runs (projected)"),
                Line2D([], [], marker="+", color="#d62728", ls="none", ms=8, mew=1.6, label="posterior median")]
@@ -645,6 +655,7 @@ def validation_plot(result: dict, experiment: Any, out_dir: str | Path, stem: st
     out_dir = Path(out_dir)
     rows = result["rows"]
     m = result["measurement"]
+    w = experiment.measurement.words
     sc = result.get("surrogate_check") or {}
     mc = result.get("measurement_check") or {}
     fig, (ax, zx, bx) = plt.subplots(1, 3, figsize=(12.4, 3.7), gridspec_kw={"width_ratios": [1.3, 1.0, 1.0]})
@@ -672,7 +683,7 @@ def validation_plot(result: dict, experiment: Any, out_dir: str | Path, stem: st
     labels = [r["label"] for r in rows]
     ax.set_xticks(range(len(rows)))
     ax.set_xticklabels(labels, rotation=40, ha="right", fontsize=7.5)
-    ax.set_ylabel("corrected rate (kg/s)")
+    ax.set_ylabel(w.with_unit(f"corrected {w.label}"))
     title = "(b) reproduce the measurement?"
     if mc.get("n_points"):
         title += f"\n{mc['n_inside']} of {mc['n_points']} posterior members in the band"

@@ -1,5 +1,7 @@
 """The report's sensitivity and ridge analysis section (:func:`_analysis_section`): the ``analysis.json`` of
-:func:`bayescal.diagnostics.analysis.analyse_posterior` as tables and figures, a key of unknown layout as it is."""
+:func:`bayescal.diagnostics.analysis.analyse_posterior` as tables and figures, a key of unknown layout as it is.
+Its texts name the experiment's measured quantity in its unit (``measurement.words``: "rate" in kg/s, "heap
+angle" in deg), as the analysis itself does."""
 
 from __future__ import annotations
 
@@ -74,6 +76,7 @@ def _label_or_lit(c: _Ctx, n: Any) -> Any:
 def _sobol_blocks(c: _Ctx, raw: Any, sobol: dict, th: Thresholds, raw_post: Any = None) -> list[Block]:
     """Sobol' indices over the prior box and, when the analysis has them, over the posterior's 95 % bounding
     box, each with the part of the corrected rate's sd it stands for in sigma_meas."""
+    label = c.exp.measurement.words.label
     post = parse_sobol(raw_post, c.exp.names) if isinstance(raw_post, dict) else {}
     meta = raw if isinstance(raw, dict) else {}
     pmeta = raw_post if isinstance(raw_post, dict) else {}
@@ -93,21 +96,21 @@ def _sobol_blocks(c: _Ctx, raw: Any, sobol: dict, th: Thresholds, raw_post: Any 
         if post:
             row += [pm(post.get(n, {}), "S1"), pm(post.get(n, {}), "ST"), sd_of(pmeta, n)]
         rows.append(row)
-    head = ["parameter", "first order S1", "total ST", "interactions ST − S1", "√ST × rate sd (σ_meas)"]
+    head = ["parameter", "first order S1", "total ST", "interactions ST − S1", f"√ST × {label} sd (σ_meas)"]
     if post:
-        head += ["S1, posterior box", "ST, posterior box", "√ST × rate sd, posterior box (σ_meas)"]
-    cap = ("Sobol sensitivity indices of the surrogate rate over the prior box (± the bootstrap confidence "
-           "half-width): the share of the rate's variance due to each parameter alone (S1) and with all its "
-           "interactions (ST); √ST times the corrected rate's sd over the box puts a share on the measurement's "
+        head += ["S1, posterior box", "ST, posterior box", f"√ST × {label} sd, posterior box (σ_meas)"]
+    cap = (f"Sobol sensitivity indices of the surrogate {label} over the prior box (± the bootstrap confidence "
+           f"half-width): the share of the {label}'s variance due to each parameter alone (S1) and with all its "
+           f"interactions (ST); √ST times the corrected {label}'s sd over the box puts a share on the measurement's "
            "scale." + (" The same over the bounding box of the posterior's central 95 % (inputs uniform there)."
                        if post else ""))
     b: list[Block] = [Heading(3, "Sensitivity (Sobol indices)"), Table(head, rows, caption=cap)]
     top = max(sobol.items(), key=lambda kv: kv[1].get("ST") if kv[1].get("ST") is not None else -1)
-    txt: list = ["Over the prior box the rate is most sensitive to ", _label_or_lit(c, top[0]),
+    txt: list = [f"Over the prior box the {label} is most sensitive to ", _label_or_lit(c, top[0]),
                  f" (ST {fmt(top[1].get('ST'), 2)})"]
     sd = meta.get("corrected_rate_sd_sigma_meas")
     if isinstance(sd, (int, float)):
-        txt.append(f"; the corrected rate's sd there is {fmt(sd, 2)} σ_meas, so even a small share can be several "
+        txt.append(f"; the corrected {label}'s sd there is {fmt(sd, 2)} σ_meas, so even a small share can be several "
                    f"σ_meas")
     psd = pmeta.get("corrected_rate_sd_sigma_meas")
     if post and isinstance(psd, (int, float)):
@@ -131,17 +134,18 @@ def _effect_blocks(c: _Ctx, eff: Any, v: Any, th: Thresholds) -> list[Block]:
     if not isinstance(per, dict) or not all(isinstance(x, dict) for x in per.values()):
         return _generic_blocks("effects", eff, c.exp.names, c)
     cls = (v or {}).get("parameters", {}) if isinstance(v, dict) else {}
+    w = c.exp.measurement.words
     rows = []
     for n, x in sorted(per.items(), key=lambda kv: -(kv[1].get("effect_sigma") or 0.0)):
         rng = x.get("effect_sigma_90") or [None, None]
         rows.append([_label_or_lit(c, n), fmt(x.get("effect_sigma"), 2), f"{fmt(rng[0], 2)} – {fmt(rng[1], 2)}",
                      fmt(x.get("effect_kg_s"), 2), Lit(str((cls.get(n) or {}).get("class", "–")))])
-    cap = (f"Effect of each parameter at the measurement's scale: the range of the corrected model rate as the "
+    cap = (f"Effect of each parameter at the measurement's scale: the range of the corrected model {w.label} as the "
            f"parameter sweeps its box with the others at {eff.get('n_draws', '?')} posterior draws, in σ_meas = "
-           f"{fmt(eff.get('sigma_meas_kg_s'))} kg/s (median and 90 % of the draws); below "
+           f"{fmt(eff.get('sigma_meas_kg_s'))} {w.unit} (median and 90 % of the draws); below "
            f"{th.inert_effect_sigma:g} σ_meas a parameter is inert.")
     return [Heading(3, "Effect at the measurement's scale"),
-            Table(["parameter", "effect (σ_meas)", "90 % of the draws", "effect (kg/s)", "verdict"], rows,
+            Table(["parameter", "effect (σ_meas)", "90 % of the draws", w.with_unit("effect"), "verdict"], rows,
                   caption=cap)]
 
 
@@ -176,12 +180,14 @@ def _profiles_blocks(c: _Ctx, prof: Any) -> list[Block]:
         v = list(v) if isinstance(v, (list, tuple)) else None
         return f"{fmt(v[0])} – {fmt(v[1])}" if v and len(v) == 2 and None not in v else "none"
 
+    label = c.exp.measurement.words.label
     rows = [[_label_or_lit(c, x.get("x_name", "?")), _label_or_lit(c, x.get("y_name", "?")),
              rng(x.get("x_range_with_solution")), rng(x.get("x_range_in_band"))] for x in prof]
     b: list[Block] = [Heading(3, "Ridge profiles"),
-                      Table(["x", "y", "x where the measured rate is reached", "x within the band"], rows,
+                      Table(["x", "y", f"x where the measured {label} is reached", "x within the band"], rows,
                             caption="Profiles of the solution curve: for each x, the values of y at which the "
-                                    "surrogate reaches the measured rate (other parameters at the posterior median).")]
+                                    f"surrogate reaches the measured {label} (other parameters at the posterior "
+                                    "median).")]
     return b
 
 
@@ -285,16 +291,17 @@ def _analysis_section(c: _Ctx, data: dict | None, adir: Path | None, note: str,
     for k, f in enumerate(figs):
         p = _resolve_file(f, adir) if adir is not None else None
         if p is not None and p.suffix.lower() in _IMAGE_MIME:
-            b.append(Figure(p, _analysis_caption(p.stem), f"analysis{k}_{p.stem}"))
+            b.append(Figure(p, _analysis_caption(p.stem, c.exp.measurement.words.label), f"analysis{k}_{p.stem}"))
     return b, sobol
 
 
-def _analysis_caption(stem: str) -> Parts:
-    known = {"sobol": "Sobol sensitivity indices of the surrogate rate (first order and total, with their "
+def _analysis_caption(stem: str, label: str) -> Parts:
+    """A figure's caption; ``label`` names the measured quantity (``quantity_label``), as the figure does."""
+    known = {"sobol": f"Sobol sensitivity indices of the surrogate {label} (first order and total, with their "
                       "confidence intervals), over the prior box and over the posterior's 95 % bounding box.",
              "effect": "Effect of each parameter over its box at the posterior (median over draws, whisker: 90 % "
                        "of the draws) in units of σ_meas, coloured by verdict; dashed: the inert threshold.",
              "ridge": "The ridge of solutions: for the parameter pairs of the profiles, where the surrogate "
-                      "reproduces the measured rate (the other parameters at the posterior median), with the "
+                      f"reproduces the measured {label} (the other parameters at the posterior median), with the "
                       "posterior draws, and the principal axes of the posterior in the unit box."}
     return known.get(stem, ["Sensitivity / ridge analysis: ", Lit(stem.replace("_", " ")), "."])

@@ -72,8 +72,10 @@ def build_report(target: str | Path, out_html: str | Path, *, posterior: str | P
     blocks += _provenance_section(c, inputs)
 
     title = f"Calibration report: {exp.name}"
-    subtitle = [f"Bayesian calibration of {len(exp.names)} DEM contact parameters against the measured silo discharge "
-                f"rate. Written {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')} UTC by bayescal {__version__}."]
+    m = exp.measurement
+    subtitle = [f"Bayesian calibration of {len(exp.names)} DEM contact parameters against the measured "
+                f"{'silo ' if m.is_rate else ''}{m.words.name}. Written "
+                f"{datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M')} UTC by bayescal {__version__}."]
     page = render_html(title, subtitle, blocks)
     atomic.write_text(out_html, page)
     md_text, copied = render_markdown(title, subtitle, blocks, md_path, files_dir)
@@ -140,12 +142,14 @@ def report_blocks(store: Any, exp_target: Any, posterior_path: Path, work: Path,
 
     # at a glance
     m = exp.measurement
+    w = m.words
     glance: list = []
-    glance.append(f"Measured rate {given(m.rate_kg_s)} ± {given(m.sigma_eff_kg_s)} kg/s; "
+    glance.append(f"Measured {w.label} {given(m.rate_kg_s)} ± {given(m.sigma_eff_kg_s)} {w.unit}; "
                   f"{design_info['counts'].get('done', 0)} done simulator runs at {design_info['points']} design "
                   "points.")
     if cv:
-        glance.append(f"Surrogate held-out RMSE {fmt(cv.get('rmse_kg_s'))} kg/s, {pct(cv.get('coverage95'))} of runs "
+        glance.append(f"Surrogate held-out RMSE {fmt(cv.get('rmse_kg_s'))} {w.unit}, {pct(cv.get('coverage95'))} of "
+                      "runs "
                       f"inside their 95 % band.")
     glance.append(("Sampler converged" if post_info["converged"] else "Sampler NOT converged")
                   + f" (chain {fmt(post_info['chain_tau'], 2)} autocorrelation times long).")

@@ -1,6 +1,8 @@
 """What the measurement determines, from the numbers only: per parameter the verdict of
 :mod:`bayescal.diagnostics.verdict` (:func:`determination`) and the plain-language statement with the numbers and
-thresholds it rests on (:func:`statement_blocks`)."""
+thresholds it rests on (:func:`statement_blocks`), naming the measured quantity as the posterior file records
+it (``measurement_quantity``: the rate, or e.g. the heap angle;
+:func:`bayescal.experiment.observables.quantity_label`)."""
 
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from bayescal.diagnostics.verdict import (CONFOUNDED, DETERMINED, INERT, NOT_DET
                                          determined_only_given, reported_as)
 from bayescal.diagnostics.verdict import classify as _classify
 from bayescal.errors import BayescalError
+from bayescal.experiment.observables import RATE, quantity_label
 from bayescal.reporting.report.document import (Block, Bullets, Inline, Para, _plain, fmt, label_inline, pct,
                                                 unit_text)
 
@@ -74,6 +77,7 @@ class Determination:
     thresholds: Thresholds = field(default_factory=Thresholds)
     uses_sobol: bool = False
     uses_effects: bool = False
+    quantity_label: str = RATE  # how the statement names the measured quantity
 
     @property
     def n_constrained(self) -> int:
@@ -162,7 +166,8 @@ def determination(idata: Any, sobol: dict[str, dict] | None = None, thresholds: 
     w = np.clip(w, 0.0, None)
     return Determination(params=out, corr=corr, direction_sd=np.sqrt(w), directions=V, names=names, thresholds=th,
                          uses_sobol=any(p.total_index is not None for p in out),
-                         uses_effects=any(p.effect_sigma is not None for p in out))
+                         uses_effects=any(p.effect_sigma is not None for p in out),
+                         quantity_label=quantity_label(a.get("measurement_quantity", RATE)))
 
 
 def _badge(verdict: str) -> Inline:
@@ -194,10 +199,10 @@ def _share(v: float, threshold: float) -> str:
     return pct(v, 1) if round(100 * v) == round(100 * threshold) else pct(v)
 
 
-def _effect_text(p: ParamVerdict) -> str:
+def _effect_text(p: ParamVerdict, label: str) -> str:
     rng = p.effect_sigma_90
     tail = f"; 90 % of the draws {_sig(rng[0])} to {_sig(rng[1])}" if rng else ""
-    return (f"sweeping it over its box (the others at posterior draws) moves the corrected rate by "
+    return (f"sweeping it over its box (the others at posterior draws) moves the corrected {label} by "
             f"{_sig(p.effect_sigma)} σ_meas (median{tail})")
 
 
@@ -249,7 +254,7 @@ def _only_given_text(p: ParamVerdict, by: dict[str, ParamVerdict], th: Threshold
 def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
     """The plain-language statement (blocks) and its sentences as plain text; every verdict with the numbers
     and thresholds it rests on (:mod:`bayescal.diagnostics.verdict`)."""
-    th = det.thresholds
+    th, label = det.thresholds, det.quantity_label
     by = {p.name: p for p in det.params}
     items: list[list] = []
     for p in det.params:
@@ -264,12 +269,13 @@ def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
                      f"prior range); its posterior sd is {fmt(p.ratio, 2)} of the prior sd, below "
                      f"{th.determined_sd_ratio:g}.")
             if p.effect_sigma is not None:
-                s.append(f" For scale: {_effect_text(p)}.")
+                s.append(f" For scale: {_effect_text(p, label)}.")
         elif p.verdict == INERT:
-            s.append(f"{_effect_text(p)}, below {th.inert_effect_sigma:g} σ_meas, so the measurement cannot tell its "
-                     f"values apart ({ratio}, not below {th.determined_sd_ratio:g}; {iv}).")
+            s.append(f"{_effect_text(p, label)}, below {th.inert_effect_sigma:g} σ_meas, so the measurement cannot "
+                     f"tell its values apart ({ratio}, not below {th.determined_sd_ratio:g}; {iv}).")
         elif p.verdict == CONFOUNDED:
-            s.append(f"{_effect_text(p)}, at least {th.inert_effect_sigma:g} σ_meas, so the rate does depend on it; "
+            s.append(f"{_effect_text(p, label)}, at least {th.inert_effect_sigma:g} σ_meas, so the {label} does "
+                     "depend on it; "
                      f"yet its posterior sd is {fmt(p.ratio, 2)} of the prior sd (not below "
                      f"{th.determined_sd_ratio:g}; {iv}), because another parameter makes "
                      f"up for it along a ridge (")
@@ -282,17 +288,17 @@ def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
                                                   f"the prior sd, below {th.ridge_conditional_ratio:g}"]
             s += why + [")."]
         elif p.verdict == WEAK:
-            s.append(f"{_effect_text(p)}, at least {th.inert_effect_sigma:g} σ_meas, but too little for the "
+            s.append(f"{_effect_text(p, label)}, at least {th.inert_effect_sigma:g} σ_meas, but too little for the "
                      f"measurement to narrow it ({ratio}, not below {th.determined_sd_ratio:g}; {iv}), and it lies on "
                      f"no ridge (largest |correlation| {fmt(abs(p.partner_corr or 0.0), 2)}, below "
                      f"{th.trade_off_corr:g}; conditional sd given the others {fmt(p.conditional_ratio, 2)} of the "
                      f"prior sd, not below {th.ridge_conditional_ratio:g}).")
         else:
             s.append(f"its {ratio} (not below {th.determined_sd_ratio:g}; {iv}). Without the sensitivity analysis's "
-                     f"effect in σ_meas it cannot be said whether the rate ignores it (inert) or another parameter "
+                     f"effect in σ_meas it cannot be said whether the {label} ignores it (inert) or another parameter "
                      f"makes up for it (confounded).")
         if p.total_index is not None:
-            s.append(f" Its Sobol total index over the prior box is {fmt(p.total_index, 2)} (a share of the rate's "
+            s.append(f" Its Sobol total index over the prior box is {fmt(p.total_index, 2)} (a share of the {label}'s "
                      f"variance there, not a verdict).")
         if p.verdict not in (CONFOUNDED,) and p.partner is not None and p.partner_corr is not None \
                 and abs(p.partner_corr) >= th.trade_off_corr:
@@ -303,7 +309,7 @@ def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
         items.append(s)
     det_ps = [p for p in det.params if p.verdict == DETERMINED and not p.only_given]
     given_ps = [p for p in det.params if p.only_given]
-    summary: list = ["In short: the measured rate determines "]
+    summary: list = [f"In short: the measured {label} determines "]
     summary += _join_labels(det_ps) if det_ps or given_ps else ["none of the parameters on its own"]
     for k, p in enumerate(given_ps):
         summary += (["; "] if det_ps or k else []) + [p.label, " only given ", by[p.only_given].label]
@@ -338,7 +344,7 @@ def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
             tail += f"{n_c} of {d} directions are narrowed below {lim:g} of the prior sd."
         blocks.append(Para(["Taken together, the posterior is narrowest along one combination of the parameters, "
                             "mostly "] + comb + [tail]))
-    rt = th.rules_text()
+    rt = th.rules_text(label)
     rules = "How this is judged: " + rt[0].lower() + rt[1:]
     rules += ("" if det.uses_effects else " No effects in σ_meas were at hand (no sensitivity analysis), so a "
               "parameter that is not determined is called not determined.")

@@ -1,5 +1,7 @@
 """The report's own figures (design runs, replicate scatter, surrogate residuals) and the posterior figures of
-:func:`bayescal.reporting.plots.plot_all` it embeds (:func:`_plot_posterior`)."""
+:func:`bayescal.reporting.plots.plot_all` it embeds (:func:`_plot_posterior`). Their axes name the experiment's
+measured quantity in its unit (:class:`bayescal.experiment.observables.QuantityWords`; the rate in kg/s by
+default), whose values the campaign store's rate columns hold."""
 
 from __future__ import annotations
 
@@ -10,6 +12,8 @@ from typing import Any, Callable
 import numpy as np
 
 from dem import atomic
+
+from bayescal.experiment.observables import RATE_WORDS, QuantityWords
 
 
 def _mpl():
@@ -35,6 +39,7 @@ def design_figure(runs: list, exp: Any, y: float, sigma: float, out: Path) -> Pa
     if not done:
         return None
     plt = _mpl()
+    w = exp.measurement.words
     d = exp.ndim
     ncol = min(d, 4)
     nrow = int(math.ceil(d / ncol))
@@ -61,18 +66,19 @@ def design_figure(runs: list, exp: Any, y: float, sigma: float, out: Path) -> Pa
         ax.set_xlim(p.low, p.high)
         ax.set_xlabel(p.axis_label)
         if k % ncol == 0:
-            ax.set_ylabel("simulated rate (kg/s)")
+            ax.set_ylabel(w.with_unit(f"simulated {w.label}"))
     h, lab = axes.flat[0].get_legend_handles_labels()
     from matplotlib.patches import Patch
 
     h.append(Patch(color="#d62728", alpha=0.25))
-    lab.append(f"measured {y:.3g} ± {sigma:.2g} kg/s")
+    lab.append(f"measured {y:.3g} ± {sigma:.2g} {w.unit}")
     fig.legend(h, lab, loc="lower center", ncol=3, frameon=False, bbox_to_anchor=(0.5, -0.08))
     fig.tight_layout()
     return _save_png(fig, out)
 
 
-def replicate_figure(groups: dict[int, list[float]], sigma: float, out: Path) -> Path | None:
+def replicate_figure(groups: dict[int, list[float]], sigma: float, out: Path,
+                     words: QuantityWords = RATE_WORDS) -> Path | None:
     if not groups:
         return None
     plt = _mpl()
@@ -85,18 +91,18 @@ def replicate_figure(groups: dict[int, list[float]], sigma: float, out: Path) ->
         ax.plot(np.full(v.size, i) + np.linspace(-0.12, 0.12, v.size), v - m, "o", ms=4, color="#1f4e9c", mec="white",
                 mew=0.4, ls="none")
         ax.errorbar(i + 0.28, 0.0, yerr=s, fmt="_", color="k", ms=8, capsize=3, elinewidth=1.0)
-    ax.axhspan(-sigma, sigma, color="#d62728", alpha=0.1, lw=0, label=f"± measurement σ ({sigma:.2g} kg/s)")
+    ax.axhspan(-sigma, sigma, color="#d62728", alpha=0.1, lw=0, label=f"± measurement σ ({sigma:.2g} {words.unit})")
     ax.axhline(0, color="0.4", lw=0.6)
     ax.set_xticks(range(len(keys)))
     ax.set_xticklabels([str(k) for k in keys])
     ax.set_xlabel("design point")
-    ax.set_ylabel("rate − point mean (kg/s)")
+    ax.set_ylabel(words.with_unit(f"{words.label} − point mean"))
     ax.legend(frameon=False, loc="upper right", fontsize=7)
     fig.tight_layout()
     return _save_png(fig, out)
 
 
-def residual_figure(z: np.ndarray, y: np.ndarray, out: Path) -> Path | None:
+def residual_figure(z: np.ndarray, y: np.ndarray, out: Path, words: QuantityWords = RATE_WORDS) -> Path | None:
     z = np.asarray(z, dtype=float)
     if z.size == 0:
         return None
@@ -113,7 +119,7 @@ def residual_figure(z: np.ndarray, y: np.ndarray, out: Path) -> Path | None:
     a2.axhline(0, color="0.4", lw=0.6)
     a2.plot(y, z, "o", ms=3.6, color="#1f4e9c", mec="white", mew=0.4, ls="none")
     a2.set_ylim(-lim, lim)
-    a2.set_xlabel("design run rate (kg/s)")
+    a2.set_xlabel(words.with_unit(f"design run {words.label}"))
     a2.set_ylabel("z")
     fig.tight_layout()
     return _save_png(fig, out)

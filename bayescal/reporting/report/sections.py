@@ -14,6 +14,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from bayescal.experiment.observables import RATE_WORDS, QuantityWords
 from bayescal.reporting.report.determination import Determination, _badge
 from bayescal.reporting.report.document import (_IMAGE_MIME, Block, Figure, Heading, Inline, Lit, Note, Para, Table,
                                                 fmt, given, pct, unit_text)
@@ -39,26 +40,29 @@ class _Ctx:
 def _experiment_section(c: _Ctx) -> list[Block]:
     exp, a = c.exp, c.idata.posterior.attrs
     m = exp.measurement
+    w = m.words
     b: list[Block] = [Heading(2, "Experiment and measurement", "experiment")]
     if exp.description:
         b.append(Para(Lit(" ".join(exp.description.split()))))
     sig_eff = m.sigma_eff_kg_s
     how = ("the standard uncertainty of the measured mean, used as it is" if m.sigma_is == "mean" else
-           f"the sd of one repeat, so the mean's uncertainty is σ/√{m.repeats} = {fmt(sig_eff)} kg/s")
-    b.append(Para(f"**Measurement.** Discharge rate {given(m.rate_kg_s)} ± {given(m.sigma_kg_s)} kg/s over "
+           f"the sd of one repeat, so the mean's uncertainty is σ/√{m.repeats} = {fmt(sig_eff)} {w.unit}")
+    b.append(Para(f"**Measurement.** {w.name.capitalize()} {given(m.rate_kg_s)} ± {given(m.sigma_kg_s)} {w.unit} over "
                   f"{m.repeats} repeat(s); the ± is read as {how}."))
     cf = exp.correction
     if getattr(cf, "paired", None) is not None:  # paired runs: the ratio model the likelihood used
         from bayescal.emulator.correction import correction_for, correction_record, correction_text
 
-        b.append(Para(["**Model correction.** Parameter-dependent: the measured rate is compared with f(θ) × the "
-                       "model rate, f(θ) the ratio of the fine to the design model's rate learnt from paired runs; ",
+        b.append(Para([f"**Model correction.** Parameter-dependent: the measured {w.label} is compared with f(θ) × "
+                       f"the model {w.label}, f(θ) the ratio of the fine to the design model's {w.label} learnt from "
+                       "paired runs; ",
                        Lit(correction_text(correction_record(correction_for(exp)))), "."]))
     elif cf.factor != 1.0 or cf.sigma != 0.0:
-        b.append(Para(f"**Model correction.** The measured rate is compared with {given(cf.factor)} × the model rate, "
+        b.append(Para(f"**Model correction.** The measured {w.label} is compared with {given(cf.factor)} × the model "
+                      f"{w.label}, "
                       f"the factor known to ± {pct(cf.sigma, 1)} (relative)."))
     else:
-        b.append(Para("**Model correction.** None (factor 1 ± 0): the design model's rate is compared with the "
+        b.append(Para(f"**Model correction.** None (factor 1 ± 0): the design model's {w.label} is compared with the "
                       "measurement directly."))
     lik = a.get("likelihood")
     if lik:
@@ -99,6 +103,7 @@ def _design_section(c: _Ctx) -> tuple[list[Block], dict]:
     counts = store.counts()
     n_points = len(store.unit_points())
     done = [r for r in runs if r.status == "done" and r.rate_kg_s is not None]
+    w = exp.measurement.words  # the store's rate columns hold each run's value of the measured quantity
     b: list[Block] = [Heading(2, "Design: the simulator runs", "design")]
     sim = meta.get("simulator", "dem")
     b.append(Para(["Campaign store ", Inline(f"<code>{html.escape(str(store.path))}</code>", f"`{store.path}`",
@@ -139,11 +144,11 @@ def _design_section(c: _Ctx) -> tuple[list[Block], dict]:
         b.append(_design_reach_block(exp, done))
         f = design_figure(runs, exp, y, sg, c.fig_dir / "design_runs.png")
         if f:
-            b.append(Figure(f, "Design runs: simulated discharge rate against each calibrated parameter (one panel "
+            b.append(Figure(f, f"Design runs: simulated {w.name} against each calibrated parameter (one panel "
                                "per parameter, all other parameters varying across the Latin hypercube). The red "
-                               "band is the measurement ± σ; replicated points are marked separately. The rates "
-                               "are the runs' own, uncorrected and at the design's value of any exactly carried "
-                               "parameter: the span above is what the likelihood compares.", "design_runs"))
+                               "band is the measurement ± σ; replicated points are marked separately. The "
+                               f"{w.plural} are the runs' own, uncorrected and at the design's value of any exactly "
+                               "carried parameter: the span above is what the likelihood compares.", "design_runs"))
     # replicate scatter
     b.append(Heading(3, "Replicate scatter"))
     groups = {k: [r.rate_kg_s for r in v] for k, v in reps.items() if len(v) > 1}
@@ -158,17 +163,18 @@ def _design_section(c: _Ctx) -> tuple[list[Block], dict]:
             rows.append([str(k), str(v.size), fmt(v.mean(), 4), fmt(s), pct(s / v.mean(), 1),
                          fmt(np.mean(se)) if se else "–"])
         pooled = math.sqrt(ss / dof) if dof else float("nan")
-        b.append(Table(["point", "runs", "mean rate (kg/s)", "sd (kg/s)", "sd / mean", "mean in-run stderr (kg/s)"],
+        b.append(Table(["point", "runs", w.with_unit(f"mean {w.label}"), w.with_unit("sd"), "sd / mean",
+                        w.with_unit("mean in-run stderr")],
                        rows, caption="Runs with different seeds at the same parameters: the simulator's run-to-run "
                                      "scatter."))
         sg = exp.measurement.sigma_eff_kg_s
-        b.append(Para(f"Pooled run-to-run sd: {fmt(pooled)} kg/s ({dof} degrees of freedom), "
-                      f"{fmt(pooled / sg, 2)} × the measurement uncertainty σ = {fmt(sg)} kg/s. The surrogate's white-"
-                      "noise term absorbs this scatter, so replicates are fitted rather than interpolated."))
-        f = replicate_figure(groups, sg, c.fig_dir / "replicates.png")
+        b.append(Para(f"Pooled run-to-run sd: {fmt(pooled)} {w.unit} ({dof} degrees of freedom), "
+                      f"{fmt(pooled / sg, 2)} × the measurement uncertainty σ = {fmt(sg)} {w.unit}. The surrogate's "
+                      "white-noise term absorbs this scatter, so replicates are fitted rather than interpolated."))
+        f = replicate_figure(groups, sg, c.fig_dir / "replicates.png", w)
         if f:
-            b.append(Figure(f, "Replicate scatter: each replicate's rate minus its point's mean (dots), ± one sd "
-                               "(bars), against the measurement ± σ band.", "replicates"))
+            b.append(Figure(f, f"Replicate scatter: each replicate's {w.label} minus its point's mean (dots), ± one "
+                               "sd (bars), against the measurement ± σ band.", "replicates"))
     else:
         b.append(Note("No design point has more than one done run, so the run-to-run scatter is not measured "
                       "directly (set `[design] replicates` and `replicated_points` and rerun `bayescal design`).",
@@ -187,8 +193,8 @@ def _design_section(c: _Ctx) -> tuple[list[Block], dict]:
                                              c.lab(n).md + (f" ({unit_text(p.unit)})" if unit_text(p.unit) != "–"
                                                             else ""))
                                       for n, p in zip(names, exp.parameters, strict=True)]
-    hdr += ["status", "rate (kg/s)", "stderr (kg/s)", "wall (s)", "version", "note"]
-    b.append(Table(hdr, rows, caption=f"All {len(runs)} runs of the campaign (rate: mean discharge rate of the run; "
+    hdr += ["status", w.with_unit(w.label), w.with_unit("stderr"), "wall (s)", "version", "note"]
+    b.append(Table(hdr, rows, caption=f"All {len(runs)} runs of the campaign ({w.label}: mean {w.name} of the run; "
                                       "stderr: its in-run standard error).",
                    collapsed=len(rows) > 15, summary=f"Show all {len(runs)} runs"))
     hist = store.history()
@@ -211,19 +217,19 @@ def _design_reach_block(exp: Any, done: list) -> Block:
     from bayescal.emulator.correction import correction_for
     from bayescal.inference.likelihood import design_reach
 
-    y = exp.measurement.rate_kg_s
+    y, w = exp.measurement.rate_kg_s, exp.measurement.words
     X = np.array([[r.params[n] for n in exp.names] for r in done], dtype=float)
     reach = design_reach(exp, correction_for(exp), X, np.array([r.rate_kg_s for r in done], dtype=float))
     lo, hi = reach["low"], reach["high"]
-    carried = "; ".join(f"{n} over its box, rate ∝ {n}^{a:g}" for n, a in reach["exact"].items())
-    how = (f"each run's rate carried along {carried}, and corrected as the likelihood compares it" if carried
-           else "each run's rate corrected as the likelihood compares it")
-    span = (f"The design runs reach corrected rates of {fmt(lo)} to {fmt(hi)} kg/s ({how}; the runs' own rates "
-            f"span {fmt(reach['raw_low'])} to {fmt(reach['raw_high'])} kg/s)")
+    carried = "; ".join(f"{n} over its box, {w.label} ∝ {n}^{a:g}" for n, a in reach["exact"].items())
+    how = (f"each run's {w.label} carried along {carried}, and corrected as the likelihood compares it" if carried
+           else f"each run's {w.label} corrected as the likelihood compares it")
+    span = (f"The design runs reach corrected {w.plural} of {fmt(lo)} to {fmt(hi)} {w.unit} ({how}; the runs' own "
+            f"{w.plural} span {fmt(reach['raw_low'])} to {fmt(reach['raw_high'])} {w.unit})")
     if lo <= y <= hi:
-        return Para(f"{span}. The measured {fmt(y)} kg/s lies inside that span, so the posterior is an "
+        return Para(f"{span}. The measured {fmt(y)} {w.unit} lies inside that span, so the posterior is an "
                     f"interpolation of the design.")
-    return Note(f"{span}, and the measured {fmt(y)} kg/s lies outside: the posterior rests on the surrogate's "
+    return Note(f"{span}, and the measured {fmt(y)} {w.unit} lies outside: the posterior rests on the surrogate's "
                 f"extrapolation. Widen the parameter box and extend the design.", "warn")
 
 
@@ -240,11 +246,12 @@ def _surrogate_section(c: _Ctx, plot_files: dict[str, Path]) -> tuple[list[Block
                       "`bayescal fit`.", "missing"))
         return b, {}
     sg = float(a.get("measurement_sigma_kg_s", c.exp.measurement.sigma_eff_kg_s))
+    w = c.exp.measurement.words
     rmse = float(cv.get("rmse_kg_s", float("nan")))
     cov = float(cv.get("coverage95", float("nan")))
     zm, zs = float(cv.get("std_residual_mean", float("nan"))), float(cv.get("std_residual_sd", float("nan")))
     rows = [["method", Lit(str(cv.get("method", "LOO")))], ["held-out runs", str(cv.get("n", "–"))],
-            ["RMSE", f"{fmt(rmse)} kg/s ({fmt(rmse / sg, 2)} σ of the measurement)"],
+            ["RMSE", f"{fmt(rmse)} {w.unit} ({fmt(rmse / sg, 2)} σ of the measurement)"],
             ["runs inside their 95 % band", pct(cov)],
             ["standardised residuals: mean, sd", f"{zm:+.2f}, {fmt(zs, 2)} (ideal 0, 1)"],
             ["largest |z|", fmt(cv.get("std_residual_max_abs"), 2)]]
@@ -269,23 +276,25 @@ def _surrogate_section(c: _Ctx, plot_files: dict[str, Path]) -> tuple[list[Block
         kind = "warn" if (math.isfinite(cov) and cov < 0.85) or (math.isfinite(rmse) and rmse >= sg) else "ok"
         b.append(Note(" ".join(verdicts), kind))
     if "parity" in plot_files:
-        b.append(Figure(plot_files["parity"], "Parity of the held-out surrogate predictions with the simulated rates, "
+        b.append(Figure(plot_files["parity"], "Parity of the held-out surrogate predictions with the simulated "
+                                              f"{w.plural}, "
                                               "with their 95 % predictive bands (red: outside). The shaded band is "
                                               "the measurement ± σ.", "parity"))
     if "loo_z" in cd:
         z = np.asarray(cd["loo_z"].values, dtype=float)
         yv = np.asarray(cd["design_rate"].values, dtype=float)
-        f = residual_figure(z, yv, c.fig_dir / "residuals.png")
+        f = residual_figure(z, yv, c.fig_dir / "residuals.png", w)
         if f:
             b.append(Figure(f, "Standardised held-out residuals z = (simulated − predicted) / predictive sd: their "
-                               "histogram against a standard normal (left) and against the simulated rate (right; "
+                               f"histogram against a standard normal (left) and against the simulated {w.label} "
+                               "(right; "
                                "grey: |z| < 2).", "residuals"))
         order = np.argsort(-np.abs(z))[:5]
         runs = np.asarray(cd["run"].values)
         pts = np.asarray(cd["design_point"].values) if "design_point" in cd else np.full(z.size, -1)
         m = np.asarray(cd["loo_mean"].values, dtype=float)
         rows = [[str(int(runs[k])), str(int(pts[k])), fmt(yv[k], 4), fmt(m[k], 4), f"{z[k]:+.2f}"] for k in order]
-        b.append(Table(["run", "point", "simulated (kg/s)", "held-out prediction (kg/s)", "z"], rows,
+        b.append(Table(["run", "point", w.with_unit("simulated"), w.with_unit("held-out prediction"), "z"], rows,
                        caption="The runs the surrogate predicts worst."))
     return b, cv
 
@@ -303,6 +312,7 @@ def _posterior_section(c: _Ctx, det: Determination, plot_files: dict[str, Path])
     except Exception as e:  # pragma: no cover - diagnostics are optional
         c.log(f"report: no R-hat / ESS ({type(e).__name__}: {e})")
     b: list[Block] = [Heading(2, "Posterior", "posterior")]
+    w = c.exp.measurement.words
     ss = c.idata.sample_stats
     sa = ss.attrs
     conv = bool(int(sa.get("converged", c.idata.posterior.attrs.get("converged", 0))))
@@ -354,8 +364,9 @@ def _posterior_section(c: _Ctx, det: Determination, plot_files: dict[str, Path])
                      fmt(p.ratio, 2), fmt(rhat[j], 3), fmt(ess[j], 3), _badge(p.verdict)])
     rm = np.asarray(c.idata.posterior["rate_model"].values, dtype=float).ravel()
     q = np.quantile(rm, [0.05, 0.5, 0.95])
-    rows.append([Inline("model rate <i>f</i>·μ<sub>GP</sub> (kg/s)", "model rate *f*·μ<sub>GP</sub> (kg/s)",
-                        "model rate f mu_GP (kg/s)"),
+    u = f" ({w.unit})" if w.unit else ""
+    rows.append([Inline(html.escape(f"model {w.label} ") + f"<i>f</i>·μ<sub>GP</sub>{html.escape(u)}",
+                        f"model {w.label} *f*·μ<sub>GP</sub>{u}", f"model {w.label} f mu_GP{u}"),
                  "–", fmt(rm.mean()), fmt(rm.std(ddof=1)), fmt(q[0]), fmt(q[1]), fmt(q[2]), "–",
                  fmt(diag("rate_model", "r_hat"), 3), fmt(diag("rate_model", "ess_bulk"), 3), ""])
     b.append(Table(["parameter (unit)", "prior sd", "mean", "sd", "5 %", "median", "95 %", "sd / prior sd", "R-hat",
@@ -367,8 +378,8 @@ def _posterior_section(c: _Ctx, det: Determination, plot_files: dict[str, Path])
         y = float(c.idata.posterior.attrs.get("measurement_rate_kg_s", c.exp.measurement.rate_kg_s))
         qq = np.quantile(yrep, [0.05, 0.5, 0.95])
         share = float(np.mean(yrep <= y))
-        b.append(Para(f"Posterior predictive of the measured mean rate: median {fmt(qq[1])} kg/s, 90 % interval "
-                      f"{fmt(qq[0])} to {fmt(qq[2])} kg/s; the measured {fmt(y)} kg/s sits at its "
+        b.append(Para(f"Posterior predictive of the measured mean {w.label}: median {fmt(qq[1])} {w.unit}, 90 % "
+                      f"interval {fmt(qq[0])} to {fmt(qq[2])} {w.unit}; the measured {fmt(y)} {w.unit} sits at its "
                       f"{pct(share)} quantile" + (" (no sign of a misfit)." if 0.05 <= share <= 0.95 else
                                                   " (in the tail: the model struggles to reach the measurement).")))
     if len(names) > 1:
@@ -381,10 +392,11 @@ def _posterior_section(c: _Ctx, det: Determination, plot_files: dict[str, Path])
                      "lines mark the reference sets.",
         "corner": "Pairwise posterior: 68 % and 95 % credible regions off the diagonal, marginals over the prior on "
                   "it; the reference sets are marked.",
-        "predictive": "Posterior predictive of the measured rate and the posterior model rate against the measurement "
-                      "(red: ± σ), over the prior's model rate.",
-        "solution_bands": "Solution bands: the surrogate's mean rate over each parameter pair (the others at the "
-                          "posterior median), with the measured rate (solid white) and ± σ band (dashed); hatched "
+        "predictive": f"Posterior predictive of the measured {w.label} and the posterior model {w.label} against the "
+                      f"measurement (red: ± σ), over the prior's model {w.label}.",
+        "solution_bands": f"Solution bands: the surrogate's mean {w.label} over each parameter pair (the others at the "
+                          f"posterior median), with the measured {w.label} (solid white) and ± σ band (dashed); "
+                          "hatched "
                           "where the surrogate's own sd exceeds σ; dots are the design runs projected.",
         "trace": "Walker traces of the kept draws and of the log posterior (one line per walker; black: median).",
     }
@@ -403,6 +415,7 @@ def _conflict_section(c: _Ctx) -> list[Block]:
     """The prior-data conflict check of the fit (posterior attribute ``prior_data_check``, written by
     :func:`bayescal.inference.conflict.prior_data_check`) in plain words: can the model reach the measurement at all?"""
     b: list[Block] = [Heading(3, "Prior-data conflict check", "conflict")]
+    w = c.exp.measurement.words
     raw = c.idata.posterior.attrs.get("prior_data_check")
     try:
         chk = json.loads(raw) if raw is not None else None
@@ -410,7 +423,7 @@ def _conflict_section(c: _Ctx) -> list[Block]:
         chk = None
     if chk is None:
         b.append(Note("Not in this posterior file (written before the check existed): refit with `bayescal fit` to "
-                      "check whether the prior and the model can give the measured rate at all.", "missing"))
+                      f"check whether the prior and the model can give the measured {w.label} at all.", "missing"))
         return b
     th = chk.get("thresholds", {})
     names = list(chk.get("names", c.exp.names))
@@ -447,15 +460,16 @@ def _conflict_section(c: _Ctx) -> list[Block]:
     z, rate, sd = chk.get("closest_z"), chk.get("closest_rate_kg_s"), chk.get("closest_sd_kg_s")
     dc = getattr(c.exp, "discrepancy", None)
     terms = "measurement, surrogate, correction" + (" and model discrepancy" if dc is not None and dc.active else "")
-    dist = [f", {fmt(abs(z), 2)} σ {'above' if z > 0 else 'below'} the measurement (σ = {fmt(sd, 2)} kg/s: "
+    dist = [f", {fmt(abs(z), 2)} σ {'above' if z > 0 else 'below'} the measurement (σ = {fmt(sd, 2)} {w.unit}: "
             f"{terms} together)"]
     if chk.get("reproduces"):
         lead = ["**The model reaches the measurement.** Parameter sets "] + where + \
-            [f" reproduce the measured {given(y)} kg/s; the closest, "] + closest + \
-            [f", gives {fmt(rate)} kg/s"] + dist + ["."]
+            [f" reproduce the measured {given(y)} {w.unit}; the closest, "] + closest + \
+            [f", gives {fmt(rate)} {w.unit}"] + dist + ["."]
     else:
         lead = ["**No parameter set reproduces the measurement** "] + where + \
-            [f": the closest the corrected model gets to the measured {given(y)} kg/s is {fmt(rate)} kg/s at "] + \
+            [f": the closest the corrected model gets to the measured {given(y)} {w.unit} is {fmt(rate)} {w.unit} "
+             "at "] + \
             closest + dist + ["."]
     p_txt = fmt(chk.get("tail_p"), 2)
     if chk.get("conflict"):
@@ -481,14 +495,16 @@ def _conflict_section(c: _Ctx) -> list[Block]:
                                  "posterior piles against the box: the box, not the measurement, stops it."))
     if dc is not None and dc.active:
         b.append(Para(f"The likelihood includes a model discrepancy ({dc.describe()}): it widens σ above, so the "
-                      "check tolerates a larger miss; one rate cannot tell the discrepancy from the parameters."))
+                      f"check tolerates a larger miss; one {w.label} cannot tell the discrepancy from the parameters."))
     return b
 
 
-def _validation_verdicts(data: dict, rows_in: list[dict], y: Any, sg: Any) -> list[Block]:
+def _validation_verdicts(data: dict, rows_in: list[dict], y: Any, sg: Any,
+                         w: QuantityWords = RATE_WORDS) -> list[Block]:
     """The two verdicts of `bayescal validate` as notes: (a) does the simulator confirm the surrogate (z-scores
-    at every rerun point), (b) does each posterior member reproduce the measurement (band check). A
-    validation.json written before the verdicts existed gets (a) from its stored z-scores."""
+    at every rerun point), (b) does each posterior member reproduce the measurement (band check), in the words
+    ``w`` of the measured quantity (:class:`bayescal.experiment.observables.QuantityWords`). A validation.json
+    written before the verdicts existed gets (a) from its stored z-scores."""
     from bayescal.diagnostics.validate import (EMULATOR_ONLY, measurement_verdict_text, surrogate_verdict,
                                                surrogate_verdict_text)
 
@@ -501,11 +517,11 @@ def _validation_verdicts(data: dict, rows_in: list[dict], y: Any, sg: Any) -> li
                  "surrogate's run scatter; rerun it for the full record)")
     if sc is not None:
         kind = "ok" if sc.get("confirmed") else "warn" if sc.get("confirmed") is False else "info"
-        b.append(Note("(a) Emulator check: does the simulator confirm the surrogate? " + surrogate_verdict_text(sc)
+        b.append(Note("(a) Emulator check: does the simulator confirm the surrogate? " + surrogate_verdict_text(sc, w)
                       + older
                       + " A right surrogate gives z roughly standard normal at points it was not trained on, "
-                        "including the points outside the posterior's region, where it says the rate is not the "
-                        "measured one. " + EMULATOR_ONLY, kind))
+                        f"including the points outside the posterior's region, where it says the {w.label} is not "
+                        "the measured one. " + EMULATOR_ONLY, kind))
     post = [r for r in rows_in if r.get("kind") == "posterior" and r.get("inside_band") is not None]
     share = data.get("share_inside")
     if share is None and post:
@@ -513,7 +529,7 @@ def _validation_verdicts(data: dict, rows_in: list[dict], y: Any, sg: Any) -> li
     mc = data.get("measurement_check") if isinstance(data.get("measurement_check"), dict) else None
     text = ""
     if mc is not None and mc.get("n_points"):
-        text = measurement_verdict_text(mc, float(y), float(sg))
+        text = measurement_verdict_text(mc, float(y), float(sg), w)
     elif share is not None:
         n_in = sum(bool(r["inside_band"]) for r in post)
         text = (f"{pct(share)} of the posterior draws run with the simulator land inside the measurement band"
@@ -543,6 +559,7 @@ def _validation_section(c: _Ctx, data: dict | None, vdir: Path | None, note: str
     meas = data.get("measurement") if isinstance(data.get("measurement"), dict) else {}
     y = meas.get("rate_kg_s", c.exp.measurement.rate_kg_s)
     sg = meas.get("sigma_kg_s", c.exp.measurement.sigma_eff_kg_s)
+    w = c.exp.measurement.words
     rows_in = [r for r in data.get("rows", []) if isinstance(r, dict)]
     names = c.exp.names
     extra = sorted({k for r in rows_in for k in (r.get("params") or {}) if k not in names})
@@ -569,22 +586,22 @@ def _validation_section(c: _Ctx, data: dict | None, vdir: Path | None, note: str
                     + ([f"{float(z):+.2f}" if isinstance(z, (int, float)) else "–"] if has_z else [])
                     + ([yes_no(r.get("in_hpd"))] if has_hpd else [])
                     + [yes_no(r.get("inside_band"))])
-    hdr = (["set", "kind"] + [c.lab(n) for n in pnames] + ["surrogate (kg/s)", "simulator (kg/s)", "runs"]
+    hdr = (["set", "kind"] + [c.lab(n) for n in pnames] + [w.with_unit("surrogate"), w.with_unit("simulator"), "runs"]
            + (["z"] if has_z else []) + (["in 95 % region"] if has_hpd else []) + ["inside band"])
     k_sd = meas.get("band_sigmas")
     band = (f"; inside band: within {given(k_sd)} combined sd of the measurement" if k_sd is not None else "")
     zcap = ("; z: (simulator − surrogate) over their combined sd" if has_z else "")
-    b.append(Table(hdr, rows, caption=f"Validation runs against the measurement {given(y)} ± {given(sg)} kg/s "
+    b.append(Table(hdr, rows, caption=f"Validation runs against the measurement {given(y)} ± {given(sg)} {w.unit} "
                                       "(simulator: mean over replicates ± its standard error; surrogate: mean ± sd"
                                       f"{zcap}{band})."))
-    b += _validation_verdicts(data, rows_in, y, sg)
+    b += _validation_verdicts(data, rows_in, y, sg, w)
     parts = []
     rmse = data.get("surrogate_rmse_kg_s")
     if rmse is not None:
         worst = data.get("surrogate_max_abs_error_kg_s")
         parts.append(f"The surrogate predicts these runs, which it was not trained on, with an RMSE of {fmt(rmse)} "
-                     f"kg/s ({fmt(float(rmse) / float(sg), 2)} σ of the measurement"
-                     + (f"; largest error {fmt(worst)} kg/s)." if worst is not None else ")."))
+                     f"{w.unit} ({fmt(float(rmse) / float(sg), 2)} σ of the measurement"
+                     + (f"; largest error {fmt(worst)} {w.unit})." if worst is not None else ")."))
     if any(r.get("dem_rate_kg_s") is None for r in rows_in):
         parts.append("Sets marked 'not run' have no simulator result yet.")
     if parts:
