@@ -206,7 +206,7 @@ def fit_joint(config: JointConfig, out: str | Path, *, settings: Any = None, pro
     if cross_check:
         for k in model.keys:
             log(f"{k} alone (for the cross-experiment check):")
-            own[k] = flat_draws(sample(model.single_view(k), fs, log))
+            own[k] = flat_draws(sample(model.single_view(k), fs, log))  # in k's own order, as joint_checks takes them
     draws = flat_draws(res)
     checks = joint_checks(model, draws, own or None, seed=fs.seed)
     for line in checks["lines"]:

@@ -113,7 +113,18 @@ class JointModel:
         self.grouped = [i for i, k in enumerate(self.keys) if any(k in s.members for s in config.shared)]
 
     def member_theta(self, key: str, theta: np.ndarray) -> np.ndarray:
+        """Rows of theta in the joint order -> the same rows in experiment ``key``'s own order."""
         return np.atleast_2d(theta)[:, self.columns[key]]
+
+    def joint_theta(self, key: str, theta: np.ndarray) -> np.ndarray:
+        """Rows of theta in experiment ``key``'s own order (e.g. its own posterior's draws) -> the joint order:
+        the inverse of :meth:`member_theta`."""
+        return np.atleast_2d(theta)[:, np.argsort(self.columns[key])]
+
+    def shares(self, a: str, b: str) -> bool:
+        """Whether experiments ``a`` and ``b`` have a shared error in common (their measured values are then
+        correlated given theta)."""
+        return any(a in s.members and b in s.members for s in self.config.shared)
 
     def predictions(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(m', v): each experiment's corrected prediction times its shared factors (n, k), and its own total
@@ -159,12 +170,28 @@ class JointModel:
         C = self.covariance(np.column_stack([m, mc]), np.column_stack([v, vc]), self.keys + [key])
         return condition_last(np.column_stack([m, mc]), C, self.y)
 
+    def given(self, theta: np.ndarray, key: str, on: str) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and variance (n,) of experiment ``key``'s measured value given theta (n, d; joint order) AND
+        experiment ``on``'s measured value: the joint model's Gaussian over the two (:meth:`covariance`)
+        conditioned on the second (:func:`condition_last`). Without a shared error of the two it is
+        (m'_key, C_key,key), the marginal."""
+        m, v = self.predictions(theta)
+        cols = [self.keys.index(on), self.keys.index(key)]
+        C = self.covariance(m[:, cols], v[:, cols], [on, key])
+        return condition_last(m[:, cols], C, self.y[cols[:1]])
+
     def _own_loglik(self, key: str, theta: np.ndarray, rate_term: bool) -> np.ndarray:
-        """One experiment's log-likelihood (its rate and observables), or its observables only."""
+        """One experiment's log-likelihood (its rate and observables), or its observables only; -inf outside
+        its own box (where its log prior is -inf, so log_prob - log_prior alone would be -inf - -inf = NaN)."""
         mod = self.members[key]
         th = self.member_theta(key, theta)
-        ll = mod.log_prob(th) - mod.experiment.log_prior(th)
-        return ll if rate_term else ll - mod.rate_loglik(*mod.rate(th))
+        prior = mod.experiment.log_prior(th)
+        inside = np.isfinite(prior)
+        ll = np.full(th.shape[0], -np.inf)
+        if inside.any():
+            t = th[inside]
+            ll[inside] = mod.log_prob(t) - prior[inside] - (0.0 if rate_term else mod.rate_loglik(*mod.rate(t)))
+        return ll
 
     def loglik(self, theta: np.ndarray) -> np.ndarray:
         theta = np.atleast_2d(theta)
@@ -189,15 +216,22 @@ class JointModel:
             lp[ok] += self.loglik(theta[ok])
         return lp
 
-    def residuals(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(z, chi2, C): each experiment's standardized residual (y_i - m'_i) / sqrt(C_ii) (n, k), the joint
-        chi-square r^T C^-1 r over all of them (n,; k degrees of freedom at a fixed theta) and C."""
+    def residuals(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(z, z_given, chi2, C) at rows of theta, r = y - m': each experiment's standardized residual
+        z_i = r_i / sqrt(C_ii) (n, k; its marginal); its leave-one-out conditional one, y_i given every other
+        measured value through the shared errors, z_given_i = (C^-1 r)_i / sqrt((C^-1)_ii) (n, k; the Gaussian
+        conditional's mean y_i - (C^-1 r)_i / (C^-1)_ii and variance 1 / (C^-1)_ii, Rasmussen & Williams 2006,
+        Gaussian Processes for Machine Learning, eq. 5.12, from eq. A.6; the same as z_i where experiment i
+        shares no error); the joint chi-square r^T C^-1 r over all of them (n,; k degrees of freedom at a fixed
+        theta) and C."""
         m, v = self.predictions(theta)
         C = self.covariance(m, v)
         r = self.y - m
         z = r / np.sqrt(np.diagonal(C, axis1=1, axis2=2))
-        chi2 = np.einsum("ni,ni->n", r, np.linalg.solve(C, r[:, :, None])[:, :, 0])
-        return z, chi2, C
+        Pr = np.linalg.solve(C, r[:, :, None])[:, :, 0]
+        z_given = Pr / np.sqrt(np.diagonal(np.linalg.inv(C), axis1=1, axis2=2))
+        chi2 = np.einsum("ni,ni->n", r, Pr)
+        return z, z_given, chi2, C
 
     def replicate(self, theta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Replicated measured values (n, k) of every experiment, the shared errors drawn once per row."""
