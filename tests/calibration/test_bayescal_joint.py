@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 from scipy.stats import binom, multivariate_normal
 
-from bayescal.errors import ExperimentConfigError
+from bayescal.errors import BayescalError, ExperimentConfigError
 from bayescal.experiment.config import experiment_from_dict
 from bayescal.inference.likelihood import PosteriorModel
-from bayescal.joint.checks import joint_checks
+from bayescal.inference.conflict import CONFLICT_P, REACH_Z
+from bayescal.joint.checks import best_joint_set, joint_checks
 from bayescal.joint.config import make_joint
-from bayescal.joint.model import JointModel
+from bayescal.joint.model import JointModel, condition_last
 from bayescal.testing import TwoOutletModel, two_outlet_rate
 
 OUTLETS = {"outlet_35mm": 0.035, "outlet_20mm": 0.020}
@@ -29,20 +30,24 @@ SIGMA_REL = 0.01  # each measurement's relative sd
 SHARED_REL = 0.10  # the common factor's relative sd: ten times the measurements', so counting it wrong shows
 
 
-def doc(name: str, rate: float, sigma: float, corr_sigma: float = 0.0, rho_high: float = 5500.0) -> dict:
-    return {"experiment": {"name": name}, "simulator": {"name": f"bayescal.testing:{name}"},
-            "parameters": {"mu0": {"low": 0.05, "high": 0.8}, "rho": {"low": 1500.0, "high": rho_high,
-                                                                      "unit": "kg/m³"}},
+def doc(name: str, rate: float, sigma: float, corr_sigma: float = 0.0, rho_high: float = 5500.0,
+        rho_first: bool = False) -> dict:
+    """An outlet's experiment document; ``rho_first``: its parameters written as (rho, mu0), the other order."""
+    params = {"mu0": {"low": 0.05, "high": 0.8}, "rho": {"low": 1500.0, "high": rho_high, "unit": "kg/m³"}}
+    if rho_first:
+        params = {"rho": params["rho"], "mu0": params["mu0"]}
+    return {"experiment": {"name": name}, "simulator": {"name": f"bayescal.testing:{name}"}, "parameters": params,
             "measurement": {"rate_kg_s": rate, "sigma_kg_s": sigma},
             "correction": {"factor": 1.0, "sigma": corr_sigma}, "design": {"n": 16, "replicates": 1, "seed": 3}}
 
 
 def joint_model(rates: dict[str, float], shared: float | None = SHARED_REL, per_term: bool = False,
-                sigma_scale: float = 1.0) -> JointModel:
+                sigma_scale: float = 1.0, rho_first: tuple[str, ...] = ()) -> JointModel:
     """The two-outlet joint model with the given measured rates: with the common factor's sd entered once
-    (``shared``), or the wrong way, in each experiment's own [correction] sigma (``per_term``)."""
-    exps = [experiment_from_dict(doc(k, r, sigma_scale * SIGMA_REL * r, SHARED_REL if per_term else 0.0))
-            for k, r in rates.items()]
+    (``shared``), or the wrong way, in each experiment's own [correction] sigma (``per_term``); the
+    experiments named in ``rho_first`` list their parameters as (rho, mu0), not the joint order."""
+    exps = [experiment_from_dict(doc(k, r, sigma_scale * SIGMA_REL * r, SHARED_REL if per_term else 0.0,
+                                     rho_first=k in rho_first)) for k, r in rates.items()]
     tables = [{"name": "common", "kind": "correction", "sigma": shared}] if shared and not per_term else []
     cfg = make_joint(exps, tables)
     return JointModel(cfg, {e.name: PosteriorModel(e, TwoOutletModel(e.names, OUTLETS[e.name])) for e in exps})
@@ -202,36 +207,54 @@ def test_joint_recovers_theta_two_sided_and_rejects_a_too_narrow_pipeline():
     assert min(wrong.values()) < lo, wrong
 
 
+STEP = np.array([GRID_MU0[1] - GRID_MU0[0], GRID_RHO[1] - GRID_RHO[0]])
+
+
+def grid_sample(lp: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n draws (joint order) of the density exp(lp) given on GRID: a grid point by its weight, jittered
+    uniformly over its cell and clipped to the box (the jitter must not leave it: outside, the likelihood is
+    -inf)."""
+    w = np.exp(lp - lp.max())
+    idx = rng.choice(GRID.shape[0], size=n, p=w / w.sum())
+    return np.clip(GRID[idx] + (rng.uniform(size=(n, 2)) - 0.5) * STEP, GRID[0], GRID[-1])
+
+
 def grid_draws(model: JointModel, n: int, rng: np.random.Generator) -> np.ndarray:
-    p = grid_posterior(model).ravel()
-    idx = rng.choice(p.size, size=n, p=p)
-    step = np.array([GRID_MU0[1] - GRID_MU0[0], GRID_RHO[1] - GRID_RHO[0]])
-    return GRID[idx] + (rng.uniform(size=(n, 2)) - 0.5) * step * 0.999
+    """Draws of the joint posterior, in the joint order."""
+    return grid_sample(model.log_prob(GRID), n, rng)
 
 
 def own_draws(model: JointModel, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Each experiment's own posterior (its marginal model alone), in ITS parameter order, as its own fit
+    samples it (bayescal.joint.fit): evaluated on the grid in that order and handed back in that order."""
     out = {}
     for k in model.keys:
-        view = model.single_view(k)
-        lp = view.log_prob(GRID)
-        w = np.exp(lp - lp.max())
-        out[k] = GRID[rng.choice(GRID.shape[0], size=4000, p=w / w.sum())]
+        cols = model.columns[k]
+        out[k] = grid_sample(model.single_view(k).log_prob(GRID[:, cols]), 4000, rng)[:, cols]
     return out
 
 
-@pytest.mark.parametrize("offset, conflict", [(1.0, False), (0.80, True)])
-def test_conflict_between_experiments_detected(offset, conflict):
-    """20 mm measured at the truth (offset 1) or 20 % below what any mu0 in the box gives for the ratio
-    (offset 0.8): the best joint set's residuals and the cross-experiment predictive say so, and only then.
-    No shared error here, so each rate pins rho x its friction term at 1 %."""
-    rng = np.random.default_rng(5)
-    mu0, rho = 0.4, 2600.0
-    rates = {"outlet_35mm": float(two_outlet_rate(mu0, rho, 0.035)),
-             "outlet_20mm": offset * float(two_outlet_rate(0.05, rho, 0.020))}
-    if not conflict:
-        rates["outlet_20mm"] = float(two_outlet_rate(mu0, rho, 0.020))
-    model = joint_model(rates, shared=None)
-    ch = joint_checks(model, grid_draws(model, 4000, rng), own_draws(model, rng))
+def truth_rates(mu0: float = 0.4, rho: float = 2600.0) -> dict[str, float]:
+    return {k: float(two_outlet_rate(mu0, rho, d)) for k, d in OUTLETS.items()}
+
+
+def conflict_rates() -> dict[str, float]:
+    """35 mm at the truth (mu0 0.4, rho 2600), 20 mm 0.8 times what the box's smallest mu0 gives at that rho
+    (20 % below any ratio of the two the box gives)."""
+    return {**truth_rates(), "outlet_20mm": 0.80 * float(two_outlet_rate(0.05, 2600.0, 0.020))}
+
+
+def checks_of(model: JointModel, seed: int = 5) -> dict:
+    rng = np.random.default_rng(seed)
+    return joint_checks(model, grid_draws(model, 4000, rng), own_draws(model, rng))
+
+
+@pytest.mark.parametrize("conflict", [False, True])
+def test_conflict_between_experiments_detected(conflict):
+    """20 mm measured at the truth or 20 % below what any mu0 in the box gives for the ratio
+    (:func:`conflict_rates`): the best joint set's residuals and the cross-experiment predictive say so, and
+    only then. No shared error here, so each rate pins rho x its friction term at 1 %."""
+    ch = checks_of(joint_model(conflict_rates() if conflict else truth_rates(), shared=None))
     assert ch["conflict"] is conflict
     assert ch["best_joint_set"]["reproduces_all"] is not conflict
     zmax = max(abs(v) for v in ch["best_joint_set"]["z"].values())
@@ -242,6 +265,106 @@ def test_conflict_between_experiments_detected(offset, conflict):
         assert all(c["tail_p"] < 0.01 for c in ch["cross"]), ch["cross"]
     else:
         assert all(c["tail_p"] > 0.05 for c in ch["cross"]), ch["cross"]
+
+
+def test_conflict_through_a_shared_error_detected():
+    """The conflict case with a 10 % shared correction over both outlets: each rate alone is within the
+    common factor's sd of the best joint set (marginal |z| < 1), but their ratio, which the common factor
+    cannot move, is 20 % off at 1.4 %: each given the other is many sd off, the chi-square far in its upper
+    tail, and neither's own posterior gives the other's measured value once conditioned on its own."""
+    ch = checks_of(joint_model(conflict_rates(), shared=SHARED_REL))
+    assert ch["conflict"] is True, ch["lines"]
+    best = ch["best_joint_set"]
+    assert all(abs(v) < REACH_Z for v in best["z"].values()), best  # the marginal z alone would miss it
+    assert all(abs(v) > 5.0 for v in best["z_given_others"].values()), best
+    assert best["chi2_upper_tail_p"] < 1e-6 and best["reproduces_all"] is False, best
+    assert all(c["tail_p"] < CONFLICT_P and c["conditioned_on_measurement_of"] == c["posterior_of"]
+               for c in ch["cross"]), ch["cross"]
+    assert any("given the others" in line and line.startswith("warning:") for line in ch["lines"]), ch["lines"]
+
+
+def test_data_consistent_with_a_shared_error_are_not_a_conflict():
+    """Both rates 15 % above the truth mu0 = 0.25, rho = 5300 (one common factor, 1.5 sd of the shared 10 %;
+    each with its own error under 1 %): at the mu0 their ratio pins, no rho in the box reaches them; the shared
+    error does. With it, no conflict (the check accepts a right case: both z within 1.5, the cross p 0.086 and
+    0.057 at seed 5); the same data without it conflict (each experiment's own posterior gives the other's
+    measured value at p 0.007 and 0.004)."""
+    rates = {k: 1.15 * (1.0 + e) * r for (k, r), e in zip(truth_rates(0.25, 5300.0).items(), (0.005, -0.007))}
+    ch = checks_of(joint_model(rates, shared=SHARED_REL))
+    best = ch["best_joint_set"]
+    assert ch["conflict"] is False and best["reproduces_all"] is True, (best, ch["cross"])
+    assert max(abs(v) for z in ("z", "z_given_others") for v in best[z].values()) < 1.5, best
+    assert best["chi2_upper_tail_p"] > 0.1, best
+    assert all(c["tail_p"] > 2 * CONFLICT_P for c in ch["cross"]), ch["cross"]
+    without = checks_of(joint_model(rates, shared=None))
+    assert without["conflict"] is True and all(c["conflict"] for c in without["cross"]), without["cross"]
+
+
+def test_z_given_others_is_each_measurement_conditioned_on_the_rest():
+    """JointModel.residuals' leave-one-out z against the Gaussian conditional of each measured value given the
+    others (condition_last with that value put last): three experiments, the common factor over two; the
+    third's, outside it, is its marginal z, and the chi-square is the sum of a marginal z^2 and a conditional
+    one (the chain rule of the Gaussian density)."""
+    theta = np.array([[0.3, 2000.0], [0.6, 3500.0]])
+    rates = {"outlet_35mm": 0.40, "outlet_20mm": 0.075, "outlet_35mm_b": 0.41}
+    exps = [experiment_from_dict(doc(k, r, SIGMA_REL * r)) for k, r in rates.items()]
+    cfg = make_joint(exps, [{"name": "common", "kind": "correction", "sigma": SHARED_REL,
+                             "experiments": ["outlet_35mm", "outlet_20mm"]}])
+    outlet = {**OUTLETS, "outlet_35mm_b": 0.035}
+    model = JointModel(cfg, {e.name: PosteriorModel(e, TwoOutletModel(e.names, outlet[e.name])) for e in exps})
+    z, z_given, chi2, C = model.residuals(theta)
+    m, _ = model.predictions(theta)
+    for i in range(3):
+        order = [j for j in range(3) if j != i] + [i]
+        mean, var = condition_last(m[:, order], C[:, order][:, :, order], model.y[order[:2]])
+        np.testing.assert_allclose(z_given[:, i], (model.y[i] - mean) / np.sqrt(var), rtol=1e-10)
+    np.testing.assert_allclose(z_given[:, 2], z[:, 2], rtol=1e-12)
+    # the third is independent of the pair, so the first given the others is the first given the second
+    np.testing.assert_allclose(chi2, z[:, 2] ** 2 + z[:, 1] ** 2 + z_given[:, 0] ** 2, rtol=1e-10)
+    assert np.max(np.abs(z_given[:, :2] - z[:, :2])) > 1.0  # the shared error makes them differ
+
+
+@pytest.mark.parametrize("shared", [None, SHARED_REL])
+def test_parameter_order_of_an_experiment_changes_no_check(shared):
+    """20 mm with its parameters written as (rho, mu0) against the joint order (mu0, rho): the same checks,
+    number for number (its own posterior's draws come in its own order and are put into the joint order)."""
+    rates = truth_rates()
+    same = checks_of(joint_model(rates, shared=shared))
+    mixed_model = joint_model(rates, shared=shared, rho_first=("outlet_20mm",))
+    assert mixed_model.columns["outlet_20mm"] == [1, 0]
+    mixed = checks_of(mixed_model)
+    assert [c["tail_p"] for c in mixed["cross"]] == pytest.approx([c["tail_p"] for c in same["cross"]], rel=1e-9)
+    assert min(c["tail_p"] for c in same["cross"]) > 0.05, same["cross"]
+    for k in OUTLETS:
+        assert mixed["best_joint_set"]["z"][k] == pytest.approx(same["best_joint_set"]["z"][k], abs=1e-6)
+    assert mixed["conflict"] is same["conflict"] is False
+
+
+@pytest.mark.parametrize("shared", [None, SHARED_REL])
+def test_a_tail_probability_that_is_not_a_number_is_an_error(shared):
+    """A NaN in one experiment's own draws (or in a prediction at them) makes the cross check's tail
+    probability NaN: an error naming both experiments, never p = min(1, NaN) = 1."""
+    model = joint_model(truth_rates(), shared=shared)
+    rng = np.random.default_rng(5)
+    draws, own = grid_draws(model, 4000, rng), own_draws(model, rng)
+    own["outlet_35mm"][7, 1] = np.nan
+    with pytest.raises(BayescalError, match="outlet_20mm's measurement under outlet_35mm's own posterior"):
+        joint_checks(model, draws, own)
+
+
+@pytest.mark.parametrize("shared", [None, SHARED_REL])
+def test_joint_loglik_outside_a_members_box_is_minus_inf(shared):
+    """Outside an experiment's box its log prior is -inf and so the joint log-likelihood (not -inf - -inf =
+    NaN); the best joint set is still found from the draws inside (and the optimiser improves on them)."""
+    model = joint_model(truth_rates(), shared=shared)
+    theta = np.array([[0.9, 2600.0], [0.4, 1400.0], [0.4, 2600.0]])
+    ll = model.loglik(theta)
+    assert ll[0] == ll[1] == -np.inf and np.isfinite(ll[2]), ll
+    draws = grid_draws(model, 500, np.random.default_rng(1))
+    draws[::3] = [0.9, 6000.0]  # a third of them outside
+    best = best_joint_set(model, draws)
+    assert np.all(best >= model.experiment.lows) and np.all(best <= model.experiment.highs)
+    assert model.loglik(best[None, :])[0] >= np.max(model.loglik(draws)) - 1e-9
 
 
 def test_joint_file_refuses_other_units_and_priors():
