@@ -16,25 +16,28 @@
 
 Each experiment keeps its own design model, campaign, surrogate, correction and discrepancy. They must
 calibrate the same parameter names (any order) with the same unit and prior (type, mean, sd); the joint box is
-the intersection of their boxes. Every problem is refused in one line naming the file and field.
+the intersection of their boxes. The merged [fit] (the primary's, with the joint file's keys replacing its
+own) is checked as an experiment file's [fit] is, by the same schema and rules (so a fit cannot fail on a
+setting after its surrogates are fitted). Every problem is refused in one line naming the file and field.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from bayescal.errors import ExperimentConfigError
-from bayescal.experiment.config import load_experiment, read_toml
+from bayescal.experiment.config import _check_fit, load_experiment, read_toml
 from bayescal.experiment.spec import Experiment
+from bayescal.experiment.tables import FitSettings
+from dem import schema
 
 SHARED_KINDS = ("correction", "discrepancy")
-FIT_KEYS = ("walkers", "block_steps", "max_steps", "autocorr_multiple", "seed", "gp_restarts", "prior_draws",
-            "ensembles")
 
 
 @dataclass(frozen=True)
@@ -50,7 +53,18 @@ class SharedError:
     note: str = ""
 
     def as_dict(self) -> dict:
+        """The record a joint posterior stores (every field, ``factor`` 1 for a discrepancy)."""
         return dataclasses.asdict(self) | {"members": list(self.members)}
+
+
+def shared_table(record: dict) -> dict:
+    """The ``[[shared]]`` table a stored :meth:`SharedError.as_dict` record was read from, which
+    :func:`make_joint` reads back into the same SharedError: its members as ``experiments`` and, for a
+    discrepancy, no ``factor`` (the table refuses one: a discrepancy only widens, its factor is 1)."""
+    table = {"experiments": list(record["members"]), **{k: v for k, v in record.items() if k != "members"}}
+    if table["kind"] == "discrepancy":
+        del table["factor"]
+    return table
 
 
 @dataclass(frozen=True)
@@ -117,6 +131,11 @@ def joint_parameters(experiments: list[Experiment], where: str) -> tuple:
     return tuple(out)
 
 
+def _positive_number(value: Any) -> bool:
+    """A finite number > 0 (not a bool, which TOML keeps apart but Python counts as an int)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+
+
 def _shared(tables: Any, keys: list[str], experiments: list[Experiment], where: str) -> tuple[SharedError, ...]:
     if not isinstance(tables, list):
         raise ExperimentConfigError(f"{where}: shared: write each shared error as a [[shared]] table")
@@ -129,17 +148,23 @@ def _shared(tables: Any, keys: list[str], experiments: list[Experiment], where: 
         if unknown:
             raise ExperimentConfigError(f"{at}.{unknown[0]}: unknown key (name, kind, factor, sigma, experiments, note)")
         name = t.get("name", f"shared{i}")
+        if not isinstance(name, str) or not name:
+            raise ExperimentConfigError(f"{at}.name: give the error's name as a non-empty string (got {name!r})")
         kind = t.get("kind")
         if kind not in SHARED_KINDS:
             raise ExperimentConfigError(f"{at}.kind: give one of {', '.join(SHARED_KINDS)} (got {kind!r})")
         sigma, factor = t.get("sigma"), t.get("factor", 1.0)
-        if not isinstance(sigma, (int, float)) or isinstance(sigma, bool) or not sigma > 0:
-            raise ExperimentConfigError(f"{at}.sigma: give the relative sd, a number > 0")
+        if not _positive_number(sigma):
+            raise ExperimentConfigError(f"{at}.sigma: give the relative sd, a finite number > 0 (got {sigma!r})")
         if kind == "discrepancy" and "factor" in t:
             raise ExperimentConfigError(f"{at}.factor: a discrepancy has no factor (use kind = \"correction\")")
-        if not isinstance(factor, (int, float)) or isinstance(factor, bool) or not factor > 0:
-            raise ExperimentConfigError(f"{at}.factor: give a number > 0")
-        members = tuple(t.get("experiments", keys))
+        if not _positive_number(factor):
+            raise ExperimentConfigError(f"{at}.factor: give a finite number > 0 (got {factor!r})")
+        members = t.get("experiments", keys)
+        if not isinstance(members, list) or not all(isinstance(m, str) for m in members):
+            raise ExperimentConfigError(f"{at}.experiments: give a list of [experiment] names, e.g. "
+                                        f"{schema.fmt(keys[:2])} (got {schema.fmt(members)})")
+        members = tuple(members)
         bad = [m for m in members if m not in keys]
         if bad or len(members) < 2 or len(set(members)) != len(members):
             raise ExperimentConfigError(
@@ -154,7 +179,7 @@ def _shared(tables: Any, keys: list[str], experiments: list[Experiment], where: 
         if name in seen:
             raise ExperimentConfigError(f"{at}.name: {name!r} is given twice")
         seen.add(name)
-        out.append(SharedError(name=str(name), kind=kind, factor=float(factor), sigma=float(sigma), members=members,
+        out.append(SharedError(name=name, kind=kind, factor=float(factor), sigma=float(sigma), members=members,
                                note=str(t.get("note", ""))))
     return tuple(out)
 
@@ -184,6 +209,23 @@ def joint_from_dict(doc: dict, base_dir: str | Path, source: str) -> JointConfig
                       description=str(j.get("description", "")), source=source)
 
 
+def _merged_fit(primary: Experiment, fit: Any, source: str) -> FitSettings:
+    """The primary's [fit] with the joint file's keys replacing its own, validated by the experiment file's
+    schema (:class:`FitSettings`: types, ranges, unknown keys) and rules (``_check_fit``: walkers even and
+    >= 2 x parameters + 2, max_steps >= block_steps) on the merged table, as a [fit] in one file would be."""
+    if fit is None:
+        fit = {}
+    if not isinstance(fit, dict):
+        raise ExperimentConfigError(f"{source}: fit: write the fit settings as a [fit] table")
+    try:
+        merged = schema.validate(FitSettings, dataclasses.asdict(primary.fit) | fit, ExperimentConfigError,
+                                 at=("fit",))
+        _check_fit(merged, primary.ndim)
+    except ExperimentConfigError as e:
+        raise ExperimentConfigError(f"{source}: {e}") from None
+    return merged
+
+
 def make_joint(experiments: list[Experiment], shared: list[dict] | None = None, fit: dict | None = None, *,
                name: str = "joint", description: str = "", source: str = "joint") -> JointConfig:
     """A :class:`JointConfig` from loaded experiments (the primary first), ``[[shared]]`` tables and ``[fit]``
@@ -194,11 +236,7 @@ def make_joint(experiments: list[Experiment], shared: list[dict] | None = None, 
         raise ExperimentConfigError(f"{source}: joint.experiments: two experiments are named {dup[0]!r}; give each "
                                     f"its own [experiment] name")
     params = joint_parameters(experiments, source)
-    ft = dict(fit or {})
-    bad = sorted(set(ft) - set(FIT_KEYS))
-    if bad:
-        raise ExperimentConfigError(f"{source}: fit.{bad[0]}: unknown key ({', '.join(FIT_KEYS)})")
-    primary = dataclasses.replace(experiments[0], parameters=params, fit=dataclasses.replace(experiments[0].fit, **ft))
+    primary = dataclasses.replace(experiments[0], parameters=params, fit=_merged_fit(experiments[0], fit, source))
     return JointConfig(name=name, description=description, experiments=tuple(experiments),
                        shared=_shared([] if shared is None else shared, keys, experiments, source), experiment=primary,
                        source=source)

@@ -117,20 +117,20 @@ def summary_lines(jp: JointPosterior) -> list[str]:
 def joint_model(jp: JointPosterior) -> Any:
     """The :class:`bayescal.joint.model.JointModel` of the measured values of a joint posterior: its stored joint
     file (every experiment's resolved document, the shared errors) and each experiment's surrogate (beside its
-    own posterior file), as the fit built it. Only the measured values' predictions and covariance are meant
-    to be used (the experiments' further observables are left out); one-line BayescalError when a file is
-    missing."""
+    own posterior file), as the fit built it: the stored shared errors are read back as the [[shared]] tables
+    they came from (:func:`bayescal.joint.config.shared_table`), so they are the user's exactly. Only the
+    measured values' predictions and covariance are meant to be used (the experiments' further observables are
+    left out); one-line BayescalError when a file is missing."""
     from bayescal.experiment.config import experiment_from_dict
     from bayescal.inference.likelihood import PosteriorModel
     from bayescal.inference.netcdf import load_posterior
-    from bayescal.joint.config import make_joint
+    from bayescal.joint.config import make_joint, shared_table
     from bayescal.joint.model import JointModel
 
     docs = jp.config.get("experiments", [])
     exps = [experiment_from_dict(d, base_dir=None, source=f"{jp.path} (stored experiment {k})")
             for k, d in zip(jp.keys, docs)]
-    shared = [{"experiments": s["members"], **{k: v for k, v in s.items() if k != "members"}} for s in jp.shared]
-    config = make_joint(exps, shared, name=jp.name, source=str(jp.path))
+    config = make_joint(exps, [shared_table(s) for s in jp.shared], name=jp.name, source=str(jp.path))
     members = {e.name: PosteriorModel(dataclasses.replace(e, observables=()),
                                       load_posterior(jp.members[e.name]).surrogate) for e in exps}
     return JointModel(config, members)
