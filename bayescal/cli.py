@@ -537,7 +537,8 @@ def cmd_gain(a: argparse.Namespace) -> int:
 
     doc = posterior_gain(a.before, a.after)
     print(f"KL(after || before) = {doc['kl_nats']:.3f} +- {doc['mc_se_nats']:.3f} nats over "
-          f"{', '.join(doc['parameters'])} (kNN estimate, half-sample bias {doc['half_sample_bias_nats']:+.3f})")
+          f"{', '.join(doc['parameters'])} (kNN estimate on {doc['n_after']} and {doc['n_before']} independent "
+          f"draws; full minus half-set estimate {doc['full_minus_half_nats']:+.3f})")
     for n in doc["parameters"]:
         print(f"  {n}: sd {doc['sd_before'][n]:.4g} -> {doc['sd_after'][n]:.4g}")
     if a.json:
