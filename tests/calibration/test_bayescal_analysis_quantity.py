@@ -147,3 +147,20 @@ def test_on_a_single_posterior_such_a_narrowing_is_the_priors(heap_fit):
     assert len(said) == 1 and said[0].startswith("rho is determined, but not by this measurement")
     assert said[0].endswith("this posterior has no other experiment and no further observable, so the narrowing is "
                             "the prior's, not the data's.")
+
+
+def test_the_reports_statement_says_determined_elsewhere_too(heap_fit):
+    """bayescal report's plain-language statement (reporting.report.determination) on the joint member: rho is
+    narrowed by the posterior but not by this measurement; a parameter this measurement does narrow keeps
+    "the measurement narrows it"."""
+    from bayescal.reporting.report.determination import determination, statement_blocks
+    from bayescal.reporting.report.inputs import effects_from
+
+    d, _, idata, sur = heap_fit
+    narrowed = _narrowed(idata, True)
+    A = _analyse(_write(d, "posterior.joint.heap_report", narrowed, sur), d / "report_analysis")
+    _, sentences = statement_blocks(determination(narrowed, effects=effects_from(A)))
+    rho = [s for s in sentences if s.startswith("ρ") or s.lower().startswith("rho") or "density" in s.split(":")[0]]
+    assert len(rho) == 1, sentences
+    assert "but not this measurement" in rho[0] and "the measurement narrows it" not in rho[0]
+    assert "moves the corrected heap angle by" in rho[0]

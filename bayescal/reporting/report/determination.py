@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from bayescal.diagnostics.verdict import (CONFOUNDED, DETERMINED, INERT, NOT_DETERMINED, WEAK, Thresholds,
-                                         determined_only_given, reported_as)
+                                         determined_elsewhere, determined_only_given, reported_as)
 from bayescal.diagnostics.verdict import classify as _classify
 from bayescal.errors import BayescalError
 from bayescal.experiment.observables import RATE, quantity_label
@@ -264,7 +264,13 @@ def statement_blocks(det: Determination) -> tuple[list[Block], list[str]]:
             s += _only_given_text(p, by, th)
         ratio = f"posterior sd {fmt(p.ratio, 2)} of the prior sd"
         iv = f"90 % interval {_interval(p)}, {pct(p.width_share)} of its prior range"
-        if p.verdict == DETERMINED:
+        if determined_elsewhere(p.verdict, p.effect_sigma, th):
+            s.append(f"the posterior narrows it to {_interval(p)} (90 % interval, {pct(p.width_share)} of its prior "
+                     f"range; posterior sd {fmt(p.ratio, 2)} of the prior sd, below {th.determined_sd_ratio:g}), but "
+                     f"not this measurement: {_effect_text(p, label)}, below {th.inert_effect_sigma:g} σ_meas, so the "
+                     "narrowing comes from elsewhere (the other experiments of a joint posterior, further "
+                     "observables, or the prior; the analysis names which).")
+        elif p.verdict == DETERMINED:
             s.append(f"the measurement narrows it to {_interval(p)} (90 % interval, {pct(p.width_share)} of its "
                      f"prior range); its posterior sd is {fmt(p.ratio, 2)} of the prior sd, below "
                      f"{th.determined_sd_ratio:g}.")
