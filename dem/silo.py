@@ -76,6 +76,19 @@ def choose_time_step(cfg: SiloConfig, radius_min_m: float, z_top_m: float,
     return dt, dataclasses.asdict(limits)
 
 
+def inserted_grains(cfg: SiloConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(radii m, centres m (n, 3)) of the grains a run at `seed` starts from, before any step: the sizes drawn
+    and the random insertion in the fill region. One home for them, so that another code can start from the
+    same fill (studies/agreement_yade loads them into YADE). Raises ConfigError when the region is too small."""
+    radii = particle_radii_m(cfg, particle_count(cfg), seed)
+    z_min, z_max = fill_z_range_m(cfg)
+    try:
+        positions = insert_spheres(radii, fill_region_radius_m(cfg), z_min, z_max, seed)
+    except ValueError as exc:
+        raise ConfigError(f"fill: {exc}") from None
+    return radii, positions
+
+
 def build_simulation(cfg: SiloConfig, *, threads: int | None, seed: int) -> tuple[Simulation, dict]:
     """Insert the grains above the hopper, behind the closed plug. Raises ConfigError before any compute.
 
@@ -84,14 +97,10 @@ def build_simulation(cfg: SiloConfig, *, threads: int | None, seed: int) -> tupl
     # `seed` stands for run.seed
     law_pp, law_pw = validated_contact_laws(dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, seed=seed)))
     check_threads(threads)
-    n = particle_count(cfg)
-    radii = particle_radii_m(cfg, n, seed)
+    radii, positions = inserted_grains(cfg, seed)
+    n = radii.size
     z_min, z_max = fill_z_range_m(cfg)
     dt, dt_info = choose_time_step(cfg, float(radii.min()), z_max, (law_pp, law_pw))
-    try:
-        positions = insert_spheres(radii, fill_region_radius_m(cfg), z_min, z_max, seed)
-    except ValueError as exc:
-        raise ConfigError(f"fill: {exc}") from None
     p = cfg.particles
     g = cfg.geometry
     r_cyl = 0.5 * g.cylinder_diameter_m

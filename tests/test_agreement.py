@@ -13,6 +13,7 @@ import pytest
 
 from bench.liggghts import run_reference
 from dem.output import write_mass_time_csv, write_summary_json
+from studies import rate_agreement
 from studies.agreement import analyse, study
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,7 +63,7 @@ def test_our_mass_time_and_window_fit_give_the_known_slope(tmp_path):
     assert t[20] > WINDOW_S[1]  # 0.10000000000000003: a plain comparison would drop the window's last sample
     mass = 0.07 - 0.35 * np.clip(t - 0.02, 0.0, None)
     write_mass_time_csv(tmp_path / "mass_time.csv", t, mass, mass[0] - mass)
-    t_read, m_read = study.read_mass_time(tmp_path / "mass_time.csv")
+    t_read, m_read = rate_agreement.read_mass_time(tmp_path / "mass_time.csv")
     fit = run_reference.rate_over_window(t_read, m_read, WINDOW_S)
     assert fit.n_points == 15
     assert fit.rate_kg_s == pytest.approx(0.35, rel=1e-9)

@@ -99,7 +99,8 @@ class YadeSimulator(SiloPreset):
 
     def silo_spec(self, o: YadeOptions, calibrated: list[str]) -> CommandSpec:
         command = (o.binary, "-j", "{threads}", "-n", "-x", INPUT)
-        values = {**self.fixed_values(o, calibrated), "floor_z_m": -BOX_BOTTOM_DEPTH_M}
+        # read_grains 0: the script places the grains itself, at random from the run's seed
+        values = {**self.fixed_values(o, calibrated), "floor_z_m": -BOX_BOTTOM_DEPTH_M, "read_grains": 0}
         return CommandSpec(command=command, templates={INPUT: script_text()}, values=values, output=RECORD,
                            fit_fraction=tuple(o.fit_fraction), fit_time_s=o.fit_time_s, summary_file=SUMMARY)
 

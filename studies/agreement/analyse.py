@@ -18,21 +18,17 @@ import numpy as np
 
 from dem import atomic
 from studies.agreement.study import CODES, read_summary, run_rate
+from studies.rate_agreement import fmt_se, mean_se, verdict
 
 HERE = Path(__file__).resolve().parent
 TARGET_REL = 0.01  # the issue's target: every set within 1 % of LIGGGHTS' mean
 SCATTER_SIGMAS = 2.0  # a difference beyond this many combined standard errors is not seed scatter
 
 
-def _mean_se(values: list[float]) -> tuple[float, float | None]:
-    v = np.asarray(values, dtype=float)
-    return float(v.mean()), float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else None
-
-
 def relative_difference(reference_kg_s: list[float], rates_kg_s: list[float]) -> dict:
     """mean(rates) / mean(reference) - 1, its first-order standard error (None with fewer than 2 of either)
     and whether it is beyond the scatter."""
-    (m_ref, se_ref), (m, se) = _mean_se(reference_kg_s), _mean_se(rates_kg_s)
+    (m_ref, se_ref), (m, se) = mean_se(reference_kg_s), mean_se(rates_kg_s)
     ratio = m / m_ref
     out = {"rel_diff": ratio - 1.0, "rel_diff_se": None, "beyond_scatter": None}
     if se_ref is not None and se is not None:
@@ -45,7 +41,7 @@ def compare(liggghts_kg_s: list[float], ours_kg_s: list[float]) -> dict:
     """One row of the table from the two codes' per-seed rates."""
     row: dict = {}
     for code, rates in zip(CODES, (liggghts_kg_s, ours_kg_s)):
-        mean, se = _mean_se(rates)
+        mean, se = mean_se(rates)
         row[code] = {"rates_kg_s": list(rates), "n": len(rates), "mean_kg_s": mean, "se_kg_s": se}
     row.update(relative_difference(liggghts_kg_s, ours_kg_s))
     row["within_target"] = abs(row["rel_diff"]) <= TARGET_REL
@@ -88,18 +84,6 @@ def table(doc: dict, runs: list) -> dict:
     return out
 
 
-def _fmt_se(x: float | None, scale: float = 1.0, digits: int = 4) -> str:
-    return "n/a" if x is None else f"{x * scale:.{digits}f}"
-
-
-def _verdict(x: bool | None, bad: bool) -> str:
-    """yes / no, in bold where it is the outcome that needs explaining (`bad`); n/a when undecided."""
-    if x is None:
-        return "n/a"
-    text = "yes" if x else "no"
-    return f"**{text}**" if x == bad else text
-
-
 def markdown(res: dict) -> str:
     lines = ["# Agreement study results", "",
              "Computed by `python -m studies.agreement analyse` from the run folders in `runs/`. Rate: mass above "
@@ -113,10 +97,10 @@ def markdown(res: dict) -> str:
                   "|---|---|---|---|---|---|---|---|"]
         for row in block["rows"]:
             lig, ours = row["liggghts"], row["ours"]
-            lines.append(f"| {row['label']} | {lig['mean_kg_s']:.4f} ± {_fmt_se(lig['se_kg_s'])} | {lig['n']} | "
-                         f"{ours['mean_kg_s']:.4f} ± {_fmt_se(ours['se_kg_s'])} | {ours['n']} | "
-                         f"{100 * row['rel_diff']:+.2f} % ± {_fmt_se(row['rel_diff_se'], 100, 2)} % | "
-                         f"{_verdict(row['within_target'], bad=False)} | {_verdict(row['beyond_scatter'], bad=True)} |")
+            lines.append(f"| {row['label']} | {lig['mean_kg_s']:.4f} ± {fmt_se(lig['se_kg_s'])} | {lig['n']} | "
+                         f"{ours['mean_kg_s']:.4f} ± {fmt_se(ours['se_kg_s'])} | {ours['n']} | "
+                         f"{100 * row['rel_diff']:+.2f} % ± {fmt_se(row['rel_diff_se'], 100, 2)} % | "
+                         f"{verdict(row['within_target'], bad=False)} | {verdict(row['beyond_scatter'], bad=True)} |")
         variants = [row for row in block["rows"] if "vs_twin_ours" in row]
         if variants:
             lines += ["", "Ours with a LIGGGHTS convention against ours with the default (same code, same seeds' "
@@ -125,7 +109,7 @@ def markdown(res: dict) -> str:
             for row in variants:
                 v = row["vs_twin_ours"]
                 lines.append(f"| {row['label']} | {v['twin']} | {100 * v['rel_diff']:+.2f} % ± "
-                             f"{_fmt_se(v['rel_diff_se'], 100, 2)} % | {_verdict(v['beyond_scatter'], bad=True)} |")
+                             f"{fmt_se(v['rel_diff_se'], 100, 2)} % | {verdict(v['beyond_scatter'], bad=True)} |")
     if res["not_done"]:
         lines += ["", "Not done (the list in results.json):"]
         for series in dict.fromkeys(x["series"] for x in res["not_done"]):

@@ -18,17 +18,15 @@ from __future__ import annotations
 
 import functools
 import dataclasses
-import json
 import platform
 import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from bench.liggghts import run_reference
-from studies.run_lock import run_in_pool, run_whole, runs_to_run
+from studies import rate_agreement
+from studies.rate_agreement import read_summary, run_rate
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -136,23 +134,6 @@ def liggghts_case(doc: dict, run: Run) -> run_reference.Case:
                                  if k in LIGGGHTS_FIELDS})
 
 
-def read_summary(run: Run) -> dict | None:
-    f = run.folder / "summary.json"
-    return json.loads(f.read_text()) if f.exists() else None
-
-
-def read_mass_time(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(time since opening s, mass above the outlet plane kg) of a mass_time.csv (dem.output's format)."""
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    return np.atleast_1d(data["time_s"]), np.atleast_1d(data["mass_in_silo_kg"])
-
-
-def run_rate(doc: dict, run: Run):
-    """The run's rate fit (dem.analysis.RateFit) over its series' window, from its mass_time.csv."""
-    t, m = read_mass_time(run.folder / "mass_time.csv")
-    return run_reference.rate_over_window(t, m, doc["series"][run.series]["window_s"])
-
-
 def run_order(doc: dict, run: Run) -> tuple:
     """Series priority, then replicate (every set gets a first seed of both codes before any gets a second),
     then the set's place in the series, LIGGGHTS before ours: a study cut short still pairs the codes."""
@@ -161,14 +142,8 @@ def run_order(doc: dict, run: Run) -> tuple:
 
 
 def _execute(doc: dict, run: Run) -> tuple[str, str]:
-    summary = run_whole(run.folder, lambda: read_summary(run) is not None,
-                        lambda tmp: (_run_liggghts if run.code == "liggghts" else _run_ours)(doc, run, tmp))
-    if isinstance(summary, str):
-        return run.name, summary
-    if summary["status"] != "ok":
-        return run.name, f"failed: {summary['reason']}"
-    fit = run_rate(doc, run)
-    return run.name, f"rate {fit.rate_kg_s:.4f} +- {fit.stderr_kg_s:.4f} kg/s, {summary['wall_s']:.0f} s"
+    return rate_agreement.execute(
+        doc, run, lambda tmp: (_run_liggghts if run.code == "liggghts" else _run_ours)(doc, run, tmp))
 
 
 def _run_ours(doc: dict, run: Run, out: Path) -> dict:
@@ -202,22 +177,9 @@ def _run_liggghts(doc: dict, run: Run, out: Path) -> dict:
 
 
 def cmd_status(doc: dict, runs: list[Run], _args) -> int:
-    for series in doc["series"]:
-        items = [(r, read_summary(r)) for r in runs_to_do(runs) if r.series == series]
-        done = [(r, s) for r, s in items if s and s["status"] == "ok"]
-        failed = [r.name for r, s in items if s and s["status"] != "ok"]
-        print(f"{series}: {len(done)}/{len(items)} done" + (f", failed: {', '.join(failed)}" if failed else ""))
-        for r, s in done:
-            fit = run_rate(doc, r)
-            print(f"  {r.name}: {fit.rate_kg_s:.4f} +- {fit.stderr_kg_s:.4f} kg/s  ({s['wall_s']:.0f} s)")
-    return 0
+    return rate_agreement.cmd_status(doc, runs_to_do(runs))
 
 
 def cmd_run(doc: dict, runs: list[Run], args) -> int:
-    wanted = args.series or doc["study"]["default_series"]
-    todo = runs_to_run(runs_to_do(runs), read_summary, args.retry_failed, lambda r: r.series in wanted)
-    todo.sort(key=lambda r: run_order(doc, r))
-    print(f"{len(todo)} run(s) to do with {args.workers} worker(s), each 1 process / 1 thread", flush=True)
-    if not todo:
-        return 0
-    return 1 if run_in_pool(todo, args.workers, functools.partial(_execute, doc)) else 0
+    return rate_agreement.cmd_run(doc, runs_to_do(runs), args, functools.partial(_execute, doc),
+                                  functools.partial(run_order, doc))

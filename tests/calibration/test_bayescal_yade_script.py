@@ -58,8 +58,9 @@ def test_the_yade_script_fills_with_numbers_only_and_each_parameter_where_docume
     assert "{" not in code and "}" not in code  # the script's code has no braces of its own: every one was a value
     c = constants(script)
     slots = [ln.split(" = ")[0] for ln in script_text().splitlines() if re.match(r"[A-Z0-9_]+ = \{\w+\}", ln)]
-    assert len(slots) == 23 and all(type(c[n]) in (int, float) for n in slots)  # numbers, nothing else
+    assert len(slots) == 24 and all(type(c[n]) in (int, float) for n in slots)  # numbers, nothing else
     assert (c["FRICTION"], c["DENSITY_KG_M3"], c["DAMPING"], c["SEED"], c["GRAINS"]) == (0.4, 2000.0, 0.3, 7, 400)
+    assert c["READ_GRAINS"] == 0  # the preset's runs place their grains from the seed
     assert (c["YOUNGS_MODULUS_PA"], c["STIFFNESS_RATIO"], c["WALL_FRICTION"]) == (1e6, 0.25, 0.25)
     assert c["RADIUS_M"] == 0.002 and c["OUTLET_RADIUS_M"] == 0.012 and c["FLOOR_Z_M"] == -0.03
     assert c["HOPPER_HEIGHT_M"] == pytest.approx(0.013 / math.tan(math.radians(60.0)))
