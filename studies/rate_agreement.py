@@ -1,7 +1,7 @@
 """What the discharge-rate agreement studies share (studies.agreement, LIGGGHTS 3.8; studies.agreement_yade,
 YADE 2023.02a): a run's summary and mass record, its rate over its series' window by the one fit both
 studies use (`bench.liggghts.run_reference.rate_over_window`, dem.analysis underneath), the per-run
-execution under the run lock, the `status` and `run` subcommands, and the mean ± standard error over seeds
+execution under the run lock, the command line (`status`, `run`, `analyse`), and the mean ± standard error over seeds
 with the table's formatting.
 
 A study's run is any object with `name`, `series` and `folder` (the run folder, runs/<name>), whose
@@ -74,6 +74,24 @@ def cmd_run(doc: dict, runs: list, args, task: Callable, order: Callable) -> int
     return 1 if run_in_pool(todo, args.workers, task) else 0
 
 
+def cli_main(study, analyse_module: str, argv=None) -> int:
+    """A rate agreement study's command line, `python -m studies.NAME status|run|analyse`: `study` is its
+    study.py (load_study, cmd_status, cmd_run, its docstring the help), `analyse_module` the module whose
+    analyse(doc, runs) makes the table, imported only for `analyse` (it may bring matplotlib)."""
+    import importlib
+
+    from studies.run_lock import study_parser
+
+    ap, _, _ = study_parser(study.__doc__, series_help="only these series (default: study.default_series)",
+                            workers_help="runs at once (processes, each on one core; default 1)",
+                            analyse_help="the agreement table, results.json / results.md (and a figure, if any)")
+    args = ap.parse_args(argv)
+    doc, runs = study.load_study()
+    if args.command == "analyse":
+        return importlib.import_module(analyse_module).analyse(doc, runs)
+    return {"status": study.cmd_status, "run": study.cmd_run}[args.command](doc, runs, args)
+
+
 def mean_se(values: list[float]) -> tuple[float, float | None]:
     """The mean and its standard error sd / sqrt(n) (None with one value)."""
     v = np.asarray(values, dtype=float)
@@ -90,3 +108,16 @@ def verdict(x: bool | None, bad: bool) -> str:
         return "n/a"
     text = "yes" if x else "no"
     return f"**{text}**" if x == bad else text
+
+
+def not_done_lines(not_done: list[dict]) -> list[str]:
+    """The results.md lines for the runs not done ({"run", "series", "status"} each): per series, how many
+    are pending and which failed."""
+    if not not_done:
+        return []
+    lines = ["", "Not done (the list in results.json):"]
+    for series in dict.fromkeys(x["series"] for x in not_done):
+        left = [x for x in not_done if x["series"] == series]
+        failed = [x["run"] for x in left if x["status"] != "pending"]
+        lines.append(f"- {series}: {len(left) - len(failed)} pending" + (f", failed: {', '.join(failed)}" if failed else ""))
+    return lines

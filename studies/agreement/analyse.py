@@ -18,7 +18,7 @@ import numpy as np
 
 from dem import atomic
 from studies.agreement.study import CODES, read_summary, run_rate
-from studies.rate_agreement import fmt_se, mean_se, verdict
+from studies.rate_agreement import fmt_se, mean_se, not_done_lines, verdict
 
 HERE = Path(__file__).resolve().parent
 TARGET_REL = 0.01  # the issue's target: every set within 1 % of LIGGGHTS' mean
@@ -110,13 +110,7 @@ def markdown(res: dict) -> str:
                 v = row["vs_twin_ours"]
                 lines.append(f"| {row['label']} | {v['twin']} | {100 * v['rel_diff']:+.2f} % ± "
                              f"{fmt_se(v['rel_diff_se'], 100, 2)} % | {verdict(v['beyond_scatter'], bad=True)} |")
-    if res["not_done"]:
-        lines += ["", "Not done (the list in results.json):"]
-        for series in dict.fromkeys(x["series"] for x in res["not_done"]):
-            left = [x for x in res["not_done"] if x["series"] == series]
-            failed = [x["run"] for x in left if x["status"] != "pending"]
-            lines.append(f"- {series}: {len(left) - len(failed)} pending" +
-                         (f", failed: {', '.join(failed)}" if failed else ""))
+    lines += not_done_lines(res["not_done"])
     return "\n".join(lines) + "\n"
 
 

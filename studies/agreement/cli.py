@@ -1,21 +1,11 @@
 """The agreement study's command line, `python -m studies.agreement status|run|analyse`: the runs are
-study.py's, the table and figure analyse.py's; only this module imports both."""
+study.py's, the table and figure analyse.py's (studies/rate_agreement.py, cli_main)."""
 
 from __future__ import annotations
 
+from studies import rate_agreement
 from studies.agreement import study
-from studies.run_lock import study_parser
 
 
 def main(argv=None) -> int:
-    ap, _, _ = study_parser(study.__doc__, series_help="only these series (default: study.default_series)",
-                            workers_help="runs at once (processes, each on one core; default 1)",
-                            analyse_help="the agreement table, results.json / results.md and the figure")
-    args = ap.parse_args(argv)
-    doc, runs = study.load_study()
-    if args.command == "analyse":
-        from studies.agreement.analyse import analyse
-
-        return analyse(doc, runs)
-    return {"status": study.cmd_status, "run": study.cmd_run}[args.command](doc, runs, args)
-
+    return rate_agreement.cli_main(study, "studies.agreement.analyse", argv)

@@ -1,0 +1,5 @@
+import sys
+
+from studies.agreement_yade.cli import main
+
+sys.exit(main())
