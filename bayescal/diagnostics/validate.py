@@ -359,7 +359,10 @@ def summarise(store: Any, bundle: Any, model: Any = None) -> dict:
                  "every rerun point; "
                  "inside_band: |f W - y| <= 2 sqrt(sigma_meas^2 + (s_f f W)^2 + (f se)^2 [+ (sigma_delta f W)^2 with a "
                  "discrepancy]); in_hpd: the posterior "
-                 "density there is inside its 95 % region; outside points: prior-box points outside that region "
+                 "density there is inside its 95 % region (this file's own likelihood and prior, the density "
+                 "above its 5 % quantile over the file's draws: on one experiment's file of a joint posterior, "
+                 "that experiment's own density over the joint draws, so a joint member can lie outside it); "
+                 "outside points: prior-box points outside that region "
                  f"where the surrogate's {w.label} is >= 3 sd from the measurement; the surrogate was trained on none "
                  "of these points"),
     }

@@ -31,6 +31,8 @@ FIDELITY = Path("studies/fidelity/results.json")
 SBC = Path("studies/sbc/sbc_column.json")
 PLAN = Path("results/proppant_column/plan/plan.json")
 JOINT_GAIN = Path("results/proppant_column_heap/gain.json")
+JOINT_ANALYSIS = Path("results/proppant_column_heap/analysis/proppant_column/analysis.json")
+JOINT_VALIDATION = Path("results/proppant_column_heap/validation/joint_validation.json")
 HEAP_EXPERIMENT = Path("experiments/proppant_heap.toml")
 FIELD_SYMBOL = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
 START, END = "<!-- result:start -->", "<!-- result:end -->"
@@ -251,6 +253,27 @@ def _joint_gain_line(gain: dict, plan: dict, root: Path) -> str:
             f"it gave, {gain['kl_nats']:.2f} ± {gain['mc_se_nats']:.2f} nats (`bayescal gain`, `{JOINT_GAIN}`){predicted}.")
 
 
+def _joint_members_line(before: dict, after: dict, validation: dict | None) -> str:
+    """mu0's and rho's 90 % intervals from the silo alone to the joint fit (each analysis.json's verdict), and the
+    DEM reruns at joint-posterior members (bayescal.diagnostics.joint.validate_joint), when they are made."""
+    unit = dict(zip(after["parameters"], after["units"]))
+    moved = "; ".join(
+        f"{SYMBOL.get(n, n)} {_num(before['verdict']['parameters'][n]['posterior_90'][0])}–"
+        f"{_num(before['verdict']['parameters'][n]['posterior_90'][1])} → "
+        f"{_num(after['verdict']['parameters'][n]['posterior_90'][0])}–"
+        f"{_num(after['verdict']['parameters'][n]['posterior_90'][1], '' if unit[n] in ('-', '') else unit[n])}"
+        for n in ("mu0", "rho"))
+    line = f"- 90 % intervals, silo alone → joint: {moved} (`{ANALYSIS}`, `{JOINT_ANALYSIS}`)"
+    if validation is None:
+        return line + "; no DEM reruns at joint-posterior members yet."
+    checks = ", ".join(f"{key} {v['measurement_check']['n_inside']} of {v['measurement_check']['n_points']} inside "
+                       f"its band (emulator check {v['surrogate_check']['verdict']})"
+                       for key, v in validation["experiments"].items())
+    return (line + f". DEM reruns at joint-posterior members, each experiment's own design model: {checks}; "
+            f"{validation['n_reproducing_all']} of {len(validation['members'])} members reproduce every experiment "
+            f"(`{JOINT_VALIDATION}`).")
+
+
 def committed_paragraph(root: Path = Path(".")) -> str:
     """The paragraph from the committed files under ``root`` (the repository): the calibration's lines, then
     the fidelity study's, the measured-density check and the shipped layout's SBC."""
@@ -270,6 +293,8 @@ def committed_paragraph(root: Path = Path(".")) -> str:
     lines.append(_plan_line(read(PLAN), PLAN))
     if (root / JOINT_GAIN).exists():
         lines.append(_joint_gain_line(read(JOINT_GAIN), read(PLAN), root))
+        lines.append(_joint_members_line(read(ANALYSIS), read(JOINT_ANALYSIS),
+                                         read(JOINT_VALIDATION) if (root / JOINT_VALIDATION).exists() else None))
     return "\n".join(lines)
 
 
