@@ -34,6 +34,43 @@ low = 0.2
 high = 0.9
 '''
 
+def heap_standin_text(extra: str = "") -> str:
+    """A heap-angle experiment of the bayescal.testing stand-in (mu0 and rho; the angle independent of rho,
+    rho^0) measured at the stand-in's own angle at mu0 0.4, ± 0.5 deg, no correction; ``extra``: more tables
+    (a [design], a [fit])."""
+    from bayescal.testing import heap_angle_of
+
+    return f"""
+[experiment]
+name = "heap"
+
+[simulator]
+name = "bayescal.testing:heap_standin"
+
+[parameters.mu0]
+low = 0.05
+high = 0.8
+
+[parameters.rho]
+low = 1500.0
+high = 5500.0
+unit = "kg/m³"
+exact_exponent = 0.0
+design_value = 2000.0
+
+[measurement]
+quantity = "heap_angle"
+value = {float(heap_angle_of(0.4))}
+sigma = 0.5
+synthetic = true
+note = "the stand-in's own angle at mu0 0.4"
+
+[correction]
+factor = 1.0
+sigma = 0.0
+{extra}"""
+
+
 PARAMS_2 = '''
 [parameters.mu0]
 dem_field = "particle_particle.static_friction"

@@ -14,38 +14,11 @@ import numpy as np
 import pytest
 
 from bayescal.testing import heap_angle_of
+from bayescal_helpers import heap_standin_text
 
 RHO_NARROW_SD = 150.0  # kg/m3: about 0.13 of the uniform 1500-5500 prior's sd (1155), "determined"
 
-HEAP_TOML = f"""
-[experiment]
-name = "heap"
-
-[simulator]
-name = "bayescal.testing:heap_standin"
-
-[parameters.mu0]
-low = 0.05
-high = 0.8
-
-[parameters.rho]
-low = 1500.0
-high = 5500.0
-unit = "kg/m³"
-exact_exponent = 0.0
-design_value = 2000.0
-
-[measurement]
-quantity = "heap_angle"
-value = {float(heap_angle_of(0.4))}
-sigma = 0.5
-synthetic = true
-note = "the stand-in's own angle at mu0 0.4"
-
-[correction]
-factor = 1.0
-sigma = 0.0
-"""
+HEAP_TOML = heap_standin_text()
 
 
 @pytest.fixture(scope="module")

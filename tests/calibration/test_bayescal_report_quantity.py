@@ -12,38 +12,11 @@ import re
 import pytest
 
 from bayescal.testing import heap_angle_of
+from bayescal_helpers import heap_standin_text
 
 RATE_WORDS = re.compile(r"\brates?\b|kg/s")
 
-HEAP_TOML = f"""
-[experiment]
-name = "heap"
-
-[simulator]
-name = "bayescal.testing:heap_standin"
-
-[parameters.mu0]
-low = 0.05
-high = 0.8
-
-[parameters.rho]
-low = 1500.0
-high = 5500.0
-unit = "kg/m³"
-exact_exponent = 0.0
-design_value = 2000.0
-
-[measurement]
-quantity = "heap_angle"
-value = {float(heap_angle_of(0.4))}
-sigma = 0.5
-synthetic = true
-note = "the stand-in's own angle at mu0 0.4"
-
-[correction]
-factor = 1.0
-sigma = 0.0
-
+HEAP_TOML = heap_standin_text("""
 [design]
 n = 16
 replicates = 2
@@ -58,7 +31,7 @@ max_steps = 400
 autocorr_multiple = 10
 gp_restarts = 1
 prior_draws = 400
-"""
+""")
 
 
 def _offending(text: str) -> list[str]:
