@@ -12,28 +12,29 @@ from __future__ import annotations
 
 import math
 
+from dem.constants import GRAVITY_M_S2
+
 C_SPHERES = 0.58  # Beverloo's constant (docs/physics.md: 0.55-0.65)
 K_SPHERES = 1.5  # the empty-annulus width in grain diameters, for spheres
 BULK_FRACTION = 0.6  # rho_b / rho for this silo
-G_M_S2 = 9.81
 
 
 def beverloo_rate_kg_s(density_kg_m3, outlet_diameter_m, grain_diameter_m, C: float = C_SPHERES,
-                       k: float = K_SPHERES, bulk_fraction: float = BULK_FRACTION, g_m_s2: float = G_M_S2):
+                       k: float = K_SPHERES, bulk_fraction: float = BULK_FRACTION, g_m_s2: float = GRAVITY_M_S2):
     """Mass discharge rate W = C rho_b sqrt(g) (D0 - k d)^2.5 in kg/s, rho_b = bulk_fraction x density."""
     # C bulk_fraction rho in this order: the bits bayescal.testing's rates have always had
     return C * bulk_fraction * density_kg_m3 * math.sqrt(g_m_s2) * (outlet_diameter_m - k * grain_diameter_m) ** 2.5
 
 
 def beverloo_constant(rate_kg_s, density_kg_m3, outlet_diameter_m, grain_diameter_m, k: float = K_SPHERES,
-                      bulk_fraction: float = BULK_FRACTION, g_m_s2: float = G_M_S2):
+                      bulk_fraction: float = BULK_FRACTION, g_m_s2: float = GRAVITY_M_S2):
     """C of a measured rate: the inverse of `beverloo_rate_kg_s`, W / (rho_b sqrt(g) (D0 - k d)^2.5)."""
     return rate_kg_s / (_bulk_scale(density_kg_m3, bulk_fraction, g_m_s2)
                         * (outlet_diameter_m - k * grain_diameter_m) ** 2.5)
 
 
 def beverloo_constant_from_slope(slope, density_kg_m3, bulk_fraction: float = BULK_FRACTION,
-                                 g_m_s2: float = G_M_S2):
+                                 g_m_s2: float = GRAVITY_M_S2):
     """C from the slope a of the linear form W^0.4 = a (D0 - k d) (a in (kg/s)^0.4 per m): a^2.5 / (rho_b sqrt(g))."""
     return slope ** 2.5 / _bulk_scale(density_kg_m3, bulk_fraction, g_m_s2)
 

@@ -28,6 +28,7 @@ from typing import Annotated, Literal
 
 from dem import geometry as silo_shape  # `geometry` is also the config section's name
 from dem import schema
+from dem.constants import GRAVITY_M_S2
 from dem.materials import PairLaw, TimeStepLimits, pair_law, time_step_limits
 from dem.schema import Field, FractionWindow, Integer, Number, TimeWindow, table
 
@@ -221,7 +222,9 @@ class HeapTestConfig:
     cylinder_height_m: Annotated[Number, Field(gt=0, description=(
         "height of the cylinder wall; the insertion region must fit below its top"))] = 0.2
     base_diameter_m: Annotated[Number, Field(gt=0, description=(
-        "diameter of the rough base disc; grains that roll off its rim fall and leave"))] = 0.2
+        "diameter of the rough base disc; grains that roll off its rim fall and leave. At least the foot of a "
+        "15 deg cone of the fill's bed (so grains reach the rim only off a flatter heap) and at most 10 glued "
+        "grains per fill grain (its cover's cost)"))] = 0.2
     base_cover_fraction: Annotated[Number, Field(ge=0, le=0.5, description=(
         "share of the base's area covered by glued grains placed at random (seeded; random sequential "
         "addition of discs jams near 0.547); 0 = a smooth plate"))] = 0.4
@@ -233,11 +236,14 @@ class HeapTestConfig:
     settle_max_time_s: Annotated[Number | None, Field(gt=0, description=(
         "a bed not yet at rest after heap.settle_time_s settles on, checked every heap.check_every_s, until this "
         "time; not at rest then, the run fails; unset: 2 x heap.settle_time_s"))] = None
-    lift_speed_m_s: Annotated[Number, Field(gt=0, description="speed at which the cylinder rises")] = 0.02
+    lift_speed_m_s: Annotated[Number, Field(gt=0, description=(
+        "speed at which the cylinder rises; v / sqrt(g d) (d: the mean diameter) must lie in [1e-3, 2]: faster, "
+        "the column is released at once (a dam break, not a lift); slower, the lift is quasi-static already "
+        "and only costs steps"))] = 0.02
     rest_max_time_s: Annotated[Number, Field(gt=0, description=(
         "after the rim has cleared the heap, give up (the run fails) if the heap is not at rest by then"))] = 2.0
     check_every_s: Annotated[Number, Field(gt=0, description=(
-        "how often the lift's end and the rest are checked"))] = 0.01
+        "how often the lift's end and the rest are checked; at least the time step"))] = 0.01
     kinetic_energy_per_particle_j: Annotated[Number | None, Field(gt=0, description=(
         "rest: the mean kinetic energy per moving grain must fall below this; unset: 1e-4 m g d"))] = None
     fit_height_fraction: Annotated[FractionWindow, Field(description=(
@@ -245,9 +251,12 @@ class HeapTestConfig:
         "(excludes the top cap and the toe)"))] = (0.2, 0.8)
     surface_bin_m: Annotated[Number | None, Field(gt=0, description=(
         "radial width of the surface bins (the highest grain per radius-and-azimuth bin); unset: the mean "
-        "diameter"))] = None
+        "diameter. From the smallest diameter (a narrower bin may hold no surface grain, biasing the angle low) "
+        "to a third of the cylinder's radius (the flank then spans >= 3 bins)"))] = None
     azimuth_sectors: Annotated[Integer, Field(ge=3, le=360, description=(
-        "azimuthal bins; the angle's standard error is the spread of the sectors' slopes"))] = 12
+        "azimuthal bins; the angle's standard error is the spread of the sectors' slopes. At most pi x the "
+        "cylinder's radius / the bin: bins whose arc is a bin wide then begin within half the cylinder's "
+        "radius, so every sector sees the flank"))] = 12
 
 
 @table
@@ -375,7 +384,7 @@ def run_time_step_limits(cfg: SiloConfig, radius_min_m: float, z_top_m: float,
     """
     p = cfg.particles
     law_pp, law_pw = contact_laws(cfg) if laws is None else laws
-    impact_m_s = max(1.0, math.sqrt(2.0 * 9.81 * max(z_top_m, 0.0)))
+    impact_m_s = max(1.0, math.sqrt(2.0 * GRAVITY_M_S2 * max(z_top_m, 0.0)))
     return time_step_limits(radius_min_m, p.density_kg_m3, p.youngs_modulus_pa, p.poisson_ratio,
                             law_pp, law_pw, impact_m_s, cfg.run.dt_fraction_of_rayleigh)
 
@@ -624,10 +633,11 @@ def _check_fill_capacity(cfg: SiloConfig) -> None:
         )
 
 
-def _check_time_step(cfg: SiloConfig | HeapConfig, laws: tuple[PairLaw, PairLaw], z_top_m: float | None = None) -> None:
+def _check_time_step(cfg: SiloConfig | HeapConfig, laws: tuple[PairLaw, PairLaw], z_top_m: float | None = None) -> float:
     """The time step the run would take (run.dt_s, or the default run.dt_fraction_of_rayleigh gives) is
     under the stability limit for the smallest grain the size distribution can draw (`run_time_step_limits`
-    with the config's contact `laws`), for a fill up to `z_top_m` (unset: the silo's `fill_z_range_m`)."""
+    with the config's contact `laws`), for a fill up to `z_top_m` (unset: the silo's `fill_z_range_m`).
+    Returns that time step (the run's own default is this or, from the drawn grains, a little longer)."""
     if z_top_m is None:
         _, z_top_m = fill_z_range_m(cfg)
     limits = run_time_step_limits(cfg, 0.5 * min_diameter_m(cfg.particles), z_top_m, laws)
@@ -646,6 +656,7 @@ def _check_time_step(cfg: SiloConfig | HeapConfig, laws: tuple[PairLaw, PairLaw]
             f"it gives dt = {limits.default_dt_s:.4g} s, above {limits.describe()}: use "
             f"run.dt_fraction_of_rayleigh <= {limits.max_dt_s / limits.rayleigh_s:.3g}",
         )
+    return limits.default_dt_s if run.dt_s is None else run.dt_s
 
 
 # --------------------------------------------------------------------------- the heap (dem.heap)
@@ -668,13 +679,54 @@ def heap_fill_z_range_m(cfg: HeapConfig) -> tuple[float, float]:
     return z_min, z_min + solids_m3 / (h.fill_packing_fraction * area_m2)
 
 
+# the lift's speed over sqrt(g d) (d: the mean diameter; docs/physics.md, "The heap at the lab's size"): above
+# 2 the rim rises ~3 d while a grain at the wall falls one d (free fall takes sqrt(2 d / g)), so the column is
+# released at once, a dam break, not a lift (the tests' and the smoke series' fast lift reads 1.17); below 1e-3
+# the lift is far slower than the heap's flow (the angle no longer depends on it) and takes ~1e8 steps
+HEAP_LIFT_FROUDE_RANGE = (1e-3, 2.0)
+# glued grains per fill grain at most: the base then costs memory and contact search of the order of the fill's
+# (the committed heaps: 0.4-1.1), and a base diameter given in the wrong unit is refused before it is placed
+MAX_GLUED_PER_GRAIN = 10.0
+# the lowest heap angle the base must hold, for its foot radius (`heap_foot_radius_m`): under the least
+# frictional heaps measured here (17 deg at mu 0.1, mu_r 0.005: studies/agreement_heap)
+HEAP_FOOT_ANGLE_MIN_DEG = 15.0
+# solid fraction of the settled bed and the heap (a random packing of spheres, 0.58-0.64)
+HEAP_BED_PACKING_FRACTION = 0.6
+
+
+def heap_glued_count(cfg: HeapConfig) -> int:
+    """Glued grains covering `heap.base_cover_fraction` of the base disc's area (mean grain disc area
+    pi d^2 / 4, the size spread neglected)."""
+    h = cfg.heap
+    return round(h.base_cover_fraction * (h.base_diameter_m / cfg.particles.diameter_m) ** 2)
+
+
+def heap_foot_radius_m(cfg: HeapConfig) -> float:
+    """Foot radius of the heap the fill makes at HEAP_FOOT_ANGLE_MIN_DEG: the cone of the bed's volume V (the
+    solids over HEAP_BED_PACKING_FRACTION; V = pi Rc^2 h0 of the settled bed), r = (3 V / (pi tan theta))^(1/3),
+    what the base must hold so that grains reach its rim only on a heap flatter than that."""
+    solids_m3 = particle_count(cfg) * mean_particle_volume_m3(cfg.particles)
+    bed_m3 = solids_m3 / HEAP_BED_PACKING_FRACTION
+    return (3.0 * bed_m3 / (math.pi * math.tan(math.radians(HEAP_FOOT_ANGLE_MIN_DEG)))) ** (1.0 / 3.0)
+
+
+def heap_surface_bin_m(cfg: HeapConfig) -> float:
+    """The fit's radial bin width the config asks for: `heap.surface_bin_m`, else the mean diameter (the run
+    uses the drawn grains' mean, which the config's approaches)."""
+    return cfg.heap.surface_bin_m if cfg.heap.surface_bin_m is not None else cfg.particles.diameter_m
+
+
 def _check_heap_rules(cfg: HeapConfig) -> tuple[PairLaw, PairLaw]:
     """The heap's rules: one of count / mass, a cylinder of >= 4 grain diameters standing inside the base
-    with room around it, a settle limit not below the settle time, a fill that fits under the cylinder's top,
-    a stable time step."""
+    with room around it, a base that holds the heap's foot and whose glued grains are affordable, a lift that is
+    one (HEAP_LIFT_FROUDE_RANGE), fit bins that can see the flank, a settle limit not below the settle time, a
+    fill that fits under the cylinder's top, a stable time step and checks at least one step apart; each before
+    any compute (`dem check` and the run alike)."""
     _check_count_or_mass(cfg)
     h = cfg.heap
     d_max = max_diameter_m(cfg.particles)
+    d_mean = cfg.particles.diameter_m
+    r_cyl = 0.5 * h.cylinder_diameter_m
     if h.cylinder_diameter_m < 4.0 * d_max:
         raise _out_of_range("heap.cylinder_diameter_m", h.cylinder_diameter_m,
                             f"must be >= 4 of the largest grain diameters ({4.0 * d_max:.4g} m)")
@@ -682,6 +734,35 @@ def _check_heap_rules(cfg: HeapConfig) -> tuple[PairLaw, PairLaw]:
         raise _out_of_range("heap.base_diameter_m", h.base_diameter_m,
                             f"must be >= heap.cylinder_diameter_m + 4 grain diameters "
                             f"({h.cylinder_diameter_m + 4.0 * d_max:.4g} m): the heap spreads beyond the cylinder")
+    foot_m = heap_foot_radius_m(cfg)
+    if 0.5 * h.base_diameter_m < foot_m:
+        raise _out_of_range("heap.base_diameter_m", h.base_diameter_m, (
+            f"must be >= {2.0 * foot_m:.4g} m, the foot of a {schema.fmt(HEAP_FOOT_ANGLE_MIN_DEG)} deg heap of "
+            f"{particle_count(cfg)} grains (grains would roll off its rim): widen it or use fewer grains"))
+    n_glued, n_fill = heap_glued_count(cfg), particle_count(cfg)
+    if n_glued > MAX_GLUED_PER_GRAIN * n_fill:
+        widest_m = d_mean * math.sqrt(MAX_GLUED_PER_GRAIN * n_fill / h.base_cover_fraction)
+        raise _out_of_range("heap.base_diameter_m", h.base_diameter_m, (
+            f"its cover needs {n_glued:.3g} glued grains, over {schema.fmt(MAX_GLUED_PER_GRAIN)} per fill grain: "
+            f"use heap.base_diameter_m <= {widest_m:.4g} m or a lower heap.base_cover_fraction"))
+    froude = h.lift_speed_m_s / math.sqrt(GRAVITY_M_S2 * d_mean)
+    lo, hi = HEAP_LIFT_FROUDE_RANGE
+    if not lo <= froude <= hi:
+        sqrt_gd = math.sqrt(GRAVITY_M_S2 * d_mean)
+        raise _out_of_range("heap.lift_speed_m_s", h.lift_speed_m_s, (
+            f"v / sqrt(g d) = {froude:.3g} must lie in [{schema.fmt(lo)}, {schema.fmt(hi)}]: use "
+            f"{lo * sqrt_gd:.3g}-{hi * sqrt_gd:.3g} m/s for {schema.fmt(d_mean)} m grains"))
+    bin_m = heap_surface_bin_m(cfg)
+    if not min_diameter_m(cfg.particles) <= bin_m <= r_cyl / 3.0:
+        raise _out_of_range("heap.surface_bin_m", bin_m, (
+            f"must lie in [{min_diameter_m(cfg.particles):.4g}, {r_cyl / 3.0:.4g}] m, from the smallest grain "
+            "diameter (a narrower bin may hold no surface grain) to a third of the cylinder's radius (the flank "
+            "then spans >= 3 bins, the Theil-Sen line's least)"))
+    if h.azimuth_sectors * bin_m / (2.0 * math.pi) > 0.5 * r_cyl:
+        raise _out_of_range("heap.azimuth_sectors", h.azimuth_sectors, (
+            f"must be <= pi x the cylinder's radius / the bin = {math.floor(math.pi * r_cyl / bin_m)}: the fit keeps "
+            "bins whose arc is at least a bin wide, and these must begin within half the cylinder's radius for "
+            "every sector to see the flank"))
     if h.settle_max_time_s is not None and h.settle_max_time_s < h.settle_time_s:
         raise _out_of_range("heap.settle_max_time_s", h.settle_max_time_s,
                             f"must be >= heap.settle_time_s ({schema.fmt(h.settle_time_s)} s)")
@@ -692,5 +773,8 @@ def _check_heap_rules(cfg: HeapConfig) -> tuple[PairLaw, PairLaw]:
                             f"{schema.fmt(h.fill_packing_fraction)} reach z = {z_max:.4g} m (raise it or the "
                             "packing fraction, or widen the cylinder)")
     laws = contact_laws(cfg)
-    _check_time_step(cfg, laws, z_max)
+    dt_s = _check_time_step(cfg, laws, z_max)
+    if h.check_every_s < dt_s:
+        raise _out_of_range("heap.check_every_s", h.check_every_s,
+                            f"must be >= the time step ({dt_s:.4g} s): the checks run between steps")
     return laws

@@ -21,13 +21,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import platform
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numba
 import numpy as np
 from scipy.stats import theilslopes
 
@@ -35,16 +32,15 @@ import dem
 from dem import engine, output, schema, walls
 from dem.checkpoint import RunCheckpoint
 from dem.config import (ConfigError, HeapConfig, check_threads, config_to_dict, heap_base_top_m, heap_fill_z_range_m,
-                        max_diameter_m, particle_count, run_time_step_limits, validated_contact_laws)
+                        heap_glued_count, max_diameter_m, particle_count, run_time_step_limits,
+                        validated_contact_laws)
+from dem.constants import rest_ke_guard_j
 from dem.insertion import insert_spheres
 from dem.phases import Phase as _Phase, particle_radii_m, start_run, write_frame
 from dem.simulation import Simulation
-from dem.summary import code_version, cpu_model
+from dem.summary import code_version, provenance
 
 BASE_WALL, CYLINDER_WALL = 0, 1  # indices in the wall list
-GRAVITY_M_S2 = 9.81
-# the rest guard's default, as the silo's settle: a grain moving ~1 % of sqrt(g d)
-REST_KE_FACTOR = 1e-4
 # grains below this many largest diameters under the plate have fallen off the base: they leave
 EXIT_DEPTH_DIAMETERS = 2.0
 # the radial room of the domain beyond the base's rim, in largest diameters (a grain rolling off the rim
@@ -53,6 +49,9 @@ DOMAIN_MARGIN_DIAMETERS = 20.0
 # glued grains are placed at least this fraction of their radius clear of each other and of the cylinder's
 # wall, so no two touch (two infinite masses in contact would give m* = 1 / 0)
 GLUE_CLEARANCE = 1e-3
+# the angle needs a flank line in at least this share of the azimuth sectors (and 2): from fewer, their mean reads
+# a few sides of the heap and their spread is no standard error, so the run fails, saying so
+MIN_SECTOR_FRACTION = 0.5
 
 
 @dataclass
@@ -110,20 +109,13 @@ def glued_base(radii_m: np.ndarray, base_radius_m: float, cylinder_radius_m: flo
     return pos
 
 
-def glued_count(cfg: HeapConfig) -> int:
-    """Glued grains covering `heap.base_cover_fraction` of the base disc's area (mean grain disc area
-    pi d^2 / 4, the size spread neglected)."""
-    h = cfg.heap
-    return round(h.base_cover_fraction * (h.base_diameter_m / cfg.particles.diameter_m) ** 2)
-
-
 def build_simulation(cfg: HeapConfig, *, threads: int | None, seed: int) -> tuple[Simulation, dict]:
     """The glued base, then the fill in the standing cylinder. Raises ConfigError before any compute."""
     law_pp, law_pw = validated_contact_laws(dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, seed=seed)))
     check_threads(threads)
     h = cfg.heap
     n = particle_count(cfg)
-    n_glued = glued_count(cfg)
+    n_glued = heap_glued_count(cfg)
     radii_all = particle_radii_m(cfg, n + n_glued, seed)
     radii_glued, radii = radii_all[:n_glued], radii_all[n_glued:]
     r_cyl = 0.5 * h.cylinder_diameter_m
@@ -170,14 +162,21 @@ def kinetic_energy_per_grain_j(sim: Simulation) -> float:
 
 
 def rest_guard_j(cfg: HeapConfig, sim: Simulation) -> float:
-    """`heap.kinetic_energy_per_particle_j`, else REST_KE_FACTOR m g d of the mean moving grain."""
+    """`heap.kinetic_energy_per_particle_j`, else `dem.constants.rest_ke_guard_j` (1e-4 m g d, as the silo's
+    settle) of the mean moving grain."""
     if cfg.heap.kinetic_energy_per_particle_j is not None:
         return cfg.heap.kinetic_energy_per_particle_j
     m = moving(sim)
-    return REST_KE_FACTOR * float(sim.mass[m].mean()) * GRAVITY_M_S2 * 2.0 * float(sim.radius[m].mean())
+    return rest_ke_guard_j(float(sim.mass[m].mean()), float(sim.radius[m].mean()))
 
 
 # --------------------------------------------------------------------------- the angle
+
+
+def min_sectors(sectors: int) -> int:
+    """The fewest sectors with a flank line the angle is read from: MIN_SECTOR_FRACTION of them, at least 2
+    (a standard error needs two)."""
+    return max(2, math.ceil(MIN_SECTOR_FRACTION * sectors))
 
 
 def fit_heap_angle(pos_m: np.ndarray, radius_m: np.ndarray, base_top_m: float, *, bin_m: float,
@@ -194,8 +193,12 @@ def fit_heap_angle(pos_m: np.ndarray, radius_m: np.ndarray, base_top_m: float, *
     odd bin whose highest grain lies inside the heap, which would tilt a least-squares line. The heap's angle:
     the mean over the sectors, as a lab reads it around the heap; its standard error: their standard
     deviation over sqrt(their number), so the heap's asymmetry counts, not only the grains' roughness about
-    one line (with fewer than 2 such sectors: one line through all flank points, no standard error). Returns a dict with angle_deg, angle_stderr_deg and the fit's inputs (NaN angle when the
-    flank has fewer than 3 points).
+    one line. That is the azimuthal spread of this one heap, not the scatter from seed to seed: a heap varies
+    as a whole between seeds (its height, its cap), which its own sectors do not see, so two runs differ by more
+    (the measured seed sd, 0.5-1.3 deg at 1500 grains: studies/agreement_heap/results.md, studies/heap_scale).
+    Returns a dict with angle_deg, angle_stderr_deg, n_sectors_used (the sectors with a line) and the fit's
+    inputs; NaN angle and standard error when the flank has fewer than 3 points or fewer than
+    MIN_SECTOR_FRACTION of the sectors (at least 2) have a line (`min_sectors`).
     """
     x, y = pos_m[:, 0], pos_m[:, 1]
     r = np.hypot(x, y)
@@ -214,19 +217,18 @@ def fit_heap_angle(pos_m: np.ndarray, radius_m: np.ndarray, base_top_m: float, *
     flank = (s_h >= lo) & (s_h <= hi)
     result = {"angle_deg": math.nan, "angle_stderr_deg": math.nan, "heap_height_m": height,
               "flank_height_m": [lo, hi], "n_surface": int(surf.size), "n_flank": int(flank.sum()),
-              "bin_m": bin_m, "sectors": sectors, "sector_angles_deg": [],
+              "bin_m": bin_m, "sectors": sectors, "sector_angles_deg": [], "n_sectors_used": 0,
               "surface": {"r_m": s_r.tolist(), "h_m": s_h.tolist(), "sector": s_sector.tolist()}}
     if flank.sum() < 3:
         return result
-    slope = theilslopes(s_h[flank], s_r[flank])[0]
-    result["angle_deg"] = math.degrees(math.atan(-slope))
     per_sector = []
     for k in range(sectors):
         sel = flank & (s_sector == k)
         if sel.sum() >= 3 and np.ptp(s_r[sel]) > 0:
             per_sector.append(math.degrees(math.atan(-theilslopes(s_h[sel], s_r[sel])[0])))
     result["sector_angles_deg"] = per_sector
-    if len(per_sector) >= 2:
+    result["n_sectors_used"] = len(per_sector)
+    if len(per_sector) >= min_sectors(sectors):
         result["angle_deg"] = float(np.mean(per_sector))
         result["angle_stderr_deg"] = float(np.std(per_sector, ddof=1) / math.sqrt(len(per_sector)))
     fit_r = s_r[flank]
@@ -270,12 +272,13 @@ def _run_phase(sim: Simulation, phase: _Phase, check_steps: int, max_steps: int,
 def run_phases(sim: Simulation, cfg: HeapConfig, run_state: dict, ckpt: RunCheckpoint | None, *, progress: bool,
                vtk, vtk_every: int | None, wall_s) -> dict:
     """Settle, lift, rest, each skipped when the checkpoint resumes after it (its info in `run_state`);
-    `wall_s()`: the run's wall time so far, for checkpoints. Returns {"status", "reason", "phases": {name:
-    info with perf}}."""
+    `wall_s()`: the run's wall time so far, for checkpoints; the rest guard: run_state["ke_guard_j"] (`run_heap`
+    sets it at the build). Returns {"status", "reason", "phases": {name: info with perf; steps: the phase's,
+    session_steps: this session's}}."""
     h = cfg.heap
     dt = sim.dt_s
     check = max(1, round(h.check_every_s / dt))
-    guard = rest_guard_j(cfg, sim)
+    guard = run_state["ke_guard_j"]
     d_max = max_diameter_m(cfg.particles)
     cyl = sim.walls[CYLINDER_WALL]
     order = ("settle", "settle_more", "lift", "rest")
@@ -307,7 +310,9 @@ def run_phases(sim: Simulation, cfg: HeapConfig, run_state: dict, ckpt: RunCheck
         info = _run_phase(sim, phase, check, n_max, done_when,
                           None if ckpt is None else ckpt.phase_state(name),
                           None if ckpt is None else ckpt.on_chunk(sim, name, wall_s, vtk))
-        info.update(phase.close(), time_s=info["steps"] * dt, kinetic_energy_per_grain_j=kinetic_energy_per_grain_j(sim),
+        perf = phase.close()  # this session's: on a resumed phase its steps are not the phase's
+        perf["session_steps"] = perf.pop("steps")
+        info.update(perf, time_s=info["steps"] * dt, kinetic_energy_per_grain_j=kinetic_energy_per_grain_j(sim),
                     ke_guard_j=guard)
         done_phases[name] = info
         if not info["ok"]:
@@ -350,6 +355,8 @@ def run_heap(cfg: HeapConfig, *, out_dir: str | Path | None = None, threads: int
                     seed=seed, version=version, resume_across_versions=resume_across_versions,
                     vtk_every=vtk_every, t_start=t_start)
     out, ckpt, run_state, vtk, wall_s = run.out, run.ckpt, run.run_state, run.vtk, run.wall_s
+    if "ke_guard_j" not in run_state:  # once, of the grains as built: a resumed run keeps it (grains may be lost)
+        run_state["ke_guard_j"] = rest_guard_j(cfg, sim)
     res = run_phases(sim, cfg, run_state, ckpt, progress=progress, vtk=vtk, vtk_every=vtk_every, wall_s=wall_s)
     if out is not None and vtk is None:  # the heap as it came to rest, so its surface can be fitted again
         vtk = output.VtkSeriesWriter(out)
@@ -360,8 +367,13 @@ def run_heap(cfg: HeapConfig, *, out_dir: str | Path | None = None, threads: int
     # fitted also when the heap never came to rest (kept, as a diagnosis of how flat it had spread)
     fit = heap_angle(sim, cfg, build_info["base_top_m"]) if "rest" in res["phases"] else None
     status, reason = res["status"], res["reason"]
-    if status == "ok" and not math.isfinite(fit["angle_deg"]):
+    if status == "ok" and fit["n_flank"] < 3:
         status, reason = "failed", f"fit: only {fit['n_flank']} surface grains on the flank (a heap too flat or too small)"
+    elif status == "ok" and not math.isfinite(fit["angle_deg"]):
+        status, reason = "failed", (
+            f"fit: a flank line in only {fit['n_sectors_used']} of {fit['sectors']} sectors (at least "
+            f"{min_sectors(fit['sectors'])}, MIN_SECTOR_FRACTION): a heap too small or lopsided for "
+            "heap.azimuth_sectors; lower it")
     wall = wall_s()
     angle = fit["angle_deg"] if status == "ok" else None
     stderr = fit["angle_stderr_deg"] if status == "ok" else None
@@ -373,9 +385,7 @@ def run_heap(cfg: HeapConfig, *, out_dir: str | Path | None = None, threads: int
         "particle_steps_per_s": sim.particle_steps / wall if wall > 0 else None,
         "threads": sim.threads, "seed": seed, "parameters": config_to_dict(cfg), "dem_version": version,
         "package_version": dem.__version__,
-        "versions": {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
-        "host": platform.node(), "cpu": {"model": cpu_model(), "logical_cores": os.cpu_count()},
-        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **provenance(),
         "checkpoint": None if ckpt is None else ckpt.summary(),
     }
     if out is not None:

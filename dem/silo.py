@@ -11,15 +11,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 
 import dem
@@ -27,12 +24,13 @@ from dem import analysis, engine, geometry, output, walls
 from dem.checkpoint import RunCheckpoint
 from dem.config import (ConfigError, SiloConfig, check_threads, config_to_dict, fill_region_radius_m,
                         fill_z_range_m, longest_settle_s, particle_count, run_time_step_limits, validated_contact_laws)
+from dem.constants import rest_ke_guard_j
 from dem.engine import R_ABOVE, R_BELOW, R_EXIT_MASS, R_TIME
 from dem.insertion import insert_spheres
 from dem.materials import PairLaw
 from dem.phases import Phase, particle_radii_m, start_run, write_frame
 from dem.simulation import Simulation
-from dem.summary import code_version, cpu_model
+from dem.summary import code_version, provenance
 
 _Phase = Phase  # its name here before dem.phases (tests/test_silo.py runs phases with it)
 
@@ -124,7 +122,7 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: Phase, resume: dict | None =
 
     fixed_time: run settle.time_s. quasi_static: after at least settle.time_s, stop at the first check
     (every settle.check_every_s) where YADE's unbalanced-force ratio is below the threshold and the mean
-    kinetic energy per grain is below the guard (default 1e-4 m g d: a grain moving ~1 % of sqrt(g d)).
+    kinetic energy per grain is below the guard (default `dem.constants.rest_ke_guard_j`, 1e-4 m g d).
     resume: the loop state a checkpoint saved; on_chunk(state): called after every check (checkpoints).
     """
     s = cfg.settle
@@ -132,7 +130,7 @@ def settle(sim: Simulation, cfg: SiloConfig, phase: Phase, resume: dict | None =
     mean_mass = float(sim.mass.mean())
     ke_guard = s.kinetic_energy_per_particle_j
     if ke_guard is None:
-        ke_guard = 1e-4 * mean_mass * 9.81 * 2.0 * float(sim.radius.mean())
+        ke_guard = rest_ke_guard_j(mean_mass, float(sim.radius.mean()))
     check_steps = max(1, round(s.check_every_s / dt))
     info = {"mode": s.mode, "ke_guard_j": ke_guard, "criterion_ratio": s.unbalanced_force_ratio}
     t_min = s.time_s
@@ -286,10 +284,7 @@ def run_summary(cfg: SiloConfig, sim: Simulation, phases: PhaseResults, *, seed:
         "parameters": config_to_dict(cfg),
         "dem_version": version,
         "package_version": dem.__version__,
-        "versions": {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
-        "host": platform.node(),
-        "cpu": {"model": cpu_model(), "logical_cores": os.cpu_count()},
-        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **provenance(),
         "state_bytes_per_particle": sim.state_bytes_per_particle(),
         "checkpoint": checkpoint,
     }

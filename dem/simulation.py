@@ -16,6 +16,7 @@ import numba
 import numpy as np
 
 from dem import engine
+from dem.constants import GRAVITY_M_S2
 from dem.contact import HISTORY_WIDTH, HISTORY_WIDTH_EPSD
 from dem.materials import P_ROLL_MODEL, ROLL_EPSD, PairLaw
 from dem.walls import W_ACTIVE, WALL_ROW
@@ -54,7 +55,7 @@ class Simulation:
     """
 
     def __init__(self, positions_m, radii_m, density_kg_m3, law_pp: PairLaw, law_pw: PairLaw, walls, dt_s,
-                 *, domain_lo_m, domain_hi_m, gravity_m_s2=(0.0, 0.0, -9.81), skin_m=None, exit_z_m=-math.inf,
+                 *, domain_lo_m, domain_hi_m, gravity_m_s2=(0.0, 0.0, -GRAVITY_M_S2), skin_m=None, exit_z_m=-math.inf,
                  exit_mode="remove", reinsert_box=None, velocities_m_s=None, threads=None, seed=0,
                  local_damping=0.0):
         pos = np.ascontiguousarray(positions_m, dtype=np.float64).reshape(-1, 3)

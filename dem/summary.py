@@ -1,11 +1,17 @@
-"""What a run's summary.json records of the code and the host: the DEM version and the processor (a scenario's
-summary itself is its own: `dem.silo.run_summary`, `dem.heap.run_heap`)."""
+"""What a run's summary.json records of the code and the host: the DEM version, the library versions, the host and
+its processor, the date (a scenario's summary itself is its own: `dem.silo.run_summary`, `dem.heap.run_heap`;
+both take `provenance()` from here, so the two record the same)."""
 
 from __future__ import annotations
 
+import os
 import platform
 import subprocess
+import time
 from pathlib import Path
+
+import numba
+import numpy as np
 
 import dem
 
@@ -35,3 +41,11 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor()
+
+
+def provenance() -> dict:
+    """The summary's record of where and when it ran: Python / NumPy / Numba versions, the host, its processor
+    and logical cores, the UTC date (speeds and rounding are comparable only with these the same)."""
+    return {"versions": {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
+            "host": platform.node(), "cpu": {"model": cpu_model(), "logical_cores": os.cpu_count()},
+            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}

@@ -137,12 +137,46 @@ def test_a_heap_table_makes_a_heap_config():
     ("base_cover_fraction", 0.7, "heap.base_cover_fraction"),  # beyond random addition's jamming
     ("lift_speed_m_s", -0.1, "heap.lift_speed_m_s"),
     ("settle_max_time_s", 0.3, "heap.settle_max_time_s"),  # below settle_time_s (0.4)
+    # accepted before, then a crash, an endless run or a fit that fails after all the compute (review of the heap):
+    ("base_diameter_m", 1000.0, "heap.base_diameter_m"),  # 4e10 glued grains (a MemoryError in the build)
+    ("base_diameter_m", 0.04, "heap.base_diameter_m"),  # under the 15 deg foot of 150 grains (46.5 mm)
+    ("lift_speed_m_s", 1e4, "heap.lift_speed_m_s"),  # a dam break, not a lift
+    ("lift_speed_m_s", 1e-9, "heap.lift_speed_m_s"),  # ~1e13 lift steps
+    ("check_every_s", 1e-12, "heap.check_every_s"),  # under the time step
+    ("azimuth_sectors", 120, "heap.azimuth_sectors"),  # no bin a grain wide on the flank: a NaN angle
+    ("azimuth_sectors", 360, "heap.azimuth_sectors"),
+    ("surface_bin_m", 1.0, "heap.surface_bin_m"),  # one bin for the whole heap: a NaN angle
+    ("surface_bin_m", 1e-5, "heap.surface_bin_m"),  # bins narrower than a grain: biased low
 ])
 def test_bad_heap_values_are_refused_naming_the_field(key, value, field):
+    """Each refused by the config (so by `dem check` and before any compute) in one line naming the field."""
     doc = tiny_heap_doc()
     doc["heap"][key] = value
-    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")) as err:
         config_from_dict(doc)
+    assert "\n" not in str(err.value)
+
+
+def test_dem_check_refuses_a_lift_that_is_a_dam_break(tmp_path, capsys):
+    from dem.config import config_to_toml
+
+    doc = tiny_heap_doc()
+    cfg_path = tmp_path / "heap.toml"
+    cfg_path.write_text(config_to_toml(config_from_dict(doc)).replace("lift_speed_m_s = 0.2", "lift_speed_m_s = 10000"))
+    assert main(["check", str(cfg_path)]) != 0
+    assert "heap.lift_speed_m_s" in capsys.readouterr().err
+
+
+def test_the_committed_heap_configs_pass_the_check():
+    """The base-foot, glued-count, lift and bin rules admit design-heap, studies/heap_scale/lab_1mm.toml and
+    studies/agreement_heap's matrix (1500 grains on a 130 mm base) and design (3000 on 160 mm) series."""
+    for path in (DESIGN_HEAP, REPO / "studies" / "heap_scale" / "lab_1mm.toml"):
+        assert isinstance(load_config(path), HeapConfig)
+    for count, base_m in ((1500, 0.13), (3000, 0.16)):  # the agreement study's matrix and design series
+        doc = tomllib.loads(DESIGN_HEAP.read_text())
+        doc["particles"]["count"] = count
+        doc["heap"]["base_diameter_m"] = base_m
+        assert isinstance(config_from_dict(doc), HeapConfig)
 
 
 def test_dem_run_on_a_tiny_heap(tmp_path, capsys):
@@ -182,3 +216,79 @@ def test_a_bed_not_at_rest_after_the_settle_time_settles_on(tmp_path):
     assert more["kinetic_energy_per_grain_j"] < more["ke_guard_j"]
     res = run_heap(config_from_dict(tiny_heap_doc(settle_time_s=0.05, settle_max_time_s=0.05)), threads=1)
     assert res.status == "failed" and "heap.settle_max_time_s = 0.05 s" in res.reason
+
+
+def test_gravity_the_rest_guard_and_the_provenance_have_one_home():
+    """g and the rest guard's 1e-4 m g d live in dem.constants, the summary's provenance block in
+    dem.summary.provenance, which the silo's and the heap's summaries both take (they were copies)."""
+    from dem import constants, summary
+
+    for path in (REPO / "dem").glob("*.py"):
+        if path.name != "constants.py":
+            assert "9.81" not in path.read_text(), path.name
+    assert constants.rest_ke_guard_j(2.0, 0.5) == pytest.approx(constants.REST_KE_FACTOR * 2.0 * constants.GRAVITY_M_S2)
+    assert set(summary.provenance()) == {"versions", "host", "cpu", "date_utc"}
+
+
+def _wedge(pos, rad, phi_hi_rad):
+    """The grains of `pos` whose azimuth lies in (0, phi_hi_rad): a cone seen in a few sectors only."""
+    phi = np.arctan2(pos[:, 1], pos[:, 0])
+    keep = (phi > 0.0) & (phi < phi_hi_rad)
+    return pos[keep], rad[keep]
+
+
+@pytest.mark.parametrize("phi_hi_rad, used", [(0.4, 1), (math.pi / 3 - 0.01, 2)])
+def test_fit_needs_a_line_in_half_the_sectors(phi_hi_rad, used):
+    """A cone seen in 1 or 2 of 12 sectors: no angle (before, one sector gave a pooled line with a NaN standard
+    error, two a mean of two sides, both unflagged); the full cone uses all 12."""
+    from dem.heap import MIN_SECTOR_FRACTION, min_sectors
+
+    pos, rad = synthetic_cone(30.0, 0.0015, 0.06, seed=3)
+    fit = fit_heap_angle(pos, rad, 0.0, bin_m=0.003, sectors=12, height_fraction=(0.2, 0.8))
+    assert fit["n_sectors_used"] == 12 and math.isfinite(fit["angle_stderr_deg"])
+    fit = fit_heap_angle(*_wedge(pos, rad, phi_hi_rad), 0.0, bin_m=0.003, sectors=12, height_fraction=(0.2, 0.8))
+    assert fit["n_sectors_used"] == used < min_sectors(12) == math.ceil(MIN_SECTOR_FRACTION * 12)
+    assert math.isnan(fit["angle_deg"]) and math.isnan(fit["angle_stderr_deg"])
+
+
+def test_a_heap_run_cut_mid_lift_resumes_to_the_same_heap(tmp_path, monkeypatch):
+    """A tiny heap cut by an interrupt after a checkpoint in its lift, then resumed: the same angle and standard
+    error as the uninterrupted run (both with checkpoints), and the same step count for every phase (the
+    resumed lift's `steps` is the phase's, this session's under `session_steps`). The rest guard is the one the
+    build computed, kept in the checkpoint: the resumed session does not recompute it from the grains then
+    moving (with grains lost off the rim a polydisperse fill's mean grain changes), which the stand-in below
+    would make 1 J, a heap 'at rest' at once."""
+    from dem import checkpoint as ck, heap
+
+    cfg = config_from_dict(tiny_heap_doc())
+    full = heap.run_heap(cfg, threads=1, checkpoint=tmp_path / "full" / "ck.npz", checkpoint_every_s=0.01)
+    assert full.status == "ok", full.reason
+
+    saver = ck.RunCheckpoint.on_chunk
+
+    def cut_after_a_lift_save(self, sim, phase, wall_s, vtk=None):
+        save = saver(self, sim, phase, wall_s, vtk)
+
+        def on_chunk(state):
+            written = self.file.written
+            save(state)
+            if phase == "lift" and self.file.written > written and state["steps"] > 4000:
+                raise KeyboardInterrupt
+        return on_chunk
+
+    path = tmp_path / "cut" / "ck.npz"
+    monkeypatch.setattr(ck.RunCheckpoint, "on_chunk", cut_after_a_lift_save)
+    with pytest.raises(KeyboardInterrupt):
+        heap.run_heap(cfg, threads=1, checkpoint=path, checkpoint_every_s=0.01)
+    monkeypatch.setattr(ck.RunCheckpoint, "on_chunk", saver)
+    assert ck.read(path)["phase"] == "lift"
+    monkeypatch.setattr(heap, "rest_guard_j", lambda cfg, sim: 1.0)
+    resumed = heap.run_heap(cfg, threads=1, checkpoint=path, checkpoint_every_s=0.01)
+    assert resumed.status == "ok", resumed.reason
+    assert resumed.summary["checkpoint"]["resumed"] == 1
+    phases, full_phases = resumed.summary["phases"], full.summary["phases"]
+    assert phases["lift"]["steps"] == full_phases["lift"]["steps"]  # the rest guard does not enter the lift
+    assert (resumed.angle_deg, resumed.angle_stderr_deg) == (full.angle_deg, full.angle_stderr_deg)
+    assert {k: v["steps"] for k, v in phases.items()} == {k: v["steps"] for k, v in full_phases.items()}
+    assert phases["lift"]["session_steps"] < phases["lift"]["steps"]
+    assert phases["rest"]["ke_guard_j"] == full_phases["rest"]["ke_guard_j"]

@@ -155,6 +155,10 @@ class DemSimulator:
         summary = dict(r.summary or {})
         status, reason, value = self._measured(r.status, r.reason, summary)
         angle = status == "ok" and self.experiment.measurement.quantity == "heap_angle"
+        # the fit's standard error: the azimuthal spread of this heap's sector slopes over sqrt(n), a record of the
+        # run (reports show it), not the seed-to-seed scatter a heap run's angle has (larger: a heap varies as a
+        # whole between seeds; docs/physics.md, "The angle"). Where it stands in as one run's error (a point
+        # validated from one run, bayescal.diagnostics.validate) the surrogate's run scatter bounds it from below
         stderr = r.angle_stderr_deg if angle else None
         return RunOutcome(status=status, rate_kg_s=value, rate_stderr_kg_s=stderr, wall_s=r.wall_s, reason=reason,
                           dem_version=_dem_version(summary), summary=summary)
