@@ -175,7 +175,7 @@ def markdown(res: dict, doc: dict) -> str:
     for series, rows in res["series"].items():
         spec = doc["series"][series]
         over = ", ".join(f"{k} = {v}" for k, v in spec.get("overrides", {}).items())
-        lines += [f"## {series} ({over})", ""]
+        lines += [f"## {series} ({over or 'the base config as it is: ' + doc['study']['base_config']})", ""]
         if not rows:
             lines += ["No set has done runs of both codes yet.", ""]
             continue
