@@ -191,9 +191,26 @@ def test_the_pairs_sweep_puts_the_twins_pairs_where_it_is_told():
     exp = experiment(st)
     pts = pairs_sweep.pair_points(exp)
     committed = np.array(exp.correction.paired.theta)
-    assert np.array_equal(pts[: len(committed)], committed) and len(pts) == len(committed) + 6
     ranked = json.loads(pairs_sweep.NEXT_PAIR.read_text())["candidates"]
+    assert np.array_equal(pts[: len(committed)], committed) and len(pts) == len(committed) + len(ranked)
     assert pts[len(committed), 0] == pytest.approx(ranked[0]["fields"]["mu0"])
     data = simulate(st, np.random.default_rng(0), pairs_theta=pts[:6])
     assert np.array_equal(np.array(data["exp"].correction.paired.theta), pts[:6])
     assert data["exp"].correction.paired.n == 6
+
+
+def test_the_pairs_sweep_keeps_the_points_its_replications_were_made_at(tmp_path, monkeypatch, capsys):
+    """sweep_points fixes the points at the first replication; once the experiment's pairs or the ranking move,
+    the sweep (run and summarise) keeps the fixed ones and says so, so committed replications are never read
+    as made at other points."""
+    from studies.sbc import pairs_sweep, power
+    from studies.sbc.sbc import experiment
+
+    monkeypatch.setattr(pairs_sweep, "POINTS", tmp_path / "points.json")
+    exp = experiment(power.settings())
+    first = pairs_sweep.sweep_points(exp)
+    assert np.array_equal(first, pairs_sweep.pair_points(exp)) and (tmp_path / "points.json").exists()
+    moved = first[::-1].copy()
+    monkeypatch.setattr(pairs_sweep, "pair_points", lambda _exp: moved)
+    assert np.array_equal(pairs_sweep.sweep_points(exp), first)
+    assert "move both files aside" in capsys.readouterr().out

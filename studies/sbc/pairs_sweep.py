@@ -33,6 +33,9 @@ from studies.sbc.power import as_sbc, by_truth, clopper_pearson, load as load_js
 from studies.sbc.sbc import FAMILY_ALPHA, HERE, QUANTITIES, experiment, verdict
 
 RESULTS = HERE / "pairs_sweep.jsonl"
+# the pair points the replications in RESULTS were made at, fixed at the sweep's first replication: the
+# experiment's committed pairs and the next-pair ranking move as pairs are added, the replications do not
+POINTS = HERE / "pairs_sweep_points.json"
 NEXT_PAIR = Path(__file__).resolve().parents[1] / "fidelity" / "next_pair.json"
 K_VALUES = (4, 6, 8, 10)
 STUDIES = 10
@@ -55,6 +58,24 @@ def pair_points(exp) -> np.ndarray:
     return np.vstack([committed] + rows)
 
 
+def sweep_points(exp) -> np.ndarray:
+    """The points of this sweep's replications: those fixed in POINTS, else `pair_points` now (and fixed). When
+    the experiment's pairs or the ranking have moved since, says so: a new sweep starts with RESULTS and POINTS
+    moved aside."""
+    from dem import atomic
+
+    now = pair_points(exp)
+    if not POINTS.exists():
+        atomic.write_text(POINTS, json.dumps({"pair_points": now.tolist(), "names": list(exp.names)}, indent=1) + "\n")
+        return now
+    fixed = np.array(json.loads(POINTS.read_text())["pair_points"], dtype=float)
+    if fixed.shape != now.shape or not np.allclose(fixed, now):
+        print(f"studies.sbc pairs-sweep: the replications in {RESULTS.name} are at the points of {POINTS.name}; the "
+              f"experiment's pairs and the next-pair ranking give others now (move both files aside to sweep those)",
+              flush=True)
+    return fixed
+
+
 def _name_of(exp, key: str) -> str:
     """A parameter's name from next_pair.json's key (the ratio model's parameter names)."""
     if key in exp.names:
@@ -64,7 +85,7 @@ def _name_of(exp, key: str) -> str:
 
 def run(studies: int = STUDIES, reps: int = REPS) -> int:
     st = settings()
-    points = pair_points(experiment(st))
+    points = sweep_points(experiment(st))
     if points.shape[0] < max(K_VALUES):
         raise SystemExit(f"studies.sbc pairs-sweep: {points.shape[0]} pair points, K up to {max(K_VALUES)}")
     done = {(r["k_pairs"], r["study"], r["rep"]) for r in load_jsonl(RESULTS)}
@@ -91,7 +112,7 @@ def summarise() -> dict:
     exp = experiment(st)
     names = list(exp.names) + list(QUANTITIES)
     recs = load_jsonl(RESULTS)
-    out: dict = {"pipeline": PIPELINE, "family_alpha": FAMILY_ALPHA, "pair_points": pair_points(exp).tolist(),
+    out: dict = {"pipeline": PIPELINE, "family_alpha": FAMILY_ALPHA, "pair_points": sweep_points(exp).tolist(),
                  "names": list(exp.names), "rows": []}
     for k in K_VALUES:
         mine = [r for r in recs if r["k_pairs"] == k]
