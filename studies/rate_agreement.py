@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 
 from bench.liggghts import run_reference
-from studies.run_lock import run_in_pool, run_whole, runs_to_run
+from studies.run_lock import print_status, run_in_pool, run_whole, runs_to_run
 
 
 def read_summary(run) -> dict | None:
@@ -51,15 +51,11 @@ def execute(doc: dict, run, make: Callable[[Path], dict]) -> tuple[str, str]:
 
 def cmd_status(doc: dict, runs: list) -> int:
     """Per series: done / all, the failed runs, each done run's rate and wall time."""
-    for series in doc["series"]:
-        items = [(r, read_summary(r)) for r in runs if r.series == series]
-        done = [(r, s) for r, s in items if s and s["status"] == "ok"]
-        failed = [r.name for r, s in items if s and s["status"] != "ok"]
-        print(f"{series}: {len(done)}/{len(items)} done" + (f", failed: {', '.join(failed)}" if failed else ""))
-        for r, s in done:
-            fit = run_rate(doc, r)
-            print(f"  {r.name}: {fit.rate_kg_s:.4f} +- {fit.stderr_kg_s:.4f} kg/s  ({s['wall_s']:.0f} s)")
-    return 0
+    def describe(r, s) -> str:
+        fit = run_rate(doc, r)
+        return f"{fit.rate_kg_s:.4f} +- {fit.stderr_kg_s:.4f} kg/s  ({s['wall_s']:.0f} s)"
+
+    return print_status(doc, runs, read_summary, describe)
 
 
 def cmd_run(doc: dict, runs: list, args, task: Callable, order: Callable) -> int:

@@ -28,6 +28,18 @@ def study_parser(doc: str, *, series_help: str, workers_help: str, analyse_help:
     return ap, sub, run
 
 
+def print_status(doc: dict, runs: list, read_summary: Callable, describe: Callable) -> int:
+    """Per series of a study: done / all, the failed runs, and ``describe(run, summary)`` of each done run."""
+    for series in doc["series"]:
+        items = [(r, read_summary(r)) for r in runs if r.series == series]
+        done = [(r, s) for r, s in items if s and s["status"] == "ok"]
+        failed = [r.name for r, s in items if s and s["status"] != "ok"]
+        print(f"{series}: {len(done)}/{len(items)} done" + (f", failed: {', '.join(failed)}" if failed else ""))
+        for r, s in done:
+            print(f"  {r.name}: {describe(r, s)}")
+    return 0
+
+
 def runs_to_run(runs: list, read_summary: Callable, retry_failed: bool, wanted: Callable = lambda run: True) -> list:
     """The runs ``wanted`` selects that have no summary yet; with ``retry_failed`` also those whose summary
     says they failed, their folder removed first so that they start clean (a done run is never redone)."""

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.liggghts.run_reference import LiggghtsError, parse_log
-from studies.run_lock import run_in_pool, run_whole, runs_to_run
+from studies.run_lock import print_status, run_in_pool, run_whole, runs_to_run
 
 HERE = Path(__file__).resolve().parent
 STUDY = HERE / "study.toml"
@@ -373,15 +373,11 @@ def _run_liggghts(doc: dict, run: Run, out: Path) -> dict:
 
 
 def cmd_status(doc: dict, runs: list[Run], _args) -> int:
-    for series in doc["series"]:
-        items = [(r, read_summary(r)) for r in runs if r.series == series]
-        done = [(r, s) for r, s in items if s and s["status"] == "ok"]
-        failed = [r.name for r, s in items if s and s["status"] != "ok"]
-        print(f"{series}: {len(done)}/{len(items)} done" + (f", failed: {', '.join(failed)}" if failed else ""))
-        for r, s in done:
-            fit = run_angle(doc, r)
-            print(f"  {r.name}: {fit['angle_deg']:.2f} +- {fit['angle_stderr_deg']:.2f} deg  ({s['wall_s']:.0f} s)")
-    return 0
+    def describe(r, s) -> str:
+        fit = run_angle(doc, r)
+        return f"{fit['angle_deg']:.2f} +- {fit['angle_stderr_deg']:.2f} deg  ({s['wall_s']:.0f} s)"
+
+    return print_status(doc, runs, read_summary, describe)
 
 
 def cmd_run(doc: dict, runs: list[Run], args) -> int:
