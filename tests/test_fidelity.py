@@ -264,6 +264,18 @@ seeds = [1]
     toml.write_text(toml.read_text().replace("extra = [[0.05, 0.05]]", "extra = [[0.9, 0.05]]"))
     with pytest.raises(SystemExit, match="inside the box"):
         load_study(toml)
+    # extra_points: a point that also changes a field outside the box (a pair at another density), after the
+    # hypercube and the extra rows; a box field missing or outside its box is refused in one line
+    extra_point = ('extra = [[0.05, 0.05]]\nextra_points = [{ "particle_particle.static_friction" = 0.05, '
+                   '"particle_particle.rolling_friction" = 0.05, "particles.density_kg_m3" = 3000.0 }]')
+    toml.write_text(toml.read_text().replace("extra = [[0.9, 0.05]]", extra_point))
+    more = load_study(toml)[1]
+    assert [r.name for r in more] == [f"s-p{k:02d}-d3-s1" for k in range(7)]
+    assert more[6].overrides["particles.density_kg_m3"] == 3000.0 and more[5].overrides["particles.density_kg_m3"] == 2000.0
+    assert [r.overrides for r in more[:6]] == [r.overrides for r in runs]
+    toml.write_text(toml.read_text().replace('"particle_particle.rolling_friction" = 0.05, "particles', '"particles'))
+    with pytest.raises(SystemExit, match=r"extra_points\[0\] must give particle_particle.rolling_friction inside"):
+        load_study(toml)
     toml.write_text(toml.read_text().replace('points = "p"', 'points = "q"'))
     with pytest.raises(SystemExit, match="not a \\[point_sets"):
         load_study(toml)

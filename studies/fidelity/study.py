@@ -87,8 +87,10 @@ def mass_held_count(overrides: dict, density_kg_m3: float, series: str) -> int:
 
 def point_set(doc: dict, name: str, where: str) -> list[dict]:
     """The points of ``[point_sets.NAME]``: a seeded Latin hypercube of ``n`` points over ``box`` (dotted DEM
-    fields and their [low, high]), then the ``extra`` points (values in the box's field order), each value
-    rounded to POINT_DECIMALS decimals so the run's parameters read as they were meant."""
+    fields and their [low, high]), then the ``extra`` points (values in the box's field order), then the
+    ``extra_points`` tables (every box field inside its box, plus other dotted DEM fields the point changes: a
+    pair at another density or restitution), each value rounded to POINT_DECIMALS decimals so the run's
+    parameters read as they were meant."""
     from scipy.stats import qmc
 
     ps = doc.get("point_sets", {}).get(name)
@@ -104,7 +106,20 @@ def point_set(doc: dict, name: str, where: str) -> list[dict]:
             raise SystemExit(f"study.toml: point_sets.{name}.extra {extra} must give {len(fields)} values "
                              f"({', '.join(fields)}) inside the box")
         rows.append([float(v) for v in extra])
-    return [{f: round(float(v), POINT_DECIMALS) for f, v in zip(fields, row)} for row in rows]
+    points = [{f: round(float(v), POINT_DECIMALS) for f, v in zip(fields, row)} for row in rows]
+    for k, table in enumerate(ps.get("extra_points", [])):
+        where_k = f"study.toml: point_sets.{name}.extra_points[{k}]"
+        if not isinstance(table, dict):
+            raise SystemExit(f"{where_k} must be a table of dotted DEM fields and values")
+        for f, a, b in zip(fields, lo, hi):
+            if not isinstance(table.get(f), (int, float)) or not a <= table[f] <= b:
+                raise SystemExit(f"{where_k} must give {f} inside the box [{a:g}, {b:g}]")
+        for f, v in table.items():
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                raise SystemExit(f"{where_k}.{f} = {v!r} must be a number")
+        points.append({**{f: round(float(table[f]), POINT_DECIMALS) for f in fields},
+                       **{f: round(float(v), POINT_DECIMALS) for f, v in table.items() if f not in fields}})
+    return points
 
 
 def base_config(doc: dict):
