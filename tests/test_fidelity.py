@@ -379,6 +379,43 @@ def test_end_to_end_verdict_says_either_way(tmp_path, monkeypatch, offset, consi
     assert [g["checked"] for g in res["groups"] if g["particle_wall_friction"] == 0.3] == [False]
 
 
+@pytest.mark.parametrize("density_effect, same", [(0.0, True), (0.05, False)])
+def test_a_pair_repeating_frictions_at_another_density_is_compared_and_held_out_with_its_twin(
+        tmp_path, monkeypatch, density_effect, same):
+    # issue 27 item 2: p08 repeats p00's frictions at rho 3000. Its ratio is compared with p00's (a ratio that
+    # depends on the frictions only: the same within the runs' 0.3 % noise, so chi-square p >= 0.05; 5 %
+    # higher at rho 3000 is ~12 combined standard errors: refused), and the held-out refit leaves the two out
+    # together (group p00), so the twin cannot predict it: with the effect its z is as large as p00's
+    from studies.fidelity import analyse, study
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0)
+    twin = {r.name: r for r in runs}
+    mu, mur = "particle_particle.static_friction", "particle_particle.rolling_friction"
+    base_design, base_fine = twin["pairs_design-p00-d3-s1"], twin["pairs_fine_emptying-p00-d3-s1"]
+    for base, factor in ((base_design, 1.5), (base_fine, 1.5 * (1 + density_effect))):
+        summary = json.loads((base.folder / "summary.json").read_text())
+        ov = {**base.overrides, "particles.density_kg_m3": 3000.0}
+        run = study.Run(base.name.replace("p00", "p08"), base.series, "a", 0.003, 1, ov, "p08")
+        run.folder.mkdir(parents=True)
+        run.folder.joinpath("summary.json").write_text(json.dumps(
+            {"status": "ok", "rate_kg_s": summary["rate_kg_s"] * factor,
+             "rate_stderr_kg_s": summary["rate_stderr_kg_s"] * factor}))
+        runs.append(run)
+    pairs = analyse.paired_runs(doc, runs)
+    rows = {r["point"]: r for r in pairs["fine"]["pairs_fine_emptying"]}
+    assert rows["p08"]["group"] == "p00" and rows["p08"]["changes"] == {"particles.density_kg_m3": 3000.0}
+    assert rows["p00"]["changes"] == {} and rows["p01"]["group"] == "p01"
+    (group,) = pairs["frictions_only"]
+    assert group["group"] == "p00" and group["same"]["verdict"] is same
+    (changed,) = group["changed"]
+    assert changed["minus_base"] == pytest.approx(rows["p00"]["ratio"] * density_effect, abs=0.01)
+    assert (abs(changed["z"]) < 3.0) is same
+    held = {r["point"]: r for r in analyse.held_out_pairs(doc, pairs)["rows"]}
+    assert held["p08"]["predicted"] == pytest.approx(held["p00"]["predicted"], rel=1e-9)
+    assert {(r["fields"][mu], r["fields"][mur]) for r in (held["p00"], held["p08"])} == {
+        (rows["p00"]["fields"][mu], rows["p00"]["fields"][mur])}
+
+
 def test_runs_table_keeps_a_point_set_series_points_apart():
     # two points of one series, the first with two seeds: two rows, each the mean over its own seeds only
     # (one row over both points would average different parameters: 0.35 here, no rate of either)

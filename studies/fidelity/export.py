@@ -4,7 +4,8 @@
 
 writes one row per pair of PAIRS_DESIGN and PAIRS_FINE_MODEL runs at the same point of the pairs point set,
 in the experiment's parameter names and units (`[correction] paired_runs`, read by
-bayescal.experiment.paired_runs), with the point as the row's group. Before writing, each design run's DEM
+bayescal.experiment.paired_runs), with the row's point as its group (for a pair that repeats another's frictions at
+another density or restitution, that point: the two are held out together). Before writing, each design run's DEM
 model is compared field by field with the experiment's DEM model at that run's parameters: a ratio learnt
 on another design model would correct the wrong rate, so any difference stops the command in one line
 naming the field.
@@ -56,7 +57,7 @@ def pairs_rows(doc: dict, runs: list, experiment) -> list[dict]:
                     f"its parameters: {key} = {design[key]!r} in the run, {value!r} in the experiment; point the "
                     f"experiment's [dem] config at the model of series {PAIRS_DESIGN} (or rerun that series)")
         rows.append({**params, RATES[0]: p["design_rate_kg_s"], RATES[1]: p["fine_rate_kg_s"],
-                     STDERRS[0]: p["design_se_kg_s"], STDERRS[1]: p["fine_se_kg_s"], GROUP: p["point"]})
+                     STDERRS[0]: p["design_se_kg_s"], STDERRS[1]: p["fine_se_kg_s"], GROUP: p["group"]})
     return rows
 
 

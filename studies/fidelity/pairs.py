@@ -84,8 +84,8 @@ def paired_runs(doc: dict, runs: list) -> dict:
             ratio, ratio_se = _quotient(wf, ef, wd, ed)
             rows.append({"point": r.point, "fields": {f: r.overrides[f] for f in fields}, "design_run": rd.name,
                          "fine_run": r.name, "design_rate_kg_s": wd, "design_se_kg_s": ed, "fine_rate_kg_s": wf,
-                         "fine_se_kg_s": ef, "ratio": ratio, "ratio_se": ratio_se})
-        out["fine"][fine] = sorted(rows, key=lambda x: x["point"])
+                         "fine_se_kg_s": ef, "ratio": ratio, "ratio_se": ratio_se, "design_overrides": rd.overrides})
+        out["fine"][fine] = _grouped(sorted(rows, key=lambda x: x["point"]))
     # where both fine candidates are done: the paper's procedure over the column at the paper's fill height
     # (the emptying's own effect, head aside); constant across the points would let the cheaper column
     # carry the parameter dependence
@@ -101,6 +101,40 @@ def paired_runs(doc: dict, runs: list) -> dict:
         out["column_stands_in"] = same_ratio(out["emptying_over_column"])
     if len(out["fine"].get(PAIRS_FINE_MODEL, [])) >= 2:
         out["constant_factor_would_do"] = same_ratio(out["fine"][PAIRS_FINE_MODEL])
+    out["frictions_only"] = frictions_only(out["fine"].get(PAIRS_FINE_MODEL, []))
+    return out
+
+
+def _grouped(rows: list[dict]) -> list[dict]:
+    """Each row with its ``group``, the first point at the same pair fields, and its ``changes`` against that
+    point's design run (the fields it sets otherwise, seed aside): a pair that repeats another's frictions at
+    another density or restitution is held out with it and compared with it."""
+    bases: dict = {}
+    for row in rows:
+        overrides = row.pop("design_overrides")
+        base_point, base_overrides = bases.setdefault(tuple(sorted(row["fields"].items())), (row["point"], overrides))
+        row["group"] = base_point
+        row["changes"] = {k: v for k, v in overrides.items() if k != "run.seed" and base_overrides.get(k) != v}
+    return rows
+
+
+def frictions_only(rows: list[dict]) -> list[dict]:
+    """Does the ratio depend on the pair fields only? Per group of pairs at the same pair fields (one at the
+    pairs' own density and restitution, the others each changing one, ``changes``): whether their ratios are one
+    value (:func:`same_ratio`), and each changed pair's ratio minus the group's own with its z (the two
+    standard errors in quadrature)."""
+    out = []
+    for group in sorted({r["group"] for r in rows}):
+        members = [r for r in rows if r["group"] == group]
+        base = next((r for r in members if not r["changes"]), None)
+        if len(members) < 2 or base is None:
+            continue
+        diffs = [{"point": r["point"], "changes": r["changes"], "ratio": r["ratio"], "ratio_se": r["ratio_se"],
+                  "minus_base": r["ratio"] - base["ratio"],
+                  "z": (r["ratio"] - base["ratio"]) / math.hypot(r["ratio_se"], base["ratio_se"])}
+                 for r in members if r is not base]
+        out.append({"group": group, "fields": base["fields"], "base_ratio": base["ratio"],
+                    "base_ratio_se": base["ratio_se"], "changed": diffs, "same": same_ratio(members)})
     return out
 
 
@@ -138,13 +172,15 @@ def _ratio_model(doc: dict, fields: list[str], rows: list[dict], min_pairs: int 
     rc = RatioCorrection([box[f][0] for f in fields], [box[f][1] for f in fields], fields,
                          n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
     return rc.fit([[p["fields"][f] for f in fields] for p in rows], [p["design_rate_kg_s"] for p in rows],
-                  [p["fine_rate_kg_s"] for p in rows], design_stderr_kg_s=[p["design_se_kg_s"] for p in rows],
+                  [p["fine_rate_kg_s"] for p in rows], groups=[p.get("group", p["point"]) for p in rows],
+                  design_stderr_kg_s=[p["design_se_kg_s"] for p in rows],
                   fine_stderr_kg_s=[p["fine_se_kg_s"] for p in rows], min_pairs=min_pairs)
 
 
 def held_out_pairs(doc: dict, pairs: dict) -> dict:
     """Each PAIRS_FINE_MODEL pair against the ratio model *refitted* on the others, every hyperparameter
-    again (RatioCorrection.cross_validate, issue 27 item 1): per pair the measured ratio, the prediction with
+    again (RatioCorrection.cross_validate, issue 27 item 1; the pairs of one group, at the same pair fields,
+    left out together: a repeat at another density must not predict its twin): per pair the measured ratio, the prediction with
     its 95 % band and z; ``holds`` when every |z| <= HELD_OUT_Z_MAX. A refit needs min_refit_pairs pairs (one
     fewer than the likelihood's model: a plane through the pair fields), so a model at its minimum can be
     checked at all."""

@@ -196,6 +196,14 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
         lines += ["", same(c, f"Fine / design ({PAIRS_FINE_MODEL})")
                   + ("**one constant factor would do** for the correction." if c["verdict"] else
                      "**one constant factor would not do**: the correction must depend on the parameters.")]
+    for g in pairs.get("frictions_only", []):
+        c = g["same"]
+        changed = "; ".join(f"{d['point']} ({_fields_text(d['changes'])}) {d['ratio']:.3f} ± {d['ratio_se']:.3f}, "
+                            f"{d['minus_base']:+.3f} (z {d['z']:+.2f})" for d in g["changed"])
+        lines += ["", f"Does the ratio depend on the frictions only? At {g['group']}'s ({_fields_text(g['fields'])}) "
+                      f"{g['base_ratio']:.3f} ± {g['base_ratio_se']:.3f}; {changed}. " + same(c, "Fine / design")
+                  + ("**one ratio** at these frictions." if c["verdict"] else
+                     "**the ratio moves** with the changed field: the correction must depend on it.")]
     held = pairs.get("held_out") or {}
     if held.get("rows"):
         verdict = ("**holds**" if held["holds"] else "**FAILS**")
