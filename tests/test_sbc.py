@@ -170,14 +170,109 @@ def test_the_committed_column_sbc_is_its_replications():
 
 
 def test_the_committed_power_table_is_its_replications():
-    records = power.load()
+    # a table per pair count with replications (power.k_present), each what its own file gives, at the first K
+    # fixed points; power.md is generated from them, not typed
+    ks = power.k_present()
     committed = json.loads((sbc.HERE / "power.json").read_text())
-    t = power.table(records)
-    assert committed["n_studies"] == t["n_studies"] and committed["reps_per_study"] == t["reps_per_study"]
-    for p, row in t["pipelines"].items():
-        for rule in ("data_informed", "parameters_only"):
-            assert committed["pipelines"][p][rule]["rejected"] == row[rule]["rejected"], (p, rule)
-    assert committed["defects_rejected"] == t["defects_rejected"]
+    assert power.K_PAIRS in ks and committed["k_pairs"] == ks
+    tables = [power.table(power.load(power.results_path(k)), k) for k in ks]
+    for t in tables:
+        c = committed["tables"][str(t["k_pairs"])]
+        assert c["n_studies"] == t["n_studies"] and c["reps_per_study"] == t["reps_per_study"]
+        assert c["pair_points"] == power.pair_points(t["k_pairs"]).tolist() and c["results"] == t["results"]
+        for p, row in t["pipelines"].items():
+            for rule in ("data_informed", "parameters_only"):
+                assert c["pipelines"][p][rule]["rejected"] == row[rule]["rejected"], (t["k_pairs"], p, rule)
+        assert c["defects_rejected"] == t["defects_rejected"] and c["correct_nominal"] == t["correct_nominal"]
+    assert (sbc.HERE / "power.md").read_text() == power.write_md(tables)
+
+
+def test_the_committed_replications_are_what_the_code_gives_now():
+    # bit for bit: a replication of the power study (4 pairs; and of the 8-pair one once run) and of the pairs
+    # sweep (4 and 8 pairs) recomputed from the code. The study's campaign and the pairs come from the fixed
+    # points, not experiments/proppant_column_pairs.csv: with the fifth pair in that file the campaign's random
+    # stream moved and neither committed study could be rerun or resumed as it was made
+    from studies.sbc import pairs_sweep
+
+    st = power.settings()
+    X, sur0 = power.study_campaign(0, st)
+    committed = {4: power.load(power.RESULTS)[1]}
+    k8 = power.load(power.results_path(8))
+    if k8:
+        committed[8] = k8[1]
+    for k, rec in committed.items():
+        assert (rec["study"], rec["rep"]) == (0, 1)
+        assert power.replicate(0, 1, st, X, sur0, pairs_theta=power.pair_points(k), seed_key=power.seed_key(k)) == rec
+    sweep = {r["k_pairs"]: r for r in pairs_sweep.load_jsonl(pairs_sweep.RESULTS) if (r["study"], r["rep"]) == (0, 1)}
+    for k in (4, 8):
+        rec = power.replicate(0, 1, st, X, sur0, only=(pairs_sweep.PIPELINE,), pairs_theta=power.pair_points(k),
+                              seed_key=(k,))
+        assert {"k_pairs": k, **rec} == sweep[k]
+
+
+def test_a_power_study_at_k_pairs_has_its_own_file_points_and_seeds(tmp_path, monkeypatch):
+    # `power run --pairs K`: its replications in power_k{K}_replications.jsonl, the twin's pairs at the first K
+    # fixed points, seeds of its own; resumed, it adds only the missing replications
+    monkeypatch.setattr(power, "HERE", tmp_path)
+    calls = []
+    real = power.replicate
+
+    def spy(study, rep, st, X, sur0, **kw):
+        calls.append((study, rep, kw["pairs_theta"].copy(), kw["seed_key"]))
+        return real(study, rep, st, X, sur0, **kw)
+
+    monkeypatch.setattr(power, "replicate", spy)
+    st = replace(power.settings(), is_draws=500, gp_restarts=0)
+    power.run(1, 2, 6, st)
+    first = (tmp_path / "power_k6_replications.jsonl").read_text().splitlines()
+    power.run(1, 3, 6, st)
+    lines = (tmp_path / "power_k6_replications.jsonl").read_text().splitlines()
+    assert len(first) == 2 and lines[:2] == first and len(lines) == 3
+    assert [(s, r) for s, r, _, _ in calls] == [(0, 0), (0, 1), (0, 2)]
+    assert all(np.array_equal(p, power.fixed_points()[:6]) and key == (power.K_SEED_OFFSET + 6,)
+               for _, _, p, key in calls)
+    assert power.results_path(power.K_PAIRS) == power.RESULTS and power.seed_key(power.K_PAIRS) == ()
+
+
+def test_a_pair_count_the_points_cannot_give_is_refused_before_any_compute(monkeypatch):
+    from studies.sbc import cli
+
+    n = len(power.fixed_points())
+    monkeypatch.setattr(power, "run", lambda *a, **k: pytest.fail("computed"))
+    monkeypatch.setattr(power, "study_campaign", lambda *a, **k: pytest.fail("computed"))
+    for k in (power.MIN_PAIRS - 1, n + 1):
+        with pytest.raises(SystemExit) as e:
+            cli.main(["power", "run", "--pairs", str(k)])
+        msg = str(e.value)
+        assert f"--pairs {k}" in msg and str(n) in msg and "\n" not in msg
+    with pytest.raises(SystemExit, match="is for `power run`"):
+        cli.main(["power", "summarise", "--pairs", "8"])
+    assert power.pair_points(n).shape == (n, 4)
+
+
+def test_the_k_pair_seeds_meet_no_committed_stream():
+    # numpy pads a seed key shorter than 4 words with zeros, so keys of different lengths can meet: the
+    # K = 4 study's rep 0 is its campaign's stream, and the sweep's rep 0 at K is this study K's rep `study`.
+    # A study at other K (power.seed_key) meets neither these nor the sweep's nor the campaigns'
+    first = lambda key: np.random.default_rng(key).integers(2**63)
+    S = power.POWER_SEED
+    used = {first([S, s]) for s in range(power.STUDIES)}
+    used |= {first([S, s, r]) for s in range(power.STUDIES) for r in range(power.REPS)}
+    used |= {first([S, k, s, r]) for k in (4, 6, 8, 10) for s in range(10) for r in range(power.REPS)}
+    assert first([S, 4, 3, 0]) == first([S, 4, 3])  # the padding this guards against
+    for k in (5, 8, 10):
+        new = {first([S, *power.seed_key(k), s, r]) for s in range(power.STUDIES) for r in range(power.REPS)}
+        assert len(new) == power.STUDIES * power.REPS and not new & used
+
+
+def test_the_pair_points_are_named_as_the_fidelity_study_names_them():
+    # each pair of experiments/proppant_column_pairs.csv (its group is the fidelity study's point) is named
+    # so by power.pair_labels; the fixed points hold no point twice
+    exp = sbc.experiment(power.settings())
+    pairs = exp.correction.paired
+    assert power.pair_labels(np.array(pairs.theta)) == list(pairs.groups)
+    labels = power.pair_labels(power.fixed_points())
+    assert "?" not in labels and len(set(labels)) == len(labels)
 
 
 def test_the_pairs_sweep_puts_the_twins_pairs_where_it_is_told():

@@ -24,6 +24,9 @@ def main(argv: list[str] | None = None) -> int:
     sw = sub.add_parser("pairs-sweep", help="the correct pipeline's SBC against the number of paired runs "
                                             "(studies/sbc/pairs_sweep.py)")
     sw.add_argument("action", choices=("run", "summarise"))
+    pw.add_argument("--pairs", type=int, default=None, metavar="K",
+                    help="run: the twin's pairs at the first K points of pairs_sweep_points.json (default "
+                         "power.K_PAIRS); summarise writes a table per K present")
     for q in (pw, sw):
         q.add_argument("--studies", type=int, default=None, help="repeated studies (default: the module's STUDIES)")
         q.add_argument("--reps", type=int, default=None, help="replications per study (default: the module's REPS)")
@@ -33,7 +36,14 @@ def main(argv: list[str] | None = None) -> int:
 
         if (a.studies is not None and a.studies < 1) or (a.reps is not None and a.reps < power.MIN_REPS):
             ap.error(f"--studies must be >= 1 and --reps >= {power.MIN_REPS}")
-        return (power if a.command == "power" else pairs_sweep).main(a.action, a.studies, a.reps)
+        if a.command == "pairs-sweep":
+            return pairs_sweep.main(a.action, a.studies, a.reps)
+        if a.pairs is not None:
+            if a.action != "run":
+                raise SystemExit("studies.sbc power: --pairs is for `power run`; `power summarise` writes a table "
+                                 "per pair count present")
+            power.pair_points(a.pairs)  # a K the points file cannot give refused here, before any compute
+        return power.main(a.action, a.studies, a.reps, a.pairs)
     if a.command == "run":
         if a.reps < 1 or a.workers < 1:
             ap.error("--reps and --workers must be >= 1")

@@ -29,13 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-from studies.sbc.power import as_sbc, by_truth, clopper_pearson, load as load_jsonl, replicate, settings, study_campaign
+from studies.sbc.power import (POINTS, as_sbc, by_truth, clopper_pearson, load as load_jsonl, replicate, settings,
+                               study_campaign)
 from studies.sbc.sbc import FAMILY_ALPHA, HERE, QUANTITIES, experiment, verdict
 
 RESULTS = HERE / "pairs_sweep.jsonl"
-# the pair points the replications in RESULTS were made at, fixed at the sweep's first replication: the
-# experiment's committed pairs and the next-pair ranking move as pairs are added, the replications do not
-POINTS = HERE / "pairs_sweep_points.json"
+# POINTS (power.POINTS, pairs_sweep_points.json): the pair points the replications in RESULTS were made at,
+# fixed at the sweep's first replication: the experiment's committed pairs and the next-pair ranking move as
+# pairs are added, the replications do not (the power study's K pairs are its first K)
 NEXT_PAIR = Path(__file__).resolve().parents[1] / "fidelity" / "next_pair.json"
 K_VALUES = (4, 6, 8, 10)
 STUDIES = 10

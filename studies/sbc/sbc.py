@@ -32,7 +32,7 @@ pipeline passes the whole verdict in at least 1 - FAMILY_ALPHA of studies.
 
     python -m studies.sbc run [--layout silo|column] [--reps 100] [--workers 1]   # resumable: done ones kept
     python -m studies.sbc summarise [--layout silo|column]  # table + rank histograms from the committed file
-    python -m studies.sbc power run|summarise               # the power table (studies/sbc/power.py)
+    python -m studies.sbc power run [--pairs K]|summarise   # the power table (studies/sbc/power.py)
 
 Two layouts (``--layout``), each with its own files:
 
