@@ -313,6 +313,8 @@ def table(records: list[dict], k_pairs: int = K_PAIRS) -> dict:
         row["pooled"] = verdict(as_sbc(pooled, p, names), list(QUANTITIES))["quantities"]
         row["ess_median"] = float(np.median([r["ess"][p] for r in pooled]))
         row["by_mu0"] = by_truth(pooled, p, names)
+        j = names.index("rate_at_truth")  # how far the pipeline moves the truth's posterior CDF from the correct one's
+        row["u_shift_median"] = float(np.median([abs(r["u"][p][j] - r["u"]["correct"][j]) for r in pooled]))
         out["pipelines"][p] = row
     rej = {p: r["data_informed"]["fraction"] for p, r in out["pipelines"].items()}
     out["defects_rejected"] = all(v >= REJECT_TARGET for p, v in rej.items() if p != "correct")
@@ -404,21 +406,26 @@ def _k_section(t: dict) -> list[str]:
              f"{', '.join(t['pair_labels'])} of the fidelity study; replications `{t['results']}`, seeds "
              f"[POWER_SEED, {', '.join(map(str, t['seed_key'])) + ', ' if t['seed_key'] else ''}study, rep].", "",
              "| pipeline | rejected, data-informed rule (95 % CI) | rejected, parameters only (95 % CI) | "
-             "pooled rate-at-truth rank χ² p | median IS ESS |", "|---|---|---|---|---|"]
+             "pooled rate-at-truth rank χ² p | median \\|u − u_correct\\| | median IS ESS |",
+             "|---|---|---|---|---|---|"]
     for p, r in t["pipelines"].items():
         cells = [f"{r[k]['rejected']} / {n} = {100 * r[k]['fraction']:.0f} % "
                  f"({100 * r[k]['ci95'][0]:.0f}–{100 * r[k]['ci95'][1]:.0f} %)" for k in ("data_informed", "parameters_only")]
         lines.append(f"| {p}: {r['what']} | " + " | ".join(cells)
-                     + f" | {r['pooled']['rate_at_truth']['rank_chi2_p']:.2g} | {r['ess_median']:.0f} |")
-    low = [p for p, r in t["pipelines"].items() if p != "correct" and r["data_informed"]["fraction"] < t["reject_target"]]
+                     + f" | {r['pooled']['rate_at_truth']['rank_chi2_p']:.2g} | {r['u_shift_median']:.3f} | "
+                       f"{r['ess_median']:.0f} |")
+    low = [p for p, r in t["pipelines"].items()
+           if p != "correct" and r["data_informed"]["fraction"] < t["reject_target"]]
     lines += ["", f"Verdict: every defect rejected in >= {100 * t['reject_target']:g} % of studies: "
                   f"**{'yes' if t['defects_rejected'] else 'no'}**"
                   + ("" if not low else " (below: " + ", ".join(
-                      f"{p} {t['pipelines'][p]['data_informed']['rejected']} / {n}" for p in low) + ")")
+                      f"{p} {t['pipelines'][p]['data_informed']['rejected']} / {n}, median |u − u_correct| "
+                      f"{t['pipelines'][p]['u_shift_median']:.3f}" for p in low) + ")")
                   + f"; the correct pipeline rejected in {c['rejected']} / {n} studies (accepted in "
-                  f"{100 * t['correct_accepted']:.0f} %, nominal >= {100 * (1 - alpha):g} %): a calibrated pipeline is "
-                  f"rejected in {c['rejected']} or more of {n} with probability {t['correct_tail_p']:.2g} (binomial, "
-                  f"{100 * alpha:g} % per study), "
+                  f"{100 * t['correct_accepted']:.0f} %, nominal >= {100 * (1 - alpha):g} %)"
+                  + (": " if not c["rejected"] else
+                     f": a calibrated pipeline is rejected in {c['rejected']} or more of {n} with probability "
+                     f"{t['correct_tail_p']:.2g} (binomial, {100 * alpha:g} % per study), ")
                   + ("**consistent with its nominal rate**." if t["correct_nominal"] else
                      f"**below {100 * alpha:g} %: the correct pipeline is itself rejected more often than a calibrated "
                      "one may be**, so on this simulator the shipped pipeline is not calibrated with these pairs; the "
@@ -447,10 +454,12 @@ def write_md(tables: list[dict]) -> str:
              "twin) on one pipeline; every pipeline sees the same data. A study is rejected when the rule of "
              "`studies.sbc.sbc.verdict` fails: on the data-informed quantities "
              f"({', '.join(QUANTITIES)}), coverage at {', '.join(f'{100 * p:g}' for p in LEVELS)} % and the rank "
-             f"histogram, each check at FAMILY_ALPHA {t0['family_alpha']:g} / 8, so a calibrated pipeline is rejected in "
-             f"at most {100 * t0['family_alpha']:g} % of studies. Target: every defect rejected in >= "
+             f"histogram, each check at FAMILY_ALPHA {t0['family_alpha']:g} / 8, so a calibrated pipeline is rejected "
+             f"in at most {100 * t0['family_alpha']:g} % of studies. Target: every defect rejected in >= "
              f"{100 * t0['reject_target']:g} % of studies. The parameters-only column is the same rule on the four "
-             "parameters' ranks alone (the earlier SBC).", "",
+             "parameters' ranks alone (the earlier SBC). u − u_correct: a pipeline's posterior CDF of the rate "
+             "at the truth less the correct pipeline's, on the same replication (how far the defect moves what the "
+             "rule sees).", "",
              f"The pair points (`{POINTS.name}`, fixed, never the experiment's growing pairs file): the first "
              f"{K_PAIRS} are the pairs experiments/proppant_column_pairs.csv held when the {K_PAIRS}-pair studies were "
              "made; the others follow the next-pair ranking computed on those (studies/fidelity/next_pair.json then), "
