@@ -99,11 +99,19 @@ class ContactConfig:
     wall_stiffness: Annotated[Literal["sphere_radius", "yade_facet"], Field(description=(
         "linear model only: the wall spring's length in series with the grain's, the grain's radius (YADE's "
         "Wall: kn = E R with one material), or twice it (YADE's facets: kn = 4/3 E R)"))] = "sphere_radius"
+    shear_geometry: Annotated[Literal["projected", "yade_scgeom"], Field(description=(
+        "linear model only: how the shear spring follows the contact: projected onto the new tangent plane, lever "
+        "arms R − δ/2; or as YADE's ScGeom: turned by half the pair's spin about the normal, and between grains "
+        "also with the normal, not projected, the contact velocity with full radii as lever arms"))] = "projected"
     epsd_damping_ratio: Annotated[Number, Field(ge=0, le=1, description=(
         "EPSD only: the rolling dashpot as a fraction of critical"))] = 0.0
     nonviscous_damping: Annotated[Number, Field(ge=0, lt=1, description=(
         "YADE's non-viscous damping λ on every force and torque, gravity included (the paper's YADE runs: "
         "0.2); it slows free fall to (1 − λ) g"))] = 0.0
+    damping_velocity: Annotated[Literal["half_step", "yade"], Field(description=(
+        "with `nonviscous_damping` > 0: the velocity each force's sign is judged against, the previous half step's, "
+        "or v + F dt / 2m, the velocity at the step's time, as YADE's NewtonIntegrator judges it (a grain released "
+        "at rest is then damped from its first step)"))] = "half_step"
 
 
 @table
@@ -356,19 +364,31 @@ def fill_z_range_m(cfg: SiloConfig) -> tuple[float, float]:
 def contact_laws(cfg: SiloConfig) -> tuple[PairLaw, PairLaw]:
     """(particle-particle, particle-wall) `PairLaw`s of the config's materials and contact model."""
     p, w, c = cfg.particles, cfg.wall, cfg.contact
+    _check_contact_switches(c)
     common = dict(rolling_model=c.rolling_model, rolling_damping_ratio=c.epsd_damping_ratio, contact_model=c.model,
-                  tangential_cap=c.tangential_cap)
+                  tangential_cap=c.tangential_cap, shear_geometry=c.shear_geometry)
     pp, pw = cfg.particle_particle, cfg.particle_wall
     law_pp = pair_law(p.youngs_modulus_pa, p.poisson_ratio, p.youngs_modulus_pa, p.poisson_ratio,
                       pp.restitution, pp.static_friction, pp.rolling_friction, **common)
-    if c.wall_stiffness != "sphere_radius" and c.model != "linear_cundall_strack":
-        raise ConfigError(schema.not_allowed("contact.wall_stiffness", c.wall_stiffness, (
-            f"with contact.model = {schema.fmt(c.model)}: it sets the linear model's wall spring; "
-            f"use contact.model = \"linear_cundall_strack\" or leave it unset")))
     law_pw = pair_law(p.youngs_modulus_pa, p.poisson_ratio, w.youngs_modulus_pa, w.poisson_ratio,
                       pw.restitution, pw.static_friction, pw.rolling_friction, against_wall=True,
                       wall_stiffness=c.wall_stiffness, **common)
     return law_pp, law_pw
+
+
+def _check_contact_switches(c: ContactConfig) -> None:
+    """A YADE switch is refused where it would change nothing: the linear model's with the Hertz law, the
+    damping's without damping."""
+    for name, value, default, what in (("wall_stiffness", c.wall_stiffness, "sphere_radius", "wall spring"),
+                                       ("shear_geometry", c.shear_geometry, "projected", "shear spring")):
+        if value != default and c.model != "linear_cundall_strack":
+            raise ConfigError(schema.not_allowed(f"contact.{name}", value, (
+                f"with contact.model = {schema.fmt(c.model)}: it sets the linear model's {what}; "
+                f"use contact.model = \"linear_cundall_strack\" or leave it unset")))
+    if c.damping_velocity != "half_step" and c.nonviscous_damping == 0.0:
+        raise ConfigError(schema.not_allowed("contact.damping_velocity", c.damping_velocity, (
+            "with contact.nonviscous_damping = 0: it sets how that damping judges a force's sign; give the "
+            "damping or leave it unset")))
 
 
 def run_time_step_limits(cfg: SiloConfig, radius_min_m: float, z_top_m: float,

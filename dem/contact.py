@@ -15,6 +15,9 @@ YADE's linear "ball" model (FrictMat + Law2_ScGeom_FrictPhys_CundallStrack; Cund
     Ft = -ks xi, |Ft| <= mu Fn                      (energy leaves through sliding and the integrator's
                                                      non-viscous damping, dem.engine)
 
+with xi projected onto the new tangent plane each step, or (law[P_SHEAR_SCGEOM], dem.engine) turned as YADE's
+ScGeom turns its stored shear force (`scgeom_rotate`), with YADE's lever arms.
+
 `contact_force` picks the law from the pair's parameter vector (law[P_MODEL]).
 
 Rolling resistance: constant directional torque (CDT, EDEM "type A", LIGGGHTS `cdt`; Zhou et al. 1999)
@@ -44,10 +47,12 @@ HISTORY_WIDTH_EPSD = 6
 
 # inline: a call with an array argument costs two atomic reference-count updates per contact
 @njit(inline="always", **KERNEL)
-def contact_force(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt):
-    """The pair's contact law (law[P_MODEL]): `hertz_mindlin` or `linear_cundall_strack`, same signature."""
+def contact_force(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt, project):
+    """The pair's contact law (law[P_MODEL]): `hertz_mindlin` or `linear_cundall_strack`, the arguments and
+    returns of `hertz_mindlin`. project: the linear law's spring is first projected onto the tangent plane
+    (False: `scgeom_rotate` has turned it already, between two spheres as YADE does); the Hertz law's always is."""
     if law[P_MODEL] == MODEL_LINEAR:
-        return linear_cundall_strack(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt)
+        return linear_cundall_strack(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt, project)
     return hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt)
 
 
@@ -69,44 +74,48 @@ def hertz_mindlin(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, 
     fn_elastic = kn * delta
     fn = fn_elastic - gamma_n * vn
     ftx, fty, ftz, sx, sy, sz = _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t,
-                                            law[P_MU] * abs(fn), dt, law[P_CAP_SPRING] != 0.0)
+                                            law[P_MU] * abs(fn), dt, law[P_CAP_SPRING] != 0.0, True)
     return fn, fn_elastic, ftx, fty, ftz, sx, sy, sz
 
 
 @njit(inline="always", **KERNEL)
-def linear_cundall_strack(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt):
+def linear_cundall_strack(delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt, project):
     """YADE's linear "ball" contact: Fn = kn d, shear spring ks with a Coulomb cap mu Fn, no dashpots.
 
-    Same arguments and returns as `hertz_mindlin` (m_eff unused). The shear force is kept as the spring
-    displacement s (Ft = -ks s): with a constant ks that is YADE's incremental shear force, rotated into
-    the current tangent plane each step.
+    Same arguments and returns as `hertz_mindlin` (m_eff unused), and `project`. The shear force is kept as
+    the spring displacement s (Ft = -ks s): with a constant ks that is YADE's incremental shear force, rotated
+    into the current tangent plane each step (with project False, turned by `scgeom_rotate` already and not
+    projected, as YADE does not).
     """
     kn = law[P_KN_PER_R] * r_eff
     ks = law[P_KS_PER_R] * r_eff
     fn = kn * delta
     vn = vx * nx + vy * ny + vz * nz
+    # no dashpot: both caps are the same
     ftx, fty, ftz, sx, sy, sz = _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, ks, 0.0, law[P_MU] * fn, dt,
-                                            False)  # no dashpot: both caps are the same
+                                            False, project)
     return fn, fn, ftx, fty, ftz, sx, sy, sz
 
 
 @njit(inline="always", **KERNEL)
-def _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t, ft_max, dt, cap_spring):
+def _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t, ft_max, dt, cap_spring, project):
     """Tangential spring-dashpot with a Coulomb cap: Ft = -St s - gamma_t vt, |Ft| <= ft_max, the spring
     reset to -Ft/St while sliding (no dashpot then). Returns (ftx, fty, ftz, sx, sy, sz).
 
     cap_spring (LIGGGHTS 3.8 `tangential history`): the cap tests and scales the spring force -St s alone,
     and the dashpot is added only while it holds, so a sticking contact can carry up to
-    ft_max + gamma_t |vt|."""
+    ft_max + gamma_t |vt|. project: drop the spring's part along n first (False: it was turned already,
+    `scgeom_rotate`)."""
     vtx = vx - vn * nx
     vty = vy - vn * ny
     vtz = vz - vn * nz
-    # Keep the spring in the current tangent plane (the contact plane turns as the pair rolls):
-    # drop its normal part, as docs/physics.md and LIGGGHTS' history model do.
-    sdn = sx * nx + sy * ny + sz * nz
-    sx -= sdn * nx
-    sy -= sdn * ny
-    sz -= sdn * nz
+    if project:
+        # Keep the spring in the current tangent plane (the contact plane turns as the pair rolls):
+        # drop its normal part, as docs/physics.md and LIGGGHTS' history model do.
+        sdn = sx * nx + sy * ny + sz * nz
+        sx -= sdn * nx
+        sy -= sdn * ny
+        sz -= sdn * nz
     sx += vtx * dt
     sy += vty * dt
     sz += vtz * dt
@@ -134,6 +143,24 @@ def _tangential(nx, ny, nz, vx, vy, vz, vn, sx, sy, sz, st, gamma_t, ft_max, dt,
         sy = -fty * inv_st
         sz = -ftz * inv_st
     return ftx, fty, ftz, sx, sy, sz
+
+
+@njit(inline="always", **KERNEL)
+def scgeom_rotate(sx, sy, sz, ox, oy, oz, nx, ny, nz, wx, wy, wz, dt):
+    """The shear spring s turned from the previous step's unit normal o to the current n as YADE's
+    ScGeom::rotate turns its stored shear force (ScGeom::precompute, YADE 2023.02a): first about o x n
+    (s -= s x (o x n), the tilt to first order, no renormalising), then about o by half the pair's spin about
+    it, w = wi + wj (wi alone against a wall): s -= s x (dt/2 (o . w) o). Both axes are unchanged when o and
+    n flip, so YADE's normal (from body 1 to body 2) and ours (to this sphere) give the same turn."""
+    ax = oy * nz - oz * ny
+    ay = oz * nx - ox * nz
+    az = ox * ny - oy * nx
+    sx, sy, sz = sx - (sy * az - sz * ay), sy - (sz * ax - sx * az), sz - (sx * ay - sy * ax)
+    twist = 0.5 * dt * (ox * wx + oy * wy + oz * wz)
+    tx = twist * ox
+    ty = twist * oy
+    tz = twist * oz
+    return sx - (sy * tz - sz * ty), sy - (sz * tx - sx * tz), sz - (sx * ty - sy * tx)
 
 
 @njit(inline="always", **KERNEL)

@@ -19,8 +19,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dem.contact import contact_force, rolling_torque
+from dem.contact import contact_force, rolling_torque, scgeom_rotate
 from dem.jit import KERNEL, serial_and_parallel, with_kernels
+from dem.materials import P_SHEAR_SCGEOM
 from dem.neighbors import (bin_spheres, carry_history_permuted_parallel, carry_history_permuted_serial,
                            count_neighbours_parallel, count_neighbours_serial, fill_neighbours_parallel,
                            fill_neighbours_serial, grid_shape, cell_index)
@@ -69,7 +70,15 @@ MAX_OVERLAP_RATIO = 0.05
 
 def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, nbr, hist, law, dt,
                 chunk_bounds, fbuf, tbuf, stats, diag):
-    """Contact + rolling forces of every listed pair into the chunk buffers fbuf/tbuf."""
+    """Contact + rolling forces of every listed pair into the chunk buffers fbuf/tbuf.
+
+    With SCGEOM_PAIRS (a constant of each build: `advance_build`, for laws with law[P_SHEAR_SCGEOM]) the shear
+    spring follows the contact as YADE's Ig2_Sphere_Sphere_ScGeom with its default avoidGranularRatcheting:
+    the contact velocity (vi - vj) (Ri + Rj) / |xi - xj| - (Ri wi + Rj wj) x n, full radii as lever arms (the
+    torques keep R - d/2, as YADE's Law2 does), and the spring turned by `scgeom_rotate` from the previous
+    step's normal, that of xi - xj - dt (vi - vj) (the positions a step ago: x(t) = x(t - dt) + dt v(t - dt/2)),
+    and not projected.
+    """
     n_chunks = chunk_bounds.shape[0] - 1
     for c in prange(n_chunks):
         f = fbuf[c]  # zeroed by update_particles after it has read them
@@ -135,14 +144,33 @@ def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_sta
                 cri = ri - 0.5 * delta
                 crj = rj - 0.5 * delta
                 wxj, wyj, wzj = omega[j, 0], omega[j, 1], omega[j, 2]
-                wsx = cri * wxi + crj * wxj
-                wsy = cri * wyi + crj * wyj
-                wsz = cri * wzi + crj * wzj
-                vx = vxi - vel[j, 0] - (wsy * nz - wsz * ny)
-                vy = vyi - vel[j, 1] - (wsz * nx - wsx * nz)
-                vz = vzi - vel[j, 2] - (wsx * ny - wsy * nx)
+                dvx = vxi - vel[j, 0]
+                dvy = vyi - vel[j, 1]
+                dvz = vzi - vel[j, 2]
+                sx, sy, sz = hist[k, 0], hist[k, 1], hist[k, 2]
+                if SCGEOM_PAIRS:
+                    ox = dx - dt * dvx
+                    oy = dy - dt * dvy
+                    oz = dz - dt * dvz
+                    inv_o = 1.0 / math.sqrt(ox * ox + oy * oy + oz * oz)
+                    sx, sy, sz = scgeom_rotate(sx, sy, sz, ox * inv_o, oy * inv_o, oz * inv_o, nx, ny, nz,
+                                               wxi + wxj, wyi + wyj, wzi + wzj, dt)
+                    alpha = rs * inv_r
+                    dvx *= alpha
+                    dvy *= alpha
+                    dvz *= alpha
+                    wsx = ri * wxi + rj * wxj
+                    wsy = ri * wyi + rj * wyj
+                    wsz = ri * wzi + rj * wzj
+                else:
+                    wsx = cri * wxi + crj * wxj
+                    wsy = cri * wyi + crj * wyj
+                    wsz = cri * wzi + crj * wzj
+                vx = dvx - (wsy * nz - wsz * ny)
+                vy = dvy - (wsz * nx - wsx * nz)
+                vz = dvz - (wsx * ny - wsy * nx)
                 fn, fn_el, ftx, fty, ftz, sx, sy, sz = contact_force(
-                    delta, nx, ny, nz, vx, vy, vz, hist[k, 0], hist[k, 1], hist[k, 2], r_eff, m_eff, law, dt)
+                    delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, r_eff, m_eff, law, dt, not SCGEOM_PAIRS)
                 hist[k, 0] = sx
                 hist[k, 1] = sy
                 hist[k, 2] = sz
@@ -185,17 +213,26 @@ def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_sta
 
 
 def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_near,
-                     wall_hist, law_wall, gravity, local_damping, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r,
-                     domain_z_top, diag):
+                     wall_hist, law_wall, gravity, local_damping, damping_on_step, dt, chunk_bounds, fbuf, tbuf, stats,
+                     exit_z, domain_r, domain_z_top, diag):
     """Sum the chunk buffers, add wall contacts and gravity, kick and drift, flag exits and blow-ups.
 
     Sphere i is tested only against the walls in its bit mask wall_near[i] (`dem.walls.near_walls`).
 
     local_damping (lambda, 0 = none): Cundall's non-viscous damping as YADE's NewtonIntegrator applies it,
     each component of the total force (gravity included) and torque scaled by 1 - lambda sign(F v) with the
-    velocity of the previous half step (Cundall 1987; YADE documentation, "Numerical damping").
+    velocity of the previous half step (Cundall 1987; YADE documentation, "Numerical damping"), or with
+    damping_on_step with v + dt F / (2 m), the velocity at the step's own time, as YADE's NewtonIntegrator judges
+    it (cundallDamp2nd, YADE 2023.02a).
+
+    With law_wall[P_SHEAR_SCGEOM] a wall contact keeps YADE's facet geometry (Ig2_Facet_Sphere_ScGeom): lever
+    arms R - d/2 as here, and the shear spring turned by `scgeom_rotate` about the normal by half the sphere's
+    spin about it (a facet does not spin). A flat facet's normal does not turn, so YADE has no tilt to turn
+    it by; where ours turns (the cylinder, the cone: smooth surfaces standing for YADE's facets) the spring
+    is still projected onto the tangent plane, as the facets' own planes keep it.
     """
     n_chunks = chunk_bounds.shape[0] - 1
+    scgeom = law_wall[P_SHEAR_SCGEOM] != 0.0
     n_walls = walls.shape[0]
     hw = wall_hist.shape[1]
     for c in prange(n_chunks):
@@ -249,9 +286,12 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
                 vx = vel[i, 0] - cr * (omega[i, 1] * nz - omega[i, 2] * ny)
                 vy = vel[i, 1] - cr * (omega[i, 2] * nx - omega[i, 0] * nz)
                 vz = vel[i, 2] - wall_velocity_z(walls[w]) - cr * (omega[i, 0] * ny - omega[i, 1] * nx)
+                sx, sy, sz = wall_hist[k, 0], wall_hist[k, 1], wall_hist[k, 2]
+                if scgeom:  # a flat facet's normal does not turn: the twist alone (old normal = current)
+                    sx, sy, sz = scgeom_rotate(sx, sy, sz, nx, ny, nz, nx, ny, nz, omega[i, 0], omega[i, 1],
+                                               omega[i, 2], dt)
                 fn, fn_el, ftx, fty, ftz, sx, sy, sz = contact_force(
-                    delta, nx, ny, nz, vx, vy, vz, wall_hist[k, 0], wall_hist[k, 1], wall_hist[k, 2],
-                    ri, mi, law_wall, dt)
+                    delta, nx, ny, nz, vx, vy, vz, sx, sy, sz, ri, mi, law_wall, dt, True)
                 wall_hist[k, 0] = sx
                 wall_hist[k, 1] = sy
                 wall_hist[k, 2] = sz
@@ -280,15 +320,24 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
             fz += mi * gravity[2]
             if diag:
                 sum_net += math.sqrt(fx * fx + fy * fy + fz * fz)
-            if local_damping > 0.0:
+            im = inv_mass[i]
+            ii = inv_inertia[i]
+            if local_damping > 0.0 and damping_on_step:
+                hm = 0.5 * dt * im
+                hi = 0.5 * dt * ii
+                fx *= _damping_factor(fx, vel[i, 0] + hm * fx, local_damping)
+                fy *= _damping_factor(fy, vel[i, 1] + hm * fy, local_damping)
+                fz *= _damping_factor(fz, vel[i, 2] + hm * fz, local_damping)
+                tx *= _damping_factor(tx, omega[i, 0] + hi * tx, local_damping)
+                ty *= _damping_factor(ty, omega[i, 1] + hi * ty, local_damping)
+                tz *= _damping_factor(tz, omega[i, 2] + hi * tz, local_damping)
+            elif local_damping > 0.0:
                 fx *= _damping_factor(fx, vel[i, 0], local_damping)
                 fy *= _damping_factor(fy, vel[i, 1], local_damping)
                 fz *= _damping_factor(fz, vel[i, 2], local_damping)
                 tx *= _damping_factor(tx, omega[i, 0], local_damping)
                 ty *= _damping_factor(ty, omega[i, 1], local_damping)
                 tz *= _damping_factor(tz, omega[i, 2], local_damping)
-            im = inv_mass[i]
-            ii = inv_inertia[i]
             vel[i, 0] += dt * fx * im
             vel[i, 1] += dt * fy * im
             vel[i, 2] += dt * fz * im
@@ -344,7 +393,12 @@ def _damping_factor(force, velocity, damping):
     return 1.0
 
 
+# The pair loop's YADE form is a constant of its build, not a test of the law in the loop: tested there, it
+# cost the linear model's default 3 % (3000 grains of silo-8k settling, one thread, 2026-12-25)
+SCGEOM_PAIRS = False
 pair_forces_serial, pair_forces_parallel = serial_and_parallel(_pair_forces)
+pair_forces_scgeom_serial, pair_forces_scgeom_parallel = serial_and_parallel(
+    with_kernels(_pair_forces, "_scgeom", {"SCGEOM_PAIRS": True}))
 update_particles_serial, update_particles_parallel = serial_and_parallel(_update_particles)
 
 
@@ -480,12 +534,12 @@ def seed_rng(seed):
 
 def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, ids, pos_ref,
             row_start, nbr, hist, spare_nbr, spare_hist, walls, wall_hist, law_pp, law_pw, gravity,
-            local_damping, skin, domain_lo, domain_hi, chunk_bounds, fbuf, tbuf, stats, exit_z, exit_mode, reinsert_box,
-            counters, record_every, records, n_records, diag_last):
+            local_damping, damping_on_step, skin, domain_lo, domain_hi, chunk_bounds, fbuf, tbuf, stats, exit_z,
+            exit_mode, reinsert_box, counters, record_every, records, n_records, diag_last):
     """Run up to n_steps steps. Returns (status, steps_done, n_records, list_pairs_needed).
 
     The kernels it calls (pair_forces, update_particles, count_neighbours, fill_neighbours,
-    carry_history_permuted) are bound to their serial or parallel builds in advance_serial / advance_parallel.
+    carry_history_permuted) are bound to their serial or parallel builds in each build of ADVANCE.
 
     records[k] = (time_s, mass above z = 0, mass below z = 0 still simulated, cumulative mass that left
     below exit_z, cumulative number that left).
@@ -553,8 +607,8 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
         pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr, cur_hist, law_pp, dt,  # noqa: F821 (bound per build)
                     chunk_bounds, fbuf, tbuf, stats, diag)
         update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_near,  # noqa: F821 (bound per build)
-                         wall_hist, law_pw, gravity, local_damping, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r,
-                         domain_hi[2], diag)
+                         wall_hist, law_pw, gravity, local_damping, damping_on_step, dt, chunk_bounds, fbuf, tbuf, stats,
+                         exit_z, domain_r, domain_hi[2], diag)
         move_walls(walls, dt)  # a lifted cylinder (dem.walls.LIFTED_CYLINDER); fixed walls stay
         steps_done += 1
         counters[C_STEPS] += 1
@@ -613,13 +667,21 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
     return status, steps_done, n_records, 0
 
 
-# The loop in two builds: one calling the serial kernels (one thread, no threading layer), one the parallel.
-# nogil: serial runs in threads (e.g. Dask thread workers) overlap.
-advance_serial = njit(cache=True, nogil=True)(with_kernels(_advance, "_serial", {
-    "pair_forces": pair_forces_serial, "update_particles": update_particles_serial,
-    "count_neighbours": count_neighbours_serial, "fill_neighbours": fill_neighbours_serial,
-    "carry_history_permuted": carry_history_permuted_serial}))
-advance_parallel = njit(cache=True, nogil=True)(with_kernels(_advance, "_parallel", {
-    "pair_forces": pair_forces_parallel, "update_particles": update_particles_parallel,
-    "count_neighbours": count_neighbours_parallel, "fill_neighbours": fill_neighbours_parallel,
-    "carry_history_permuted": carry_history_permuted_parallel}))
+# The loop in builds calling the serial kernels (one thread, no threading layer) or the parallel ones, each with
+# our pair geometry or YADE's (SCGEOM_PAIRS); Numba compiles a build at its first call. nogil: serial runs in
+# threads (e.g. Dask thread workers) overlap.
+_KERNELS = {
+    "serial": {"update_particles": update_particles_serial, "count_neighbours": count_neighbours_serial,
+               "fill_neighbours": fill_neighbours_serial, "carry_history_permuted": carry_history_permuted_serial},
+    "parallel": {"update_particles": update_particles_parallel, "count_neighbours": count_neighbours_parallel,
+                 "fill_neighbours": fill_neighbours_parallel, "carry_history_permuted": carry_history_permuted_parallel}}
+_PAIR_FORCES = {("serial", False): pair_forces_serial, ("parallel", False): pair_forces_parallel,
+                ("serial", True): pair_forces_scgeom_serial, ("parallel", True): pair_forces_scgeom_parallel}
+ADVANCE = {(kind == "parallel", scgeom): njit(cache=True, nogil=True)(with_kernels(
+    _advance, ("_scgeom_" if scgeom else "_") + kind, {**_KERNELS[kind], "pair_forces": pairs}))
+    for (kind, scgeom), pairs in _PAIR_FORCES.items()}
+
+
+def advance_build(parallel: bool, law_pp: np.ndarray):
+    """The build of `_advance` for a run: parallel or serial kernels, and the pair geometry law_pp asks for."""
+    return ADVANCE[bool(parallel), bool(law_pp[P_SHEAR_SCGEOM] != 0.0)]

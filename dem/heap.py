@@ -138,7 +138,7 @@ def build_simulation(cfg: HeapConfig, *, threads: int | None, seed: int) -> tupl
         np.vstack([glued, fill]), radii_all, cfg.particles.density_kg_m3, law_pp, law_pw, wall_rows, dt,
         domain_lo_m=(-reach, -reach, exit_z - 2 * d_max), domain_hi_m=(reach, reach, z_max + 2 * d_max),
         skin_m=cfg.run.skin_fraction * 2.0 * float(radii.mean()), exit_z_m=exit_z, threads=threads, seed=seed + 1,
-        local_damping=cfg.contact.nonviscous_damping)
+        local_damping=cfg.contact.nonviscous_damping, damping_velocity=cfg.contact.damping_velocity)
     sim.inv_mass[:n_glued] = 0.0  # glued: the kick leaves them where they lie (ids 0 .. n_glued-1)
     sim.inv_inertia[:n_glued] = 0.0
     info = {"dt_s": dt, "time_step_limits": dataclasses.asdict(limits), "fill_z_range_m": [z_min, z_max],

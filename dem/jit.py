@@ -60,9 +60,9 @@ def serial_and_parallel(func, **options):
 
 
 def with_kernels(func, suffix: str, kernels: dict):
-    """A renamed copy of `func` in which the global names in `kernels` refer to the given builds.
+    """A renamed copy of `func` in which the global names in `kernels` refer to the given builds, or values.
 
     Lets one loop body be compiled against the serial or the parallel kernels (the names it calls are
-    looked up when Numba compiles it).
+    looked up when Numba compiles it), or with a switch as a constant of the build (Numba freezes globals).
     """
     return _renamed(func, suffix, kernels)

@@ -16,6 +16,9 @@ YADE's linear "ball" model (FrictMat + FrictPhys + Law2_ScGeom_FrictPhys_Cundall
   Against a YADE Wall both lengths are the sphere's radius; against a facet (Ig2_Facet_Sphere_ScGeom) the
   facet's is twice it, so kn = 4/3 E R with one material. ks likewise with E nu in place of E (ks = nu kn for
   one material).
+* The stored shear force as YADE's ScGeom keeps it (`shear_geometry = "yade_scgeom"`, SHEAR_GEOMETRY_CODES):
+  turned with the normal and with half the pair's spin about it, and between spheres the contact velocity taken
+  with full radii as lever arms (Ig2_Sphere_Sphere_ScGeom.avoidGranularRatcheting); dem.engine applies it.
 * Undamped linear contact time t_c = pi sqrt(m* / kn).
 """
 
@@ -28,8 +31,8 @@ import numpy as np
 
 # Parameter vector layout shared by the compiled kernels (dem.contact / dem.engine).
 (P_E_EFF, P_G_EFF, P_BETA, P_MU, P_MU_ROLL, P_ROLL_MODEL, P_ROLL_DAMP, P_DAMP_N, P_DAMP_T, P_MODEL,
- P_KN_PER_R, P_KS_PER_R, P_CAP_SPRING) = range(13)
-N_PAIR_PARAMS = 13
+ P_KN_PER_R, P_KS_PER_R, P_CAP_SPRING, P_SHEAR_SCGEOM) = range(14)
+N_PAIR_PARAMS = 14
 ROLL_NONE, ROLL_CDT, ROLL_EPSD, ROLL_CDT_FULL_SPIN = 0, 1, 2, 3
 ROLLING_MODEL_CODES = {"none": ROLL_NONE, "cdt": ROLL_CDT, "epsd": ROLL_EPSD, "cdt_liggghts": ROLL_CDT_FULL_SPIN}
 # where the Coulomb limit applies: to the whole tangential force (spring + dashpot), or to the spring force
@@ -39,6 +42,10 @@ TANGENTIAL_CAP_CODES = {"total": 0.0, "spring": 1.0}
 # sphere's radius; YADE's sphere-facet geometry (Ig2_Facet_Sphere_ScGeom, refR1 = 2 R) takes a facet as a sphere
 # of twice the grain's radius
 WALL_SPRING_RADII = {"sphere_radius": 1.0, "yade_facet": 2.0}
+# how the linear model's shear spring follows the contact from step to step: projected onto the new tangent plane
+# with lever arms R - d/2 (docs/physics.md), or as YADE's ScGeom does (rotated with the normal and the twist, full
+# radii as lever arms between spheres)
+SHEAR_GEOMETRY_CODES = {"projected": 0.0, "yade_scgeom": 1.0}
 MODEL_HERTZ_MINDLIN, MODEL_LINEAR = 0, 1
 CONTACT_MODEL_CODES = {"hertz_mindlin": MODEL_HERTZ_MINDLIN, "linear_cundall_strack": MODEL_LINEAR}
 
@@ -112,6 +119,7 @@ class PairLaw:
     rolling_damping_ratio: float = 0.0
     contact_model: str = "hertz_mindlin"
     tangential_cap: str = "total"
+    shear_geometry: str = "projected"
     # linear model only: kn / R and ks / R (N/m per m of the radius the kernel uses, see
     # series_stiffness_per_radius)
     kn_per_radius_pa: float = 0.0
@@ -135,16 +143,21 @@ class PairLaw:
         p[P_KN_PER_R] = self.kn_per_radius_pa
         p[P_KS_PER_R] = self.ks_per_radius_pa
         p[P_CAP_SPRING] = TANGENTIAL_CAP_CODES[self.tangential_cap]
+        p[P_SHEAR_SCGEOM] = SHEAR_GEOMETRY_CODES[self.shear_geometry]
         return p
 
 
 def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_friction,
              rolling_model="cdt", rolling_damping_ratio=0.0, contact_model="hertz_mindlin",
-             against_wall=False, tangential_cap="total", wall_stiffness="sphere_radius") -> PairLaw:
+             against_wall=False, tangential_cap="total", wall_stiffness="sphere_radius",
+             shear_geometry="projected") -> PairLaw:
     """Constants of an interaction between material i (a sphere) and j (a sphere or, with against_wall, a
     wall). The linear model ignores the restitution (it has no dashpot; energy goes through friction and
     the integrator's non-viscous damping); wall_stiffness is its wall spring length
-    (`series_stiffness_per_radius`)."""
+    (`series_stiffness_per_radius`), shear_geometry how its shear spring follows the contact
+    (SHEAR_GEOMETRY_CODES; the Hertz law keeps "projected")."""
+    if shear_geometry != "projected" and contact_model != "linear_cundall_strack":
+        raise ValueError(f"shear_geometry {shear_geometry!r} is the linear model's only")
     linear = contact_model == "linear_cundall_strack"
     return PairLaw(
         e_eff_pa=effective_youngs_modulus(e_i, nu_i, e_j, nu_j),
@@ -156,6 +169,7 @@ def pair_law(e_i, nu_i, e_j, nu_j, restitution, static_friction, rolling_frictio
         rolling_damping_ratio=rolling_damping_ratio,
         contact_model=contact_model,
         tangential_cap=tangential_cap,
+        shear_geometry=shear_geometry,
         kn_per_radius_pa=series_stiffness_per_radius(e_i, e_j, against_wall, wall_stiffness) if linear else 0.0,
         ks_per_radius_pa=(series_stiffness_per_radius(e_i * nu_i, e_j * nu_j, against_wall, wall_stiffness)
                           if linear else 0.0),

@@ -110,7 +110,8 @@ def build_simulation(cfg: SiloConfig, *, threads: int | None, seed: int) -> tupl
         domain_hi_m=(r_cyl + d_max, r_cyl + d_max, g.cylinder_height_m + d_max),
         skin_m=cfg.run.skin_fraction * 2.0 * float(radii.mean()), exit_z_m=exit_z,
         exit_mode="recirculate" if cfg.discharge.mode == "recirculating" else "remove",
-        threads=threads, seed=seed + 1, local_damping=cfg.contact.nonviscous_damping)
+        threads=threads, seed=seed + 1, local_damping=cfg.contact.nonviscous_damping,
+        damping_velocity=cfg.contact.damping_velocity)
     info = {"dt_s": dt, "time_step_limits": dt_info, "fill_z_range_m": [z_min, z_max], "n_particles": n,
             "particle_mass_kg": float(sim.mass.sum())}
     return sim, info

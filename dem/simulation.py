@@ -26,6 +26,8 @@ from dem.walls import W_ACTIVE, WALL_ROW
 # runs in one process take turns. Serial runs need no threading layer and overlap (the loop releases the GIL).
 _PARALLEL_LOCK = threading.Lock()
 _NO_LOCK = contextlib.nullcontext()
+# the velocity the non-viscous damping's sign is judged with (dem.config ContactConfig.damping_velocity)
+DAMPING_VELOCITIES = ("half_step", "yade")
 
 
 @dataclass
@@ -51,13 +53,14 @@ class Simulation:
     and defines "outside" (a sphere beyond domain_hi[0] from the axis or above domain_hi[2] is a
     blow-up). Spheres below exit_z_m leave: removed ("remove") or put back at a random free spot of
     reinsert_box = (r_max, z_lo, z_hi) ("recirculate"). local_damping: YADE's non-viscous damping lambda
-    (0 = none; see dem.engine._update_particles).
+    (0 = none), its sign judged with the previous half step's velocity (damping_velocity "half_step") or, as
+    YADE does, with the velocity at the step's time ("yade"; see dem.engine._update_particles).
     """
 
     def __init__(self, positions_m, radii_m, density_kg_m3, law_pp: PairLaw, law_pw: PairLaw, walls, dt_s,
                  *, domain_lo_m, domain_hi_m, gravity_m_s2=(0.0, 0.0, -GRAVITY_M_S2), skin_m=None, exit_z_m=-math.inf,
                  exit_mode="remove", reinsert_box=None, velocities_m_s=None, threads=None, seed=0,
-                 local_damping=0.0):
+                 local_damping=0.0, damping_velocity="half_step"):
         pos = np.ascontiguousarray(positions_m, dtype=np.float64).reshape(-1, 3)
         n = pos.shape[0]
         self.n_inserted = n
@@ -76,6 +79,9 @@ class Simulation:
         if not 0.0 <= local_damping < 1.0:
             raise ValueError(f"local_damping = {local_damping} must lie in [0, 1)")
         self.local_damping = float(local_damping)
+        if damping_velocity not in DAMPING_VELOCITIES:
+            raise ValueError(f"damping_velocity = {damping_velocity!r} must be one of {DAMPING_VELOCITIES}")
+        self.damping_on_step = damping_velocity == "yade"
         self.skin_m = float(skin_m if skin_m is not None else 0.5 * 2.0 * self.radius.mean())
         self.domain_lo = np.asarray(domain_lo_m, dtype=np.float64)
         self.domain_hi = np.asarray(domain_hi_m, dtype=np.float64)
@@ -160,16 +166,16 @@ class Simulation:
         done = 0
         status = engine.OK
         parallel = self.chunk_bounds.shape[0] > 2
-        advance = engine.advance_parallel if parallel else engine.advance_serial
+        advance = engine.advance_build(parallel, self.law_pp)
         while done < n_steps:
             with _PARALLEL_LOCK if parallel else _NO_LOCK:
                 status, steps, self.n_records, needed = advance(
                     n_steps - done, self.dt_s, self.pos, self.vel, self.omega, self.radius, self.mass,
                     self.inv_mass, self.inv_inertia, self.active, self.ids, self.pos_ref, self.row_start, self.nbr,
                     self.hist, self.spare_nbr, self.spare_hist, self.walls, self.wall_hist, self.law_pp,
-                    self.law_pw, self.gravity, self.local_damping, self.skin_m, self.domain_lo, self.domain_hi, self.chunk_bounds,
-                    self.fbuf, self.tbuf, self.stats, self.exit_z_m, self.exit_mode, self.reinsert_box,
-                    self.counters, int(record_every), records, self.n_records, bool(diag_last))
+                    self.law_pw, self.gravity, self.local_damping, self.damping_on_step, self.skin_m, self.domain_lo,
+                    self.domain_hi, self.chunk_bounds, self.fbuf, self.tbuf, self.stats, self.exit_z_m, self.exit_mode,
+                    self.reinsert_box, self.counters, int(record_every), records, self.n_records, bool(diag_last))
             done += steps
             self.time_s += steps * self.dt_s
             if status == engine.GROW_LIST:
