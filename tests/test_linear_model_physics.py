@@ -28,7 +28,7 @@ def _laws(mu=0.3, mu_roll=0.0):
     return pp, pw
 
 
-def _collide(*, wall: bool, damping=0.0, speed=0.5, dt=2e-8):
+def _collide(*, wall: bool, damping=0.0, speed=0.5, dt=2e-8, damping_velocity="half_step"):
     """Head-on impact without gravity; returns (rebound ratio, contact time s)."""
     law_pp, law_pw = _laws()
     gap = 1e-7
@@ -40,7 +40,7 @@ def _collide(*, wall: bool, damping=0.0, speed=0.5, dt=2e-8):
         vel = [[0.0, 0.0, 0.5 * speed], [0.0, 0.0, -0.5 * speed]]
         rows = []
     sim = Simulation(pos, 0.5 * D_M, RHO, law_pp, law_pw, rows, dt, gravity_m_s2=(0, 0, 0), velocities_m_s=vel,
-                     threads=1, local_damping=damping, **FAR)
+                     threads=1, local_damping=damping, damping_velocity=damping_velocity, **FAR)
     steps, touched = 0, False
     for _ in range(400_000):
         sim.run(1)
@@ -77,12 +77,15 @@ def test_undamped_linear_contact_is_elastic_with_half_period(wall):
     assert t_contact == pytest.approx(t_c, rel=0.01)
 
 
+@pytest.mark.parametrize("damping_velocity", ["half_step", "yade"])
 @pytest.mark.parametrize("damping", [0.1, 0.2, 0.4])
-def test_nonviscous_damping_restitution(damping):
+def test_nonviscous_damping_restitution(damping, damping_velocity):
     # With lambda the spring pushes with (1 + lambda) k while it brakes the sphere and (1 - lambda) k while it
     # throws it back: 1/2 m v0^2 = 1/2 (1 + l) k d^2 and 1/2 m v1^2 = 1/2 (1 - l) k d^2, so
-    # e = sqrt((1 - l) / (1 + l)) (0.8165 at the paper's 0.2). 0.5 % covers the sign flips at the turning point.
-    rebound, _ = _collide(wall=True, damping=damping)
+    # e = sqrt((1 - l) / (1 + l)) (0.8165 at the paper's 0.2). 0.5 % covers the sign flips at the turning point;
+    # at ~3600 steps per contact it holds whichever velocity the sign is judged with (YADE's, at the step's
+    # time, or the previous half step's: docs/physics.md, "Three conventions YADE computes otherwise").
+    rebound, _ = _collide(wall=True, damping=damping, damping_velocity=damping_velocity)
     assert rebound == pytest.approx(math.sqrt((1 - damping) / (1 + damping)), rel=5e-3)
 
 
