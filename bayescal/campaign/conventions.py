@@ -26,7 +26,10 @@ import json
 from typing import Any
 
 # the switches that decide a contact's forces beyond the named model (dem.config.ContactConfig)
-FIELDS = ("model", "rolling_model", "tangential_cap", "wall_stiffness")
+FIELDS = ("model", "rolling_model", "tangential_cap", "wall_stiffness", "shear_geometry", "damping_velocity")
+# YADE's switches (docs/physics.md, "Three conventions YADE computes otherwise"), named in `describe` for the
+# linear model only: with the Hertz law they are refused or, the damping's, rarely set
+YADE_SWITCHES = ("wall_stiffness", "shear_geometry", "damping_velocity")
 
 # LIGGGHTS 3.8's forms of `pair_style gran model hertz tangential history rolling_friction cdt` as the built-in
 # DEM's switches (bench/liggghts/in.silo, bayescal/campaign/decks/liggghts_silo.in)
@@ -35,10 +38,11 @@ LIGGGHTS_38 = {"code": "LIGGGHTS 3.8 (pair_style gran model hertz tangential his
                "model": "hertz_mindlin", **LIGGGHTS_CONTACT}
 # YADE's linear "ball" model as the shipped YADE script builds it (bayescal/campaign/decks/yade_silo.py.in):
 # FrictMat series springs, Cundall-Strack Coulomb cap on the whole shear force (no dashpot), no rolling resistance,
-# the silo's walls facets (Ig2_Facet_Sphere_ScGeom's 4/3 E R); docs/physics.md, "YADE's linear ball model"
+# the silo's walls facets (Ig2_Facet_Sphere_ScGeom's 4/3 E R), ScGeom's shear geometry, NewtonIntegrator's damping
+# sign; docs/physics.md, "YADE's linear ball model" and "Three conventions YADE computes otherwise"
 YADE_BALL = {"code": "YADE (FrictMat, Law2_ScGeom_FrictPhys_CundallStrack, facet walls)",
              "model": "linear_cundall_strack", "rolling_model": "none", "tangential_cap": "total",
-             "wall_stiffness": "yade_facet"}
+             "wall_stiffness": "yade_facet", "shear_geometry": "yade_scgeom", "damping_velocity": "yade"}
 EDEM = {"code": "EDEM (Hertz-Mindlin no slip, rolling friction type A)", "model": "hertz_mindlin",
         "rolling_model": "cdt", "tangential_cap": "total"}
 
@@ -118,8 +122,8 @@ def describe(conv: dict | None) -> str:
     """One phrase: ``rolling_model 'cdt', tangential_cap 'total' (bayescal built-in DEM)``."""
     if not conv:
         return "unknown (the campaign's simulator records none)"
-    linear = conv.get("model") == "linear_cundall_strack"  # the wall spring's switch is the linear model's only
-    keys = [k for k in FIELDS if k in conv and (linear or k != "wall_stiffness")]
+    linear = conv.get("model") == "linear_cundall_strack"
+    keys = [k for k in FIELDS if k in conv and (linear or k not in YADE_SWITCHES)]
     return ", ".join(f"{k} {conv[k]!r}" for k in keys) + f" ({conv.get('code', '?')})"
 
 

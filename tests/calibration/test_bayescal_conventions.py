@@ -40,7 +40,8 @@ ridge_liggghts.contact_conventions = cc.dem_conventions({"contact": cc.LIGGGHTS_
 
 def test_the_defaults_against_liggghts_and_edem():
     assert cc.dem_conventions({}) == {"code": "bayescal built-in DEM", "model": "hertz_mindlin", "rolling_model": "cdt",
-                                      "tangential_cap": "total", "wall_stiffness": "sphere_radius"}
+                                      "tangential_cap": "total", "wall_stiffness": "sphere_radius",
+                                      "shear_geometry": "projected", "damping_velocity": "half_step"}
     assert [k for k, _, _ in cc.differences(cc.dem_conventions({}), cc.LIGGGHTS_38)] == ["rolling_model",
                                                                                          "tangential_cap"]
     assert cc.differences(cc.dem_conventions({}), cc.EDEM) == []

@@ -126,6 +126,13 @@ def test_the_yade_preset_is_registered_and_records_the_ball_models_conventions(t
     conv = cc.simulator_conventions(YadeSimulator(exp), exp)
     assert conv == cc.YADE_BALL == cc.conventions_for("yade", exp)
     assert (conv["model"], conv["wall_stiffness"], conv["rolling_model"]) == ("linear_cundall_strack", "yade_facet", "none")
+    # YADE's own forms of the shear spring and the damping's sign (tests/test_yade_conventions.py), which the
+    # built-in DEM's linear model computes only when asked, so a calibration with its defaults says it differs
+    assert (conv["shear_geometry"], conv["damping_velocity"]) == ("yade_scgeom", "yade")
+    ours = cc.dem_conventions({"contact": {"model": "linear_cundall_strack", "wall_stiffness": "yade_facet"}})
+    assert [k for k, _, _ in cc.differences(ours, conv)] == ["rolling_model", "shear_geometry", "damping_velocity"]
+    assert "shear_geometry 'yade_scgeom', damping_velocity 'yade'" in cc.describe(conv)
+    assert "shear_geometry" not in cc.describe(cc.dem_conventions({}))
 
 
 def test_the_example_yade_experiment_loads():
