@@ -175,6 +175,6 @@ def test_switches_default_to_ours_and_are_refused_where_they_change_nothing():
     assert config_from_dict(good).contact.shear_geometry == "yade_scgeom"
     with pytest.raises(ValueError, match="linear model's only"):
         pair_law(1e7, 0.25, 1e7, 0.25, 0.5, 0.3, 0.0, shear_geometry="yade_scgeom")
+    law = pair_law(1e7, 0.25, 1e7, 0.25, 0.5, 0.3, 0.0)
     with pytest.raises(ValueError, match="damping_velocity"):
-        Simulation([[0.0, 0.0, 0.0]], 1e-3, 2500.0, *(pair_law(1e7, 0.25, 1e7, 0.25, 0.5, 0.3, 0.0),) * 2, [], 1e-6,
-                   damping_velocity="on_step", **FAR)
+        Simulation([[0.0, 0.0, 0.0]], 1e-3, 2500.0, law, law, [], 1e-6, damping_velocity="on_step", **FAR)
