@@ -60,6 +60,8 @@ def profile(sim, threads: int, repeats: int) -> dict:
          nbr, s["row_start"], s["nbr"], s["hist"], hist)
     if n_chunks > 1:
         engine._balance_chunks(s["active"], row_start, hist, bounds)
+    reach = np.empty(n_chunks, dtype=np.int64)
+    engine._chunk_reach(row_start, nbr, bounds, reach)
     wall_near = np.zeros(n, dtype=np.int64)
     walls.near_walls(s["pos_ref"], s["radius"], s["active"], s["walls"], 0.5 * s["skin_m"], wall_near)
     # update_particles moves the spheres: give it its own copies so the force kernels see the same state
@@ -71,7 +73,7 @@ def profile(sim, threads: int, repeats: int) -> dict:
         "update_particles": lambda: update(u["pos"], u["vel"], u["omega"], s["radius"], s["mass"], s["inv_mass"],
                                            s["inv_inertia"], u["active"], s["pos_ref"], s["walls"], wall_near,
                                            u["wall_hist"], s["law_pw"], s["gravity"], s["local_damping"],
-                                           s["dt_s"], bounds, fbuf, tbuf, stats, s["exit_z_m"],
+                                           s["dt_s"], bounds, reach, fbuf, tbuf, stats, s["exit_z_m"],
                                            s["domain_hi"][0], s["domain_hi"][2], False),
         "grid_shape": lambda: neighbors.grid_shape(s["pos"], s["active"], s["domain_lo"], s["domain_hi"], cell_size),
         "bin_spheres": lambda: neighbors.bin_spheres(s["pos"], s["active"], lo, dims, cell_size),

@@ -173,6 +173,10 @@ def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_sta
                 if diag:
                     sum_f += math.sqrt(fx * fx + fy * fy + fz * fz)
                     n_contacts += 1.0
+            # No contact: fxi..tzi are +0.0, and adding +0.0 changes no sum here (one started at +0.0 is never
+            # -0.0), so the stores are skipped: ~30 us a step of silo-8k (8000 spheres) while the grains fall free.
+            if n_touch == 0:
+                continue
             f[i, 0] += fxi
             f[i, 1] += fyi
             f[i, 2] += fzi
@@ -185,9 +189,15 @@ def _pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_sta
 
 
 def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_near,
-                     wall_hist, law_wall, gravity, local_damping, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r,
-                     domain_z_top, diag):
+                     wall_hist, law_wall, gravity, local_damping, dt, chunk_bounds, chunk_reach, fbuf, tbuf, stats,
+                     exit_z, domain_r, domain_z_top, diag):
     """Sum the chunk buffers, add wall contacts and gravity, kick and drift, flag exits and blow-ups.
+
+    chunk_reach[c] (`_chunk_reach`): the highest sphere chunk c's pair forces can write to. A chunk's buffer
+    is read (and zeroed) only up to there, so a later chunk reads an earlier chunk's buffer only in the band
+    just past that chunk (in silo-8k 15 % of the next chunk while the grains fall, 35-50 % once they are
+    packed) instead of over all its spheres. A skipped buffer holds +0.0 there, and adding +0.0 changes no sum
+    (one started at +0.0 is never -0.0): the bits do not change.
 
     Sphere i is tested only against the walls in its bit mask wall_near[i] (`dem.walls.near_walls`).
 
@@ -221,6 +231,8 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
             ty = 0.0
             tz = 0.0
             for cc in range(c + 1):  # only chunks that start at or before i can write to it (j > i)
+                if chunk_reach[cc] < i:  # nor one whose list stops short of i: its buffer is zero here
+                    continue
                 fx += fbuf[cc, i, 0]
                 fy += fbuf[cc, i, 1]
                 fz += fbuf[cc, i, 2]
@@ -233,7 +245,9 @@ def _update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, acti
             ri = radius[i]
             mi = mass[i]
             near = wall_near[i]
-            for w in range(n_walls):
+            # most spheres are near no wall: skipping the loop outright, not wall by wall, saved ~30 us a step
+            # of silo-8k while the grains fall free (the wall code in the loop slowed the whole sphere loop)
+            for w in range(n_walls if near != 0 else 0):
                 if (near >> w) & 1 == 0:  # out of reach since the last rebuild: no contact, history zero
                     continue
                 k = i * n_walls + w
@@ -474,6 +488,20 @@ def _balance_chunks(active, row_start, hist, chunk_bounds):
 
 
 @njit(cache=True)
+def _chunk_reach(row_start, nbr, chunk_bounds, reach):
+    """reach[c]: the highest sphere that chunk c's pair forces can write to (its own last sphere at least).
+
+    Rows are sorted, so a row's last entry is its highest partner.
+    """
+    for c in range(chunk_bounds.shape[0] - 1):
+        top = chunk_bounds[c + 1] - 1
+        for i in range(chunk_bounds[c], chunk_bounds[c + 1]):
+            if row_start[i + 1] > row_start[i]:
+                top = max(top, nbr[row_start[i + 1] - 1])
+        reach[c] = top
+
+
+@njit(cache=True)
 def seed_rng(seed):
     np.random.seed(seed)
 
@@ -507,6 +535,8 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
     # between calls is seen.
     wall_near = np.zeros(n, dtype=np.int64)
     near_walls(pos_ref, radius, active, walls, 0.5 * skin, wall_near)
+    chunk_reach = np.empty(chunk_bounds.shape[0] - 1, dtype=np.int64)
+    _chunk_reach(row_start, nbr, chunk_bounds, chunk_reach)
     swapped = False
     cur_nbr = nbr
     cur_hist = hist
@@ -545,6 +575,7 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
             swapped = not swapped
             if chunk_bounds.shape[0] > 2:
                 _balance_chunks(active, row_start, cur_hist, chunk_bounds)
+            _chunk_reach(row_start, cur_nbr, chunk_bounds, chunk_reach)
             pos_ref[:] = pos
             near_walls(pos_ref, radius, active, walls, 0.5 * skin, wall_near)
             counters[C_NEED_REBUILD] = 0.0
@@ -553,8 +584,8 @@ def _advance(n_steps, dt, pos, vel, omega, radius, mass, inv_mass, inv_inertia, 
         pair_forces(pos, vel, omega, radius, inv_mass, inv_inertia, active, row_start, cur_nbr, cur_hist, law_pp, dt,  # noqa: F821 (bound per build)
                     chunk_bounds, fbuf, tbuf, stats, diag)
         update_particles(pos, vel, omega, radius, mass, inv_mass, inv_inertia, active, pos_ref, walls, wall_near,  # noqa: F821 (bound per build)
-                         wall_hist, law_pw, gravity, local_damping, dt, chunk_bounds, fbuf, tbuf, stats, exit_z, domain_r,
-                         domain_hi[2], diag)
+                         wall_hist, law_pw, gravity, local_damping, dt, chunk_bounds, chunk_reach, fbuf, tbuf, stats,
+                         exit_z, domain_r, domain_hi[2], diag)
         move_walls(walls, dt)  # a lifted cylinder (dem.walls.LIFTED_CYLINDER); fixed walls stay
         steps_done += 1
         counters[C_STEPS] += 1
