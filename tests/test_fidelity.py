@@ -44,6 +44,23 @@ def test_experiment_config_carries_the_study_correction():
     assert exp.correction.sigma == pytest.approx(max(c["sigma"], 0.001), abs=5e-4)
 
 
+def test_combined_factor_widens_by_the_largest_spread_between_sets():
+    # a factor measured at three sets: half the largest difference (1.25 vs 1.20) joins sigma in quadrature;
+    # a factor measured at one set adds nothing; sets that agree add nothing
+    from studies.fidelity import analyse
+
+    factors = {"size": {"value": 1.25, "sd": 0.005, "by_set": {"a": 1.25, "b": 1.24, "c": 1.20}},
+               "stiffness": {"value": 1.0, "sd": 0.002, "by_set": {"a": 1.0}}}
+    c = analyse._combined_factor(factors, ("size", "stiffness"))
+    assert c["factor"] == pytest.approx(1.25)
+    assert c["size_factor_spread_between_sets"] == pytest.approx(0.05)
+    assert c["stiffness_factor_spread_between_sets"] is None
+    assert c["sigma"] == pytest.approx(math.sqrt((0.005 / 1.25) ** 2 + (0.025 / 1.25) ** 2 + 0.002 ** 2))
+    factors["size"]["by_set"] = {"a": 1.25, "b": 1.25, "c": 1.25}
+    assert analyse._combined_factor(factors, ("size", "stiffness"))["sigma"] == pytest.approx(
+        math.hypot(0.005 / 1.25, 0.002))
+
+
 def test_recompute_experiment_carries_the_constant_part_beside_the_pairs():
     # proppant_column.toml: size x stiffness only (the pairs carry head and emptying), rounded to 3 decimals
     from bayescal.experiment.config import load_experiment

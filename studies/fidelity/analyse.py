@@ -10,8 +10,9 @@ From the done runs in runs/ it computes, and writes to results.json / results.md
    emptying silo, rate from the linear fit): size W(1 mm)/W(3 mm) from the fit; stiffness W(E)/W(E/10) and
    emptying W(empty)/W(steady) from their 3 mm series; each as a ratio of means with its standard error.
 3. The correction the likelihood takes, measured ~ f x model: f = product of the factors, its relative
-   sigma from theirs in quadrature plus half the difference between the size factors of the two
-   parameter sets (whether one factor serves the whole posterior).
+   sigma from theirs in quadrature plus, for the size and stiffness factors, half the largest difference
+   between the parameter sets they are measured at (scaling.SIZE_SERIES, STIFFNESS_SERIES: whether one
+   factor serves the whole posterior).
 4. The direct 1 mm run against the extrapolation, once it is done.
 5. Both contact models on the paper's tables in the first design model (the shallow bed of 3 mm grains the
    earlier calibration, results/proppant_silo, was built on), against the measurement.
@@ -60,7 +61,7 @@ from studies.fidelity.paper_set import paper_set
 from studies.fidelity.records import compute_time, done_runs, mean_se, run_segments, series_rows
 from studies.fidelity.report import FIELD_LABELS, head_markdown, markdown
 from studies.fidelity.scaling import (D0_M, DENSITY_COUNT, DENSITY_EXPONENT_LEVEL, DESIGN_D_M, HEAD_PLATEAU_TOLERANCE,
-                                      HEAD_SETS, PAPER_D_M, beverloo_fit, density_scaling, emptying_linearity,
+                                      HEAD_SETS, PAPER_D_M, SIZE_SERIES, STIFFNESS_SERIES, beverloo_fit, density_scaling, emptying_linearity,
                                       head_curve)
 
 __all__ = ["D0_M", "DENSITY_COUNT", "DENSITY_EXPONENT_LEVEL", "DESIGN_D_M", "END_TO_END_Z", "FIELD_LABELS", "HERE",
@@ -93,7 +94,7 @@ def analyse(doc: dict, runs: list) -> int:
     results["series"] = rates
 
     fits = {}
-    for series, set_name in (("scaling_edem_modified", "edem_modified"), ("scaling_high_friction", "high_friction")):
+    for set_name, series in SIZE_SERIES.items():
         done = done_runs(runs, series) + (done_runs(runs, "scaling_edem_modified_fine") if set_name == "edem_modified" else [])
         sizes = {r.diameter_m for r, _ in done}
         if len(sizes) < 3:
@@ -130,6 +131,17 @@ def analyse(doc: dict, runs: list) -> int:
         if num and len(base3) >= 2:
             r, se = _ratio(num, base3)
             factors[key] = {"value": r, "sd": se, "n": len(num), "from": what}
+    # the same factors at the other sets: the correction is one constant, so their spread joins its sigma
+    if "size" in factors:
+        factors["size"]["by_set"] = {name: f["size_factor"] for name, f in fits.items()}
+    if "stiffness" in factors:
+        by_set = {"edem_modified": factors["stiffness"]["value"]}
+        for set_name, series in STIFFNESS_SERIES.items():
+            num = series_rates(series)
+            base = [s["rate_kg_s"] for r, s in done_runs(runs, SIZE_SERIES[set_name]) if r.diameter_m == DESIGN_D_M]
+            if num and len(base) >= 2:
+                by_set[set_name] = _ratio(num, base)[0]
+        factors["stiffness"]["by_set"] = by_set
     lin = emptying_linearity(runs)
     if "emptying" in factors and lin:
         # the 0.85 kg fill drains through lower heads than the paper's 1.7 kg: its rate over 20-50 % and
@@ -142,10 +154,10 @@ def analyse(doc: dict, runs: list) -> int:
         e["from"] += "; sd includes half the 20-50 % vs 50-80 % rate spread (head dependence)"
     results["factors"] = factors
     if factors:
-        results["correction"] = _combined_factor(factors, ("size", "stiffness", "emptying"), fits)
+        results["correction"] = _combined_factor(factors, ("size", "stiffness", "emptying"))
         # beside paired runs whose fine half is the paper's procedure at 3 mm and E/10 (issue 10): the pairs'
         # ratio carries the head and the emptying, this constant the size and the stiffness
-        results["correction_beside_pairs"] = _combined_factor(factors, ("size", "stiffness"), fits)
+        results["correction_beside_pairs"] = _combined_factor(factors, ("size", "stiffness"))
 
     results["emptying_linearity"] = lin
 
@@ -200,15 +212,19 @@ def analyse(doc: dict, runs: list) -> int:
     return 0
 
 
-def _combined_factor(factors: dict, keys: tuple, fits: dict) -> dict:
-    """The product of the measured factors among ``keys`` and its relative sigma: theirs in quadrature, plus
-    half the difference between the two sets' size factors when the size factor is among them."""
+def _combined_factor(factors: dict, keys: tuple) -> dict:
+    """The product of the measured factors among ``keys`` and its relative sigma: theirs in quadrature, plus,
+    for a factor measured at several parameter sets (``by_set``), half the largest difference between its
+    sets' values (how far one constant is from serving the whole posterior)."""
     used = [k for k in keys if k in factors]
     value = float(np.prod([factors[k]["value"] for k in used]))
     rel2 = sum((factors[k]["sd"] / factors[k]["value"]) ** 2 for k in used)
-    spread = None
-    if "size" in used and "edem_modified" in fits and "high_friction" in fits:
-        spread = abs(fits["edem_modified"]["size_factor"] - fits["high_friction"]["size_factor"])
-        rel2 += (0.5 * spread / fits["edem_modified"]["size_factor"]) ** 2
-    return {"factor": value, "sigma": math.sqrt(rel2), "factors_used": used,
-            "factors_missing": [k for k in keys if k not in factors], "size_factor_spread_between_sets": spread}
+    spreads = {}
+    for k in used:
+        by_set = factors[k].get("by_set", {})
+        spreads[k] = max(by_set.values()) - min(by_set.values()) if len(by_set) >= 2 else None
+        if spreads[k] is not None:
+            rel2 += (0.5 * spreads[k] / factors[k]["value"]) ** 2
+    out = {"factor": value, "sigma": math.sqrt(rel2), "factors_used": used,
+           "factors_missing": [k for k in keys if k not in factors]}
+    return out | {f"{k}_factor_spread_between_sets": spreads.get(k) for k in ("size", "stiffness") if k in keys}

@@ -35,7 +35,7 @@ def figures(res: dict, fits: dict, runs: list, folder: Path = HERE) -> list[Path
     if fits:
         fig, ax = plt.subplots(figsize=(5.2, 3.6))
         dd = np.linspace(0.0008, 0.0032, 100)
-        colors = {"edem_modified": "#1f4e9c", "high_friction": "#c0392b"}
+        colors = {"edem_modified": "#1f4e9c", "high_friction": "#c0392b", "low_friction": "#27864a"}
         for name, f in fits.items():
             c = colors.get(name, "k")
             lo, hi = f["curve_band"](dd)
@@ -46,7 +46,7 @@ def figures(res: dict, fits: dict, runs: list, folder: Path = HERE) -> list[Path
                               [f["rate_1mm_band95_kg_s"][1] - f["rate_1mm_kg_s"]]], fmt="s", mfc="white", color=c,
                         capsize=3, label=f"{name}: extrapolated to 1 mm (95 %)")
         for series, c in (("scaling_edem_modified", "#1f4e9c"), ("scaling_edem_modified_fine", "#1f4e9c"),
-                          ("scaling_high_friction", "#c0392b")):
+                          ("scaling_high_friction", "#c0392b"), ("scaling_low_friction", "#27864a")):
             for r in res["series"].get(series, []):
                 ax.plot([r["diameter_m"] * 1e3] * len(r["rates_kg_s"]), r["rates_kg_s"], "o", color=c, ms=3.5)
         if "direct_1mm" in res:

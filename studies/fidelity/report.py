@@ -66,6 +66,11 @@ def markdown(res: dict) -> str:
                   "|---|---|---|---|"]
         for k, v in res["factors"].items():
             lines.append(f"| {k} | {v['value']:.4f} | {v['sd']:.4f} | {v['from']} |")
+        for k, v in res["factors"].items():
+            if len(v.get("by_set", {})) >= 2:
+                lines.append(f"\nThe {k} factor at each parameter set: "
+                             + ", ".join(f"{name} {x:.4f}" for name, x in v["by_set"].items())
+                             + "; half the largest difference joins the correction's σ.")
     if "correction" in res:
         c = res["correction"]
         lines += ["", f"**Correction** (measured ≈ f × design-model rate): f = {c['factor']:.4f}, relative σ = "

@@ -20,6 +20,12 @@ PAPER_D_M = 0.001
 # (issue 10). The plateau itself is established only when the two deepest columns agree within it too.
 HEAD_PLATEAU_TOLERANCE = 0.01
 HEAD_SETS = ("edem_modified", "high_friction")
+# The steady-column size series of each parameter set (Beverloo's k, hence the 3 mm -> 1 mm factor, depends on
+# friction) and the full-stiffness series beside them; the first set's factors are the correction's, the others'
+# spread joins its sigma (analyse._combined_factor). edem_modified's full-stiffness series is `full_stiffness`.
+SIZE_SERIES = {"edem_modified": "scaling_edem_modified", "high_friction": "scaling_high_friction",
+               "low_friction": "scaling_low_friction"}
+STIFFNESS_SERIES = {"low_friction": "full_stiffness_low_friction"}
 # The density exponent is "exactly 1" when 1 lies inside its two-sided interval at this level (t, n - 2 dof).
 DENSITY_EXPONENT_LEVEL = 0.95
 DENSITY_COUNT = 12000  # the columns of the density series (and of head_<set>_n12000, their rho = 2000 point)
