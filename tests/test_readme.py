@@ -120,6 +120,21 @@ def test_sbc_line_says_either_way(ok):
     assert ("the 90 % coverage of μ0 (150 of 200" in line) == (not ok)
 
 
+@pytest.mark.parametrize("rejected", [16, 15])
+def test_power_line_flags_a_defect_below_the_target_either_way(rejected):
+    # 16 of 20 studies is the 80 % target met; 15 is below it
+    from bayescal.reporting import summary
+
+    def pipe(what, got, alone):
+        return {"what": what, "data_informed": {"rejected": got}, "parameters_only": {"rejected": alone}}
+
+    table = {"n_studies": 20, "reps_per_study": 100, "reject_target": 0.8, "family_alpha": 0.05,
+             "pipelines": {"correct": pipe("the shipped pipeline", 1, 0), "ratio_too_smooth": pipe("too smooth", rejected, 2)}}
+    line = summary._power_line({"tables": {"8": table}}, summary.SBC_POWER)
+    assert "With 8 pairs, rejected: the correct pipeline 1 of 20 (about 1 expected)" in line
+    assert f"too smooth {rejected} of 20{', below the target' if rejected < 16 else ''} (parameters alone 2)" in line
+
+
 def test_the_readmes_sentence_after_the_results_is_what_the_verdicts_say():
     # "different friction values fit equally well ... the density is only known once friction is" is prose
     # outside the generated block: it must stay what the committed analysis says (mu0 traded off against rho

@@ -6,7 +6,8 @@ rewrites the text between ``<!-- result:start -->`` and ``<!-- result:end -->`` 
 from ``analysis.json`` (``bayescal analyse``), ``validation.json`` (``bayescal validate``) and the
 measured-density fit's ``fit.json`` (``bayescal fit --json``, its prior-data check) and the fidelity
 study's ``results.json`` (``python -m studies.fidelity analyse``: the paper's procedure end to end) and the
-shipped layout's simulation-based calibration (``studies/sbc/sbc_column.json``) and the next experiment's
+shipped layout's simulation-based calibration (``studies/sbc/sbc_column.json``) with its power table
+(``studies/sbc/power.json``) and the next experiment's
 ranking (``bayescal plan ... --json results/proppant_column/plan/plan.json``, docs/planning.md); a test checks
 that the README holds exactly what this module writes, so the numbers there cannot drift from the files.
 Every verdict word comes from :mod:`bayescal.diagnostics.verdict` and :mod:`bayescal.diagnostics.validate`
@@ -29,6 +30,7 @@ MEASURED_DENSITY = Path("results/proppant_column/measured_density/fit.json")
 MEASURED_DENSITY_EXPERIMENT = Path("experiments/proppant_column_measured_density.toml")
 FIDELITY = Path("studies/fidelity/results.json")
 SBC = Path("studies/sbc/sbc_column.json")
+SBC_POWER = Path("studies/sbc/power.json")
 PLAN = Path("results/proppant_column/plan/plan.json")
 JOINT_GAIN = Path("results/proppant_column_heap/gain.json")
 JOINT_ANALYSIS = Path("results/proppant_column_heap/analysis/proppant_column/analysis.json")
@@ -216,6 +218,27 @@ def _sbc_line(table: dict, path: Path) -> str:
             f"data-informed quantities, too narrow and too wide both failing).")
 
 
+def _power_line(power: dict, path: Path) -> str:
+    """The SBC's power table (studies.sbc.power): per pair count, how many repeated studies rejected the correct
+    pipeline and each deliberately wrong one, against the target share, beside ranking the parameters alone."""
+    parts = []
+    for k, table in power["tables"].items():
+        n, target = table["n_studies"], table["reject_target"]
+        rows = []
+        for name, pipe in table["pipelines"].items():
+            got, alone = pipe["data_informed"]["rejected"], pipe["parameters_only"]["rejected"]
+            if name == "correct":
+                rows.append(f"the correct pipeline {got} of {n} (about {n * table['family_alpha']:g} expected)")
+                continue
+            verdict = "" if got >= target * n else ", below the target"
+            rows.append(f"{pipe['what']} {got} of {n}{verdict} (parameters alone {alone})")
+        parts.append(f"With {k} pairs, rejected: " + "; ".join(rows))
+    first = next(iter(power["tables"].values()))
+    return (f"- The SBC's power (`{path}`, {first['n_studies']} studies of {first['reps_per_study']} replications a "
+            f"pipeline; a wrong pipeline should be rejected in ≥ {100 * first['reject_target']:g} % of studies, the "
+            f"correct one at the family level {first['family_alpha']:g}). " + ". ".join(parts) + ".")
+
+
 def _plan_line(plan: dict, path: Path) -> str:
     """The candidates ranked by expected information gain, and what the unranked ones need."""
     def sd(name: str, value: float) -> str:
@@ -290,6 +313,7 @@ def committed_paragraph(root: Path = Path(".")) -> str:
         lines.append(_paper_set_line(fidelity["paper_set"], FIDELITY))
     lines.append(_measured_density_line(read(MEASURED_DENSITY)["prior_data_check"], MEASURED_DENSITY))
     lines.append(_sbc_line(read(SBC), SBC))
+    lines.append(_power_line(read(SBC_POWER), SBC_POWER))
     lines.append(_plan_line(read(PLAN), PLAN))
     if (root / JOINT_GAIN).exists():
         lines.append(_joint_gain_line(read(JOINT_GAIN), read(PLAN), root))
