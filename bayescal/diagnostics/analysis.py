@@ -547,7 +547,7 @@ def analyse_posterior(posterior_path: str | Path, out_dir: str | Path, *, n_base
         raise BayescalError(f"--out {out_dir}: cannot create folder ({e.strerror})") from None
     result: dict[str, Any] = {
         "posterior": str(posterior_path), "surrogate": str(posterior_path.with_suffix(".surrogate.json")),
-        "surrogate_description": sur.describe(),
+        "surrogate_description": sur.describe(quantity=label, unit=f" {unit}"),
         "experiment": exp.name, "parameters": names, "labels": labels, "units": units,
         "bounds_low": lows.tolist(), "bounds_high": highs.tolist(),
         # rate_kg_s / sigma_kg_s hold the measured quantity's value and sigma in `unit` (deg for a heap angle)

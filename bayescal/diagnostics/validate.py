@@ -442,7 +442,7 @@ def markdown_table(result: dict, exp: Any) -> str:
     m, w = result["measurement"], exp.measurement.words
     head = ["point", "kind",
             *[p.name + (f" ({p.unit})" if p.unit and p.unit != "-" else "") for p in exp.parameters],
-            w.with_unit("surrogate"), w.with_unit("DEM"), "runs", "z", "in 95 % region", "in band"]
+            w.with_unit("surrogate"), w.with_unit("DEM"), "runs", "z", "in own 95 % region", "in band"]
     yn = {True: "yes", False: "no", None: "-"}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in result["rows"]:
@@ -459,7 +459,9 @@ def markdown_table(result: dict, exp: Any) -> str:
               f"Surrogate RMSE at these points {num(result['surrogate_rmse_kg_s'], '.4f')} {w.unit} (max |error| "
               f"{num(result['surrogate_max_abs_error_kg_s'], '.4f')}). z = (DEM − surrogate) / "
               "sqrt(σ_GP² + σ_DEM²), σ_DEM the larger of the run's standard error and the GP's run scatter "
-              "/ √n.", "", EMULATOR_ONLY]
+              "/ √n. In own 95 % region: the density of this file's own likelihood and prior there is above its "
+              "5 % quantile over the draws (for one experiment of a joint posterior, that experiment's density "
+              "alone, so a joint member can lie outside it).", "", EMULATOR_ONLY]
     return "\n".join(lines)
 
 

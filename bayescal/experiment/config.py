@@ -90,7 +90,7 @@ def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: 
     if base is not None and design.store is None:
         design = replace(design, store=f"{name}_campaign.sqlite")
     fit = f.fit if "walkers" in doc.get("fit", {}) else replace(f.fit, walkers=max(32, 4 * len(params)))
-    _check_fit(fit, len(params))
+    check_fit(fit, len(params))
     # NAME_model becomes a posterior variable beside the parameters and rate_model
     reserved = {*names, "rate"} | {n[: -len("_model")] for n in names if n.endswith("_model")}
     exp = Experiment(name=name, description=f.experiment.description, parameters=tuple(params),
@@ -361,7 +361,7 @@ def _discrepancy(t: Discrepancy, given: dict) -> Discrepancy:
     return t
 
 
-def _check_fit(fit: FitSettings, ndim: int) -> None:
+def check_fit(fit: FitSettings, ndim: int) -> None:
     least = 2 * ndim + 2  # emcee's stretch move needs more walkers than twice the dimension
     if fit.walkers < least:
         raise ExperimentConfigError(schema.out_of_range("fit.walkers", fit.walkers,

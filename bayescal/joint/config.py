@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from bayescal.errors import ExperimentConfigError
-from bayescal.experiment.config import _check_fit, load_experiment, read_toml
+from bayescal.experiment.config import check_fit, load_experiment, read_toml
 from bayescal.experiment.spec import Experiment
 from bayescal.experiment.tables import FitSettings
 from dem import schema
@@ -211,7 +211,7 @@ def joint_from_dict(doc: dict, base_dir: str | Path, source: str) -> JointConfig
 
 def _merged_fit(primary: Experiment, fit: Any, source: str) -> FitSettings:
     """The primary's [fit] with the joint file's keys replacing its own, validated by the experiment file's
-    schema (:class:`FitSettings`: types, ranges, unknown keys) and rules (``_check_fit``: walkers even and
+    schema (:class:`FitSettings`: types, ranges, unknown keys) and rules (``check_fit``: walkers even and
     >= 2 x parameters + 2, max_steps >= block_steps) on the merged table, as a [fit] in one file would be."""
     if fit is None:
         fit = {}
@@ -220,7 +220,7 @@ def _merged_fit(primary: Experiment, fit: Any, source: str) -> FitSettings:
     try:
         merged = schema.validate(FitSettings, dataclasses.asdict(primary.fit) | fit, ExperimentConfigError,
                                  at=("fit",))
-        _check_fit(merged, primary.ndim)
+        check_fit(merged, primary.ndim)
     except ExperimentConfigError as e:
         raise ExperimentConfigError(f"{source}: {e}") from None
     return merged
