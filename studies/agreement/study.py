@@ -20,12 +20,11 @@ import functools
 import dataclasses
 import platform
 import time
-import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 from bench.liggghts import run_reference
 from studies import rate_agreement
+from studies.code_runs import CodeRun, read_study
 from studies.rate_agreement import read_summary, run_rate
 
 HERE = Path(__file__).resolve().parent
@@ -43,23 +42,11 @@ LIGGGHTS_FIELDS = {"particle_particle.static_friction": "static_friction_pp",
 OURS_ONLY_FIELDS = ("contact.rolling_model", "contact.tangential_cap")
 
 
-@dataclass(frozen=True)
-class Run:
-    name: str
-    series: str
-    set_name: str
-    code: str
-    seed: int
-    replicate: int  # the seed's place in its code's list: replicate k of both codes starts together
-
-    @property
-    def folder(self) -> Path:
-        return RUNS / self.name
+Run = CodeRun
 
 
 def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
-    with open(path, "rb") as fh:
-        doc = tomllib.load(fh)
+    doc = read_study(path)
     for name, values in doc["sets"].items():
         unknown = set(values) - set(LIGGGHTS_FIELDS) - set(OURS_ONLY_FIELDS) - {"label", "liggghts_set"}
         if unknown:
@@ -78,18 +65,14 @@ def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
                                  f"{sorted(LIGGGHTS_FIELDS)} values")
     runs = []
     for series, spec in doc["series"].items():
-        for set_name in spec.get("extra_seeds", {}):
-            if set_name not in spec["sets"]:
-                raise SystemExit(f"study.toml: series.{series}.extra_seeds names {set_name!r}, not one of its sets")
         for set_name in spec["sets"]:
-            if set_name not in doc["sets"]:
-                raise SystemExit(f"study.toml: series.{series}.sets names {set_name!r}, not a [sets.*] table")
             for code in CODES:
-                # LIGGGHTS runs of an ours-only variant are its twin's (one folder, listed once)
+                # each code has its own seed list; LIGGGHTS runs of an ours-only variant are its twin's (one
+                # folder, listed once)
                 folder_set = doc["sets"][set_name].get("liggghts_set", set_name) if code == "liggghts" else set_name
                 extra = spec.get("extra_seeds", {}).get(folder_set, {}).get(f"{code}_seeds", [])
                 for k, seed in enumerate(spec[f"{code}_seeds"] + extra):
-                    runs.append(Run(f"{series}-{folder_set}-{code}-s{seed}", series, set_name, code, int(seed), k))
+                    runs.append(Run(f"{series}-{folder_set}-{code}-s{seed}", series, set_name, code, int(seed), k, RUNS))
     return doc, runs
 
 

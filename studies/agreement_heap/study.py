@@ -32,14 +32,13 @@ import platform
 import resource
 import subprocess
 import time
-import tomllib
 import types
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from bench.liggghts.run_reference import LiggghtsError, parse_log
+from studies.code_runs import CodeRun, code_runs, read_study
 from studies.run_lock import print_status, run_in_pool, run_whole, runs_to_run
 
 HERE = Path(__file__).resolve().parent
@@ -56,35 +55,12 @@ MESH_SEGMENTS = 96
 CYLINDER_RINGS = 1
 
 
-@dataclass(frozen=True)
-class Run:
-    name: str
-    series: str
-    set_name: str
-    code: str
-    seed: int
-    replicate: int
-
-    @property
-    def folder(self) -> Path:
-        return RUNS / self.name
+Run = CodeRun
 
 
 def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
-    with open(path, "rb") as fh:
-        doc = tomllib.load(fh)
-    runs = []
-    for series, spec in doc["series"].items():
-        for set_name in spec.get("extra_seeds", {}):
-            if set_name not in spec["sets"]:
-                raise SystemExit(f"study.toml: series.{series}.extra_seeds names {set_name!r}, not one of its sets")
-        for set_name in spec["sets"]:
-            if set_name not in doc["sets"]:
-                raise SystemExit(f"study.toml: series.{series}.sets names {set_name!r}, not a [sets.*] table")
-            for k, seed in enumerate(spec["seeds"] + spec.get("extra_seeds", {}).get(set_name, [])):
-                for code in CODES:
-                    runs.append(Run(f"{series}-{set_name}-{code}-s{seed}", series, set_name, code, int(seed), k))
-    return doc, runs
+    doc = read_study(path)
+    return doc, code_runs(doc, CODES, RUNS)
 
 
 def run_config(doc: dict, run: Run):

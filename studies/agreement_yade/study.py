@@ -25,12 +25,11 @@ import os
 import platform
 import subprocess
 import time
-import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from studies.code_runs import CodeRun, code_runs, read_study
 from studies import rate_agreement
 from studies.rate_agreement import read_summary
 
@@ -42,32 +41,12 @@ YADE = "yade"  # the program (Debian's yade 2023.02a)
 YADE_LOG = "yade.log"  # its screen output, kept in the run folder
 
 
-@dataclass(frozen=True)
-class Run:
-    name: str
-    series: str
-    set_name: str
-    code: str
-    seed: int
-    replicate: int  # the seed's place in the series' list: replicate k of every set starts together
-
-    @property
-    def folder(self) -> Path:
-        return RUNS / self.name
+Run = CodeRun
 
 
 def load_study(path: Path = STUDY) -> tuple[dict, list[Run]]:
-    with open(path, "rb") as fh:
-        doc = tomllib.load(fh)
-    runs = []
-    for series, spec in doc["series"].items():
-        for set_name in spec["sets"]:
-            if set_name not in doc["sets"]:
-                raise SystemExit(f"study.toml: series.{series}.sets names {set_name!r}, not a [sets.*] table")
-            for k, seed in enumerate(spec["seeds"]):
-                for code in CODES:
-                    runs.append(Run(f"{series}-{set_name}-{code}-s{seed}", series, set_name, code, int(seed), k))
-    return doc, runs
+    doc = read_study(path)
+    return doc, code_runs(doc, CODES, RUNS)
 
 
 def ours_config(doc: dict, run: Run):
