@@ -47,3 +47,14 @@ def bulk_density_kg_m3(density_kg_m3, bulk_fraction: float = BULK_FRACTION):
 def _bulk_scale(density_kg_m3, bulk_fraction: float, g_m_s2: float):
     """rho_b sqrt(g)."""
     return bulk_density_kg_m3(density_kg_m3, bulk_fraction) * math.sqrt(g_m_s2)
+
+
+def beverloo_size_factor(outlet_diameter_m, grain_diameter_m, reference_grain_diameter_m, k: float = K_SPHERES):
+    """W(d) / W(d_ref) at one outlet: ((D0 - k d) / (D0 - k d_ref))^2.5; C, rho_b and g cancel."""
+    return ((outlet_diameter_m - k * grain_diameter_m) / (outlet_diameter_m - k * reference_grain_diameter_m)) ** 2.5
+
+
+def beverloo_size_factor_dlog_dk(outlet_diameter_m, grain_diameter_m, reference_grain_diameter_m, k: float = K_SPHERES):
+    """d ln(size factor) / dk = 2.5 (d_ref / (D0 - k d_ref) - d / (D0 - k d)), for propagating k's uncertainty."""
+    return 2.5 * (reference_grain_diameter_m / (outlet_diameter_m - k * reference_grain_diameter_m)
+                  - grain_diameter_m / (outlet_diameter_m - k * grain_diameter_m))

@@ -73,6 +73,34 @@ def test_recompute_experiment_carries_the_constant_part_beside_the_pairs():
     assert exp.exact_powers == {"rho": 1.0}
 
 
+def test_outlet20_experiment_is_the_column_at_20_mm_with_the_studys_20_mm_correction():
+    # proppant_column_outlet20.toml: the column with only the outlet changed, its constant factor the study's
+    # Beverloo-carried one at 20 mm (rounded to 3 decimals), the 35 mm pairs (assumed), a placeholder measurement
+    from bayescal.experiment.config import load_experiment
+
+    c = json.loads((FIDELITY / "results.json").read_text())["correction_beside_pairs_other_outlets"]["20 mm"]
+    exp = load_experiment(REPO / "experiments" / "proppant_column_outlet20.toml")
+    column = load_experiment(REPO / "experiments" / "proppant_column.toml")
+    assert exp.correction.factor == pytest.approx(c["factor"], abs=5e-4)
+    assert exp.correction.sigma == pytest.approx(c["sigma"], abs=5e-4)
+    assert exp.correction.paired.sha256 == column.correction.paired.sha256
+    assert exp.dem_model["geometry"]["outlet_diameter_m"] == 0.020
+    assert {**exp.dem_model, "geometry": column.dem_model["geometry"]} == column.dem_model
+    assert exp.parameters == column.parameters and exp.measurement.synthetic
+
+
+def test_beverloo_size_factor_is_the_fits_at_35_mm_and_its_k_derivative_holds():
+    # the fit's W(1 mm) / W(3 mm) is ((D0 - k 1 mm) / (D0 - k 3 mm))^2.5 exactly (alpha = a D0, beta = -a k)
+    from dem.beverloo import beverloo_size_factor, beverloo_size_factor_dlog_dk
+
+    fit = json.loads((FIDELITY / "results.json").read_text())["beverloo"]["edem_modified"]
+    assert beverloo_size_factor(0.035, 0.001, 0.003, fit["k"]) == pytest.approx(fit["size_factor"], rel=1e-9)
+    k, h = 1.4, 1e-6
+    numeric = (math.log(beverloo_size_factor(0.020, 0.001, 0.003, k + h))
+               - math.log(beverloo_size_factor(0.020, 0.001, 0.003, k - h))) / (2 * h)
+    assert beverloo_size_factor_dlog_dk(0.020, 0.001, 0.003, k) == pytest.approx(numeric, rel=1e-6)
+
+
 def test_recompute_experiment_carries_the_studys_pairs():
     # experiments/proppant_column_pairs.csv is what `python -m studies.fidelity pairs` writes from the committed
     # runs (a pair done later and not exported, or a rate edited by hand, fails here), and the experiment

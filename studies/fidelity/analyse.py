@@ -61,8 +61,9 @@ from studies.fidelity.paper_set import paper_set
 from studies.fidelity.records import compute_time, done_runs, mean_se, run_segments, series_rows
 from studies.fidelity.report import FIELD_LABELS, head_markdown, markdown
 from studies.fidelity.scaling import (D0_M, DENSITY_COUNT, DENSITY_EXPONENT_LEVEL, DESIGN_D_M, HEAD_PLATEAU_TOLERANCE,
-                                      HEAD_SETS, PAPER_D_M, SIZE_SERIES, STIFFNESS_SERIES, beverloo_fit, density_scaling, emptying_linearity,
-                                      head_curve)
+                                      HEAD_SETS, OTHER_OUTLETS_M, PAPER_D_M, SIZE_SERIES, STIFFNESS_SERIES,
+                                      beverloo_fit, density_scaling, emptying_linearity, head_curve,
+                                      size_factor_at_outlet)
 
 __all__ = ["D0_M", "DENSITY_COUNT", "DENSITY_EXPONENT_LEVEL", "DESIGN_D_M", "END_TO_END_Z", "FIELD_LABELS", "HERE",
            "HEAD_PLATEAU_TOLERANCE", "HEAD_SETS", "MEASURED", "PAIRS_DESIGN", "PAIRS_FINE", "PAIRS_FINE_MODEL",
@@ -158,6 +159,8 @@ def analyse(doc: dict, runs: list) -> int:
         # beside paired runs whose fine half is the paper's procedure at 3 mm and E/10 (issue 10): the pairs'
         # ratio carries the head and the emptying, this constant the size and the stiffness
         results["correction_beside_pairs"] = _combined_factor(factors, ("size", "stiffness"))
+        if {"size", "stiffness"} <= set(factors) and "edem_modified" in fits:
+            results["correction_beside_pairs_other_outlets"] = _other_outlets(factors, fits)
 
     results["emptying_linearity"] = lin
 
@@ -210,6 +213,17 @@ def analyse(doc: dict, runs: list) -> int:
         print(f"correction: factor {c['factor']:.4f}, sigma {c['sigma']:.4f} (relative); from {', '.join(c['factors_used'])}"
               + (f"; missing {', '.join(c['factors_missing'])}" if c["factors_missing"] else ""))
     return 0
+
+
+def _other_outlets(factors: dict, fits: dict) -> dict:
+    """The constant part beside the pairs at each planned outlet (scaling.OTHER_OUTLETS_M): the size factor there
+    from Beverloo's k, the stiffness factor as measured at 35 mm (its outlet dependence is not measured)."""
+    out = {}
+    for d in OTHER_OUTLETS_M:
+        size = size_factor_at_outlet(fits, factors["size"], d)
+        out[f"{d * 1e3:g} mm"] = _combined_factor({"size": size, "stiffness": factors["stiffness"]}, ("size", "stiffness")) | {
+            "size": size, "assumes": "the stiffness factor and the pairs' ratio model as measured at the 35 mm outlet"}
+    return out
 
 
 def _combined_factor(factors: dict, keys: tuple) -> dict:

@@ -81,6 +81,10 @@ def markdown(res: dict) -> str:
         lines += ["", f"**Constant part beside paired runs** (the pairs' fine half is the paper's procedure at 3 mm and "
                       f"E/10, so their ratio carries the head and the emptying): f = {c['factor']:.4f}, relative σ = "
                       f"{c['sigma']:.4f} (factors: {', '.join(c['factors_used'])})."]
+    for outlet, c in res.get("correction_beside_pairs_other_outlets", {}).items():
+        lines += ["", f"**The same at a {outlet} outlet** (a planned experiment): f = {c['factor']:.4f}, relative σ = "
+                      f"{c['sigma']:.4f}; size factor {c['size']['value']:.4f} ± {c['size']['sd']:.4f} ({c['size']['from']}); "
+                      f"assumes {c['assumes']}."]
     for e in res.get("emptying_linearity", []):
         lines += ["", f"Emptying run {e['run']} ({e['initial_mass_kg']:.3f} kg): rate {e['rate_kg_s']:.4f} kg/s over "
                       f"20–80 % discharged; {e['rate_20_50_kg_s']:.4f} over 20–50 % and {e['rate_50_80_kg_s']:.4f} over "

@@ -9,7 +9,8 @@ import math
 
 import numpy as np
 
-from dem.beverloo import beverloo_constant_from_slope, bulk_density_kg_m3
+from dem.beverloo import (beverloo_constant_from_slope, beverloo_size_factor, beverloo_size_factor_dlog_dk,
+                          bulk_density_kg_m3)
 from studies.fidelity.records import done_runs, mass_time, mean_se
 
 # Beverloo's outlet diameter, the design model's grain and the paper's
@@ -26,6 +27,9 @@ HEAD_SETS = ("edem_modified", "high_friction")
 SIZE_SERIES = {"edem_modified": "scaling_edem_modified", "high_friction": "scaling_high_friction",
                "low_friction": "scaling_low_friction"}
 STIFFNESS_SERIES = {"low_friction": "full_stiffness_low_friction"}
+# Outlets other than the paper's 35 mm that a planned experiment uses (experiments/proppant_column_outlet20.toml):
+# analyse carries the size factor there from each set's Beverloo k
+OTHER_OUTLETS_M = (0.020,)
 # The density exponent is "exactly 1" when 1 lies inside its two-sided interval at this level (t, n - 2 dof).
 DENSITY_EXPONENT_LEVEL = 0.95
 DENSITY_COUNT = 12000  # the columns of the density series (and of head_<set>_n12000, their rho = 2000 point)
@@ -65,6 +69,25 @@ def beverloo_fit(d_m: np.ndarray, w_kg_s: np.ndarray, density_kg_m3: float, n_mc
             "curve": lambda d: (alpha + beta * d) ** 2.5,
             "curve_band": lambda d: np.quantile(np.clip(draws[:, :1] + draws[:, 1:] * d[None, :], 0, None) ** 2.5,
                                                 [0.025, 0.975], axis=0)}
+
+
+def size_factor_at_outlet(fits: dict, size: dict, outlet_m: float, primary: str = "edem_modified") -> dict:
+    """The 3 mm -> 1 mm factor W(1 mm) / W(3 mm) at another outlet, from Beverloo's law with each set's fitted k
+    (dem.beverloo.beverloo_size_factor; k is taken as independent of the outlet, as in Beverloo's form). Its sd:
+    k's (first order, d ln f / dk from dem.beverloo) and the form's, the 35 mm factor's relative ``sd_form`` (the
+    direct 1 mm run against the fit) scaled by how far the extrapolation reaches, ln f(D) / ln f(35 mm). The
+    other sets' values go in ``by_set`` (their spread joins the correction's sigma)."""
+    f = fits[primary]
+    value = float(beverloo_size_factor(outlet_m, PAPER_D_M, DESIGN_D_M, f["k"]))
+    sd_k = value * abs(beverloo_size_factor_dlog_dk(outlet_m, PAPER_D_M, DESIGN_D_M, f["k"])) * f["k_sd"]
+    sd_form = value * size.get("sd_form", 0.0) / size["value"] * math.log(value) / math.log(size["value"])
+    return {"value": value, "sd": math.hypot(sd_k, sd_form), "sd_k": sd_k, "sd_form": sd_form,
+            "outlet_diameter_m": outlet_m,
+            "by_set": {name: float(beverloo_size_factor(outlet_m, PAPER_D_M, DESIGN_D_M, g["k"]))
+                       for name, g in fits.items()},
+            "from": (f"Beverloo's law at a {outlet_m * 1e3:g} mm outlet with the size series' k ({primary}: "
+                     f"{f['k']:.3f} ± {f['k_sd']:.3f}), W(1 mm) / W(3 mm); sd from k and the 35 mm form error scaled "
+                     "by the extrapolation")}
 
 
 def head_curve(doc: dict, runs: list) -> dict:
