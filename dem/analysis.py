@@ -6,6 +6,9 @@
   window. Standard error of the slope from the residuals (textbook OLS, n - 2 degrees of freedom). A time
   window includes its edges: a sample within WINDOW_TOLERANCE_S of an edge is in it (a record at 0.15 s must not
   fall out because its time reads 0.15000000000000002).
+  Over a discharged-fraction window the fit also records how straight the line is: ``late_over_early``, the
+  rate over the window's second half over the rate over its first half (20-50 % and 50-80 % by default), the
+  same OLS slope on each half; 1 for a straight line, below 1 when the rate falls as the silo empties.
 * Steady (recirculating) silo: the cumulative outflow grows linearly after a transient. Its residuals are
   strongly correlated, so the OLS error would be far too small; the standard error comes from batch means
   instead (the window cut into `n_batches` equal parts, rate in each, std / sqrt(n_batches)).
@@ -29,6 +32,7 @@ class RateFit:
     t_end_s: float
     n_points: int
     method: str
+    late_over_early: float | None = None  # emptying over a fraction window: second half's rate / first half's
 
 
 class RateFitError(ValueError):
@@ -46,8 +50,9 @@ def _ols_slope(t: np.ndarray, m: np.ndarray) -> tuple[float, float]:
 
 
 def emptying_rate(times_s, mass_in_silo_kg, fraction_window=(0.2, 0.8), time_window_s=None,
-                  min_points: int = 3) -> RateFit:
-    """Rate of an emptying silo from mass left in it against time since opening."""
+                  min_points: int = 3, halves: bool = True) -> RateFit:
+    """Rate of an emptying silo from mass left in it against time since opening; over a fraction window, with
+    `halves`, also `late_over_early` (None if a half is too short)."""
     t = np.asarray(times_s, dtype=float)
     m = np.asarray(mass_in_silo_kg, dtype=float)
     if time_window_s is not None:
@@ -63,7 +68,26 @@ def emptying_rate(times_s, mass_in_silo_kg, fraction_window=(0.2, 0.8), time_win
             f"only {int(sel.sum())} mass samples in the {what} (need {min_points}): "
             "raise discharge.max_time_s or discharge.record_hz")
     slope, stderr = _ols_slope(t[sel], m[sel])
-    return RateFit(-slope, stderr, float(t[sel][0]), float(t[sel][-1]), int(sel.sum()), "ols-emptying")
+    split = late_over_early(t, m, fraction_window, min_points) if halves and time_window_s is None else None
+    return RateFit(-slope, stderr, float(t[sel][0]), float(t[sel][-1]), int(sel.sum()), "ols-emptying",
+                   None if split is None else split[2])
+
+
+def late_over_early(times_s, mass_in_silo_kg, fraction_window=(0.2, 0.8),
+                    min_points: int = 3) -> tuple[float, float, float] | None:
+    """(rate over the first half of the discharged-fraction window, over its second half, second / first) of
+    an emptying silo, each the OLS slope of `emptying_rate`; None when a half has fewer than `min_points`
+    samples or a rate that is not positive."""
+    lo, hi = fraction_window
+    mid = 0.5 * (lo + hi)
+    try:
+        first = emptying_rate(times_s, mass_in_silo_kg, (lo, mid), min_points=min_points, halves=False).rate_kg_s
+        second = emptying_rate(times_s, mass_in_silo_kg, (mid, hi), min_points=min_points, halves=False).rate_kg_s
+    except RateFitError:
+        return None
+    if not (first > 0 and second > 0):
+        return None
+    return first, second, second / first
 
 
 def steady_rate(times_s, outflow_kg, transient_s: float, n_batches: int = 5, min_points: int = 10) -> RateFit:

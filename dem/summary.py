@@ -4,6 +4,7 @@ both take `provenance()` from here, so the two record the same)."""
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import subprocess
@@ -16,9 +17,12 @@ import numpy as np
 import dem
 
 
+@functools.cache
 def code_version() -> str:
     """Package version plus the last git commit that changed `dem/` (so commits elsewhere in the project
-    do not change the DEM's version), with `.dirty` if `dem/` has uncommitted changes."""
+    do not change the DEM's version), with `.dirty` if `dem/` has uncommitted changes. Read once per process,
+    at its first run: a long-lived process (a study runner, a Dask worker) keeps the code it imported, so a
+    commit made while it runs must not relabel its later runs."""
     here = Path(__file__).parent
     try:
         commit = subprocess.run(["git", "log", "-1", "--format=%h", "--", "."], cwd=here,

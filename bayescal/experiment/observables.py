@@ -6,7 +6,9 @@ store keeps in ``runs.summary``). Sources are
 
 * a registered extractor (:data:`EXTRACTORS`, see :func:`register_extractor`): ``"bulk_density"`` (the settled
   bulk density of the design bed, kg/m3) and ``"settled_bed_top"`` (the height of the settled bed, m) of a silo
-  run, ``"heap_angle"`` (the angle of repose of a heap run, deg: ``dem.heap``);
+  run, ``"late_over_early_rate"`` (an emptying silo run's rate over the second half of its fit window over the
+  first, -: how straight the paper's mass-time line is), ``"heap_angle"`` (the angle of repose of a heap run,
+  deg: ``dem.heap``);
 * ``"summary:DOTTED.PATH"``: any finite number stored in the summary under that dotted key
   (e.g. ``"summary:settle.unbalanced_force_ratio"``); its unit is whatever the DEM wrote.
 
@@ -184,6 +186,22 @@ def heap_angle_deg(summary: dict) -> float:
     if scenario != "heap":
         raise ObservableError(f"run summary is not a heap run's (scenario {scenario!r}): it has no heap angle")
     return _positive(summary, "angle_deg")
+
+
+@register_extractor("late_over_early_rate", "-", "how straight an emptying run's mass-time line is: the rate over "
+                                                "the second half of its fit window over the rate over the first",
+                    scenario="silo", label="late-over-early rate ratio")
+def late_over_early_rate(summary: dict) -> float:
+    """The rate over the second half of an emptying run's discharged-fraction window over the rate over its first
+    half (``rate_fit.late_over_early``, :func:`dem.analysis.late_over_early`: 50-80 % over 20-50 % for the
+    paper's window); 1 for a straight mass-time line. Only an emptying run fitted over a fraction window records
+    it (``discharge.mode = "empty"`` without ``fit_time_s``)."""
+    fit = summary.get("rate_fit")
+    if not isinstance(fit, dict) or fit.get("late_over_early") is None:
+        raise ObservableError("run summary has no 'rate_fit.late_over_early': only an emptying run fitted over a "
+                              "discharged-fraction window records it (discharge.mode = \"empty\", no fit_time_s), "
+                              "with a DEM version that writes it")
+    return _positive(summary, "rate_fit.late_over_early")
 
 
 # ---- sources -------------------------------------------------------------------------------------

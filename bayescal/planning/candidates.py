@@ -72,9 +72,10 @@ DEFAULT_UNCERTAINTY: dict[str, dict[str, Any]] = {
     # the seed paper's ±0.02 kg/s at 0.47 kg/s, 4.3 %, taken as the same relative uncertainty at another outlet
     "silo_rate": {"sigma_rel": 0.02 / 0.47, "unit": "kg/s", "source": "±4.3 %, the seed paper's ±0.02 kg/s at "
                                                                       "0.47 kg/s, at another outlet"},
-    # no published number: the relative change of the rate between the two halves of the 20-80 % window of one
-    # 50 Hz load-cell record; ±2 % is an assumption (the paper's repeats scatter by ±4.3 % in the whole
-    # slope, and a within-record difference cancels part of it). Replace with the lab's repeats.
+    # no published number: the ratio of the rates over the two halves of the 20-80 % window of one 50 Hz
+    # load-cell record (observables "late_over_early_rate"; 1 + the relative change between them); ±0.02 is an
+    # assumption (the paper's repeats scatter by ±4.3 % in the whole slope, and a within-record ratio cancels
+    # part of it). Replace with the lab's repeats.
     "curvature": {"sigma": 0.02, "unit": "-", "source": "±0.02 relative rate change (assumed; no source)"},
 }
 

@@ -171,6 +171,34 @@ def test_the_heap_candidate_points_at_proppant_heap_and_waits_for_its_pilot_camp
         assert prep.status == "ready"
 
 
+@pytest.mark.parametrize("name, experiment", [("silo_outlet_20mm", "proppant_column_outlet20.toml"),
+                                              ("curvature", "proppant_silo_emptying.toml")])
+def test_the_planned_candidates_have_experiment_files_and_wait_for_their_pilots(name, experiment):
+    # the 20 mm outlet and the mass-time curvature: experiment files that load (placeholder measurements labelled
+    # synthetic), over the column's parameters, reported as needing a pilot campaign until one exists
+    from bayescal.planning.candidates import load_candidates, prepare
+
+    plan = load_candidates(EXPERIMENTS / "proppant_column_candidates.toml")
+    (spec,) = [c for c in plan.candidates if c.name == name]
+    assert not spec.planned and spec.experiment_file.name == experiment
+    exp = load_experiment(EXPERIMENTS / experiment)
+    column = load_experiment(EXPERIMENTS / "proppant_column.toml")
+    assert exp.measurement.synthetic and "PLACEHOLDER" in exp.measurement.note
+    assert exp.names == column.names and [(p.low, p.high, p.prior) for p in exp.parameters] == [
+        (p.low, p.high, p.prior) for p in column.parameters]
+    if name == "curvature":
+        # the paper's 1.7 kg emptied: the grain count follows rho, so rho is a design dimension, not exact
+        assert exp.measurement.quantity == "late_over_early_rate" and exp.exact_powers == {}
+        assert exp.dem_model["particles"]["total_mass_kg"] == 1.7 and exp.dem_model["discharge"]["mode"] == "empty"
+        assert len(exp.design_dims) == 4
+    prep = prepare(spec, column, plan.min_pilot_runs)
+    if prep.n_runs < plan.min_pilot_runs:
+        assert prep.status == "needs" and prep.message.startswith("needs a pilot campaign of >= 16 runs: `bayescal design ")
+        assert f"{experiment}`" in prep.message
+    else:
+        assert prep.status == "ready"
+
+
 # ---- stand-ins of bayescal.testing: a heap campaign, its candidate, and a joint fit on the CLI ------------------
 FIT = """
 [fit]

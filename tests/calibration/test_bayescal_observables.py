@@ -127,6 +127,33 @@ def test_bulk_density_of_a_hand_made_summary():
     assert settled_bulk_density_kg_m3(s2) == pytest.approx(0.5 / (math.pi * 0.028 * 0.003664 / 3.0), rel=1e-12)
 
 
+def test_late_over_early_rate_is_the_halves_ratio_of_a_decelerating_emptying():
+    # a parabola m(t) = 1 - a t + b t^2 sampled at 100 Hz: each half's OLS slope is the derivative at the middle
+    # of its samples (uniform sampling, exact for a quadratic), so the ratio is known; a straight line gives 1,
+    # a time-window fit and a steady column record none
+    from dem.analysis import emptying_rate, late_over_early, steady_rate
+
+    t = np.arange(0.0, 6.0, 0.01)
+    a, b = 0.3, 0.01
+    mass = 1.0 - a * t + b * t ** 2
+    first, second, ratio = late_over_early(t, mass)
+    mid = []
+    for lo, hi in ((0.2, 0.5), (0.5, 0.8)):
+        sel = ((1.0 - mass) >= lo) & ((1.0 - mass) <= hi)
+        mid.append(t[sel].mean())
+    assert first == pytest.approx(a - 2 * b * mid[0], rel=1e-9) and second == pytest.approx(a - 2 * b * mid[1], rel=1e-9)
+    fit = emptying_rate(t, mass)
+    assert fit.late_over_early == pytest.approx(ratio) and ratio < 0.99
+    assert emptying_rate(t, 1.0 - a * t).late_over_early == pytest.approx(1.0, abs=1e-12)
+    assert emptying_rate(t, mass, time_window_s=(0.5, 2.0)).late_over_early is None
+    assert steady_rate(t, a * t, transient_s=0.5).late_over_early is None
+    # the extractor reads it; a run that does not record it is refused, naming what records it
+    assert extract("late_over_early_rate", {"rate_fit": {"late_over_early": ratio}}) == ratio
+    with pytest.raises(ObservableError, match="only an emptying run"):
+        extract("late_over_early_rate", {"rate_fit": {"late_over_early": None}})
+    assert EXTRACTORS["late_over_early_rate"].unit == "-" and EXTRACTORS["late_over_early_rate"].scenario == "silo"
+
+
 def test_extractor_errors_name_the_missing_field():
     s = _summary()
     del s["discharge"]
