@@ -172,13 +172,12 @@ def density_scaling(doc: dict, runs: list) -> dict:
 def emptying_linearity(runs, series=("emptying",)) -> list[dict]:
     """How linear the emptying silo's mass-time is (the paper found it linear): the rate fitted over the
     first and the second half of the 20-80 % window, and the largest deviation from the one-line fit."""
-    from dem.analysis import emptying_rate
+    from dem.analysis import late_over_early
 
     out = []
     for r, s in (item for name in series for item in done_runs(runs, name)):
         t, m = mass_time(r)
-        first = emptying_rate(t, m, (0.2, 0.5)).rate_kg_s
-        second = emptying_rate(t, m, (0.5, 0.8)).rate_kg_s
+        first, second, _ = late_over_early(t, m, (0.2, 0.8))
         fit = s["rate_fit"]
         inside = (t >= fit["t_start_s"]) & (t <= fit["t_end_s"])
         line = np.polyfit(t[inside], m[inside], 1)
