@@ -36,8 +36,10 @@ Execution
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import itertools
+import json
 import inspect
 import logging
 import os
@@ -131,6 +133,34 @@ class DemSimulator:
                 self._config(dict(zip(exp.names, corner)))
         except ConfigError as e:
             raise SimulatorError(f"DEM model rejected by dem.config: {e}") from None
+        if exp.dem_checkpoint_every_s is not None:
+            folder = exp.checkpoint_dir()
+            if folder is None:
+                raise SimulatorError("[dem] checkpoint_every_s: no folder for the checkpoints (the experiment has no "
+                                     "design store to put them beside): set [dem] checkpoint_dir")
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                probe = folder / f".write-test-{os.getpid()}"
+                probe.write_bytes(b"")
+                probe.unlink()
+            except OSError as e:
+                raise SimulatorError(f"[dem] checkpoint_dir {folder}: cannot write there ({e.strerror}); give a "
+                                     "writable folder") from None
+
+    def _checkpoint(self, cfg: Any, seed: int, threads: int) -> dict:
+        """run_silo / run_heap's checkpoint arguments: with ``[dem] checkpoint_every_s``, a file in the checkpoint
+        folder named by the run's config, seed, thread count and DEM version, so a rerun of the same run resumes
+        it bit for bit and any other run (another thread count or DEM version included) starts afresh."""
+        every = self.experiment.dem_checkpoint_every_s
+        if every is None:
+            return {}
+        from dem.config import config_to_dict
+        from dem.summary import code_version
+
+        key = json.dumps({"config": config_to_dict(cfg), "seed": int(seed), "threads": int(threads),
+                          "dem": code_version()}, sort_keys=True, default=str)
+        name = hashlib.sha256(key.encode()).hexdigest()[:24] + ".ckpt"
+        return {"checkpoint": self.experiment.checkpoint_dir() / name, "checkpoint_every_s": every}
 
     def __call__(self, params: dict[str, float], seed: int, threads: int = 1) -> RunOutcome:
         cfg = self._config(params)
@@ -138,7 +168,8 @@ class DemSimulator:
             return self._heap(cfg, seed, threads)
         from dem.silo import run_silo
 
-        r = run_silo(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False)
+        r = run_silo(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False,
+                     **self._checkpoint(cfg, seed, threads))
         summary = dict(getattr(r, "summary", {}) or {})
         status, reason, value = self._measured(r.status, r.reason, summary)
         rate = self.experiment.measurement.is_rate  # else the value is another quantity read from the summary
@@ -151,7 +182,8 @@ class DemSimulator:
         """One heap run: its value of the measured quantity (and the angle's standard error), no mass series."""
         from dem.heap import run_heap
 
-        r = run_heap(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False)
+        r = run_heap(cfg, out_dir=None, threads=threads, seed=int(seed), progress=False,
+                     **self._checkpoint(cfg, seed, threads))
         summary = dict(r.summary or {})
         status, reason, value = self._measured(r.status, r.reason, summary)
         angle = status == "ok" and self.experiment.measurement.quantity == "heap_angle"

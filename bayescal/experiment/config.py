@@ -98,7 +98,8 @@ def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: 
                      references=tuple(_references(f.references, names)), dem_model=dem_model,
                      dem_config=f.dem.config, source=source, base_dir=str(base) if base is not None else None,
                      observables=tuple(_observable(n, t, reserved) for n, t in f.observables.items()),
-                     discrepancy=discrepancy, simulator=simulator)
+                     discrepancy=discrepancy, simulator=simulator, dem_checkpoint_every_s=f.dem.checkpoint_every_s,
+                     dem_checkpoint_dir=_checkpoint_dir(f.dem, base))
     if exp.uses_dem:
         _check_scenario(exp)
     return exp
@@ -113,7 +114,7 @@ def _simulator(t: SimulatorTable, dem: DemTable, doc: dict, base: Path | None) -
                     f"simulator.{key}", doc["simulator"][key],
                     f'with name = "{BUILTIN_DEM}" (the built-in DEM reads its model from [dem])'))
         return t
-    for key in ("config", "overrides"):
+    for key in ("config", "overrides", "checkpoint_every_s", "checkpoint_dir"):
         if getattr(dem, key) is not None:
             raise ExperimentConfigError(schema.not_allowed(
                 f"dem.{key}", getattr(dem, key), f"with simulator.name = {schema.fmt(t.name)} (only the built-in "
@@ -123,6 +124,20 @@ def _simulator(t: SimulatorTable, dem: DemTable, doc: dict, base: Path | None) -
             raise _err("simulator.base_dir", f"relative path {t.base_dir!r} but no base directory to resolve it")
         return replace(t, base_dir=str((base / t.base_dir).resolve()))
     return t if t.base_dir is not None or base is None else replace(t, base_dir=str(base))
+
+
+def _checkpoint_dir(dem: DemTable, base: Path | None) -> str | None:
+    """``[dem] checkpoint_dir`` resolved against the experiment's folder; it needs ``checkpoint_every_s``."""
+    if dem.checkpoint_dir is None:
+        return None
+    if dem.checkpoint_every_s is None:
+        raise _err("dem.checkpoint_dir", "needs dem.checkpoint_every_s (how often a run saves its state)")
+    p = Path(dem.checkpoint_dir)
+    if not p.is_absolute():
+        if base is None:
+            raise _err("dem.checkpoint_dir", f"relative path {dem.checkpoint_dir!r} but no base directory to resolve it")
+        p = base / p
+    return str(p)
 
 
 def _dem_model(dem: DemTable, base: Path | None) -> dict | None:

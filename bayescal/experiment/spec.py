@@ -151,6 +151,11 @@ class Experiment:
     observables: tuple[ObservableSpec, ...] = ()  # [observables.NAME]: further terms of the likelihood
     discrepancy: Discrepancy = field(default_factory=Discrepancy)  # [discrepancy]: model discrepancy term
     simulator: SimulatorTable = field(default_factory=SimulatorTable)  # [simulator], base_dir resolved
+    # [dem] checkpoint_every_s / checkpoint_dir (resolved): how the built-in DEM's runs are checkpointed, an
+    # execution setting like the worker count: not in the identity, not in to_dict (a stored experiment, e.g. a
+    # posterior's record, never says where this machine writes), not compared
+    dem_checkpoint_every_s: float | None = field(default=None, compare=False)
+    dem_checkpoint_dir: str | None = field(default=None, compare=False)
 
     @property
     def uses_dem(self) -> bool:
@@ -330,6 +335,16 @@ class Experiment:
                                          "label": o.label, "synthetic": o.synthetic, "note": o.note}
                                 for o in self.observables}
         return d
+
+    def checkpoint_dir(self) -> Path | None:
+        """Where the built-in DEM's runs keep their checkpoints (``[dem] checkpoint_dir``, else beside the design
+        store, STORE.checkpoints); None without ``[dem] checkpoint_every_s`` or a place to put them."""
+        if self.dem_checkpoint_every_s is None:
+            return None
+        if self.dem_checkpoint_dir is not None:
+            return Path(self.dem_checkpoint_dir)
+        store = self.store_path()
+        return None if store is None else store.with_name(store.name + ".checkpoints")
 
     def store_path(self) -> Path | None:
         """The default campaign store of this experiment (``[design] store``), if it has a file."""

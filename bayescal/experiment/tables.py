@@ -37,6 +37,13 @@ class DemTable:
                                                      "file")] = None
     overrides: Annotated[dict[str, Any] | None, Field(description=(
         "DEM config tables merged over it, e.g. `[dem.overrides.discharge] mode = \"recirculating\"`"))] = None
+    checkpoint_every_s: Annotated[Number | None, Field(gt=0, description=(
+        "simulated seconds between the checkpoints of each DEM run, which a rerun of the same command resumes "
+        "bit for bit after a crash (`dem.checkpoint`); for runs of hours. Not part of the campaign's identity; "
+        "unset: no checkpoints"))] = None
+    checkpoint_dir: Annotated[Text | None, Field(description=(
+        "folder of those checkpoints, relative to the experiment file (every worker must reach it: on a "
+        "cluster a shared file system); unset: beside the design store, STORE.checkpoints"))] = None
 
 
 SimulatorName = Annotated[Text, schema.rule(re.compile(r"[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?").fullmatch,

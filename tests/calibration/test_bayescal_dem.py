@@ -128,3 +128,72 @@ def test_real_dem_tiny_campaign_end_to_end(tmp_path):
                  "--block-steps", "500"]) in (0, 1)  # 1: chain capped before 50 tau, allowed for a smoke test
     assert main(["plot", str(tmp_path / "p.nc"), "--out", str(tmp_path / "figs")]) == 0
     assert (tmp_path / "figs" / "corner.png").stat().st_size > 10_000
+
+
+def _tiny_experiment(tmp_path, dem_lines: str):
+    from bayescal.experiment.config import load_experiment
+
+    (tmp_path / "tiny-dem.toml").write_text(TINY_DEM)
+    text = (REPO / "experiments" / "proppant_silo.toml").read_text()
+    text = text.replace('config = "design-silo.toml"', 'config = "tiny-dem.toml"\n' + dem_lines)
+    text = text.replace('store = "../results/proppant_silo/campaign.sqlite"', 'store = "tiny.sqlite"')
+    (tmp_path / "tiny.toml").write_text(text)
+    return load_experiment(tmp_path / "tiny.toml")
+
+
+def test_a_campaign_run_killed_mid_run_resumes_from_its_checkpoint_bit_for_bit(tmp_path, monkeypatch):
+    # [dem] checkpoint_every_s: the run saves its state beside the store; the same run asked again (a rerun of
+    # the campaign's command after a crash) resumes it and gives the numbers an uninterrupted run gives
+    from dem import checkpoint
+
+    exp = _tiny_experiment(tmp_path, "checkpoint_every_s = 0.01")
+    folder = tmp_path / "tiny.sqlite.checkpoints"
+    assert exp.checkpoint_dir() == folder
+    sim = DemSimulator(exp)
+    sim.check()  # makes the folder and tries a write there, before any run
+    theta = {"mu0": 0.3, "mur": 0.01, "rho": 2500.0, "cr": 0.5}
+    ref = sim(theta, seed=3, threads=1)
+    assert ref.status == "ok" and list(folder.iterdir()) == []  # a finished run leaves no checkpoint
+
+    class Crash(Exception):
+        pass
+
+    real, saves = checkpoint.Checkpointer.save, {"n": 0}
+
+    def save(self, *args, **kwargs):
+        real(self, *args, **kwargs)
+        saves["n"] += 1
+        if saves["n"] == 12:  # in the discharge: 6 saves in the settle, then one per 0.01 s
+            raise Crash
+
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint.Checkpointer, "save", save)
+        with pytest.raises(Crash):
+            sim(theta, seed=3, threads=1)
+    (left,) = folder.iterdir()
+    assert checkpoint.read(left)["phase"] == "discharge"
+    again = sim(theta, seed=3, threads=1)
+    assert again.summary["checkpoint"]["resumed"] == 1
+    assert again.rate_kg_s == ref.rate_kg_s  # bit for bit
+    np.testing.assert_array_equal(again.mass_kg, ref.mass_kg)
+    assert list(folder.iterdir()) == []
+
+
+def test_checkpoint_settings_are_the_dems_and_not_the_campaigns_identity(tmp_path):
+    from bayescal.errors import ExperimentConfigError
+    from bayescal.experiment.config import experiment_from_dict
+
+    def in_folder(name, lines):
+        (tmp_path / name).mkdir()
+        return _tiny_experiment(tmp_path / name, lines)
+
+    plain = in_folder("a", "")
+    ckpt = in_folder("b", 'checkpoint_every_s = 0.02\ncheckpoint_dir = "ckpts"')
+    assert ckpt.checkpoint_dir() == tmp_path / "b" / "ckpts" and plain.checkpoint_dir() is None
+    assert ckpt.config_hash() == plain.config_hash()  # the same runs, with or without checkpoints
+    # what a store or a posterior keeps says nothing of where this machine writes
+    assert set(ckpt.to_dict()["dem"]) == {"overrides"} and experiment_from_dict(ckpt.to_dict()).checkpoint_dir() is None
+    with pytest.raises(ExperimentConfigError, match="dem.checkpoint_dir.*needs dem.checkpoint_every_s"):
+        in_folder("c", 'checkpoint_dir = "x"')
+    with pytest.raises(ExperimentConfigError, match="dem.checkpoint_every_s"):
+        in_folder("d", "checkpoint_every_s = 0")
