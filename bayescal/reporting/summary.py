@@ -25,6 +25,7 @@ from dem import atomic
 from bayescal.diagnostics.verdict import DETERMINED_SD_RATIO, INERT_EFFECT_SIGMA, MOSTLY_SHARE
 
 ANALYSIS = Path("results/proppant_column/analysis/analysis.json")
+EXPERIMENT = Path("experiments/proppant_column.toml")  # the file the shipped posterior was fitted on
 VALIDATION = Path("results/proppant_column/validation/validation.json")
 MEASURED_DENSITY = Path("results/proppant_column/measured_density/fit.json")
 MEASURED_DENSITY_EXPERIMENT = Path("experiments/proppant_column_measured_density.toml")
@@ -109,6 +110,31 @@ def _only_given_head(name: str, v: dict, verdict: dict, unit: str) -> str:
             f"itself not determined, sd {verdict[pn]['marginal_sd_ratio']:.2f} of its prior's): {at}; marginally "
             f"90 % interval {_num(lo)}–{_num(hi, unit)}, posterior sd {v['marginal_sd_ratio']:.2f} of the prior's, "
             f"a ratio that another box for {psym} or {sym} would change")
+
+
+def _experiment_now_line(analysis: dict, root: Path) -> str:
+    """Whether the shipped posterior's correction (its analysis.json record) is the experiment file's as it stands:
+    the constant factor, its sigma and the paired runs (by their file's sha256). A file that has moved on (new
+    pairs, a re-measured factor) is said, with what it now holds, until the posterior is recomputed."""
+    from bayescal.experiment.config import load_experiment
+
+    rec = analysis["measurement"].get("correction") or {}
+    c = load_experiment(root / EXPERIMENT).correction
+    paired = c.paired
+    now = {"factor": c.factor, "sigma": c.sigma, "pairs": None if paired is None else paired.sha256}
+    then = {"factor": rec.get("factor", analysis["measurement"].get("correction_factor")),
+            "sigma": rec.get("sigma", analysis["measurement"].get("correction_sigma")), "pairs": rec.get("pairs_sha256")}
+    if now == then:
+        return f"- The shipped posterior is fitted on `{EXPERIMENT}` as it stands (its correction and paired runs)."
+    moved = []
+    if (now["factor"], now["sigma"]) != (then["factor"], then["sigma"]):
+        moved.append(f"the constant factor {now['factor']:g} ± {100 * now['sigma']:.1f} % (was {then['factor']:g} ± "
+                     f"{100 * then['sigma']:.1f} %)")
+    if now["pairs"] != then["pairs"]:
+        moved.append(f"{0 if paired is None else len(paired.theta)} paired runs (was {rec.get('n_pairs', 0)})")
+    return (f"- `{EXPERIMENT}` has moved on since the shipped posterior was fitted: it now holds " + " and ".join(moved)
+            + "; the posterior, its analysis and validation above are the earlier file's until they are recomputed "
+              "(`results/proppant_column/README.md` lists the commands).")
 
 
 def _ratio_correction_text(c: dict) -> str:
@@ -304,7 +330,7 @@ def committed_paragraph(root: Path = Path(".")) -> str:
         return json.loads((root / path).read_text())
 
     fidelity = read(FIDELITY)
-    lines = [paragraph(read(ANALYSIS), read(VALIDATION))]
+    lines = [paragraph(read(ANALYSIS), read(VALIDATION)), _experiment_now_line(read(ANALYSIS), root)]
     constant = (fidelity.get("pairs") or {}).get("constant_factor_would_do")
     if constant:
         lines.append(_constant_factor_line(constant, FIDELITY))
