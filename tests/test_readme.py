@@ -101,6 +101,28 @@ def test_constant_factor_line_says_either_way(verdict):
     assert f"**{'would' if verdict else 'would not'} do**" in line and "2 pairs" in line
 
 
+def _current_correction_settings() -> dict:
+    """An SBC study's correction settings equal to what experiments/proppant_column.toml holds now."""
+    from bayescal.experiment.config import load_experiment
+    from bayescal.reporting import summary
+
+    c = load_experiment(REPO / summary.EXPERIMENT).correction
+    return {"factor": c.factor, "factor_sigma": c.sigma}
+
+
+@pytest.mark.parametrize("moved", [False, True])
+def test_an_sbc_run_with_an_earlier_correction_is_said_to_be_due_for_a_rerun(moved):
+    from bayescal.reporting import summary
+
+    settings = _current_correction_settings()
+    if moved:
+        settings["factor_sigma"] = settings["factor_sigma"] / 2
+    clause = summary._moved_clause(settings, REPO)
+    assert (clause == "") == (not moved)
+    if moved:
+        assert f"the constant factor's sigma {settings['factor_sigma']:g}" in clause and "a rerun is due" in clause
+
+
 @pytest.mark.parametrize("ok", [True, False])
 def test_sbc_line_says_either_way(ok):
     from bayescal.reporting import summary
@@ -110,8 +132,9 @@ def test_sbc_line_says_either_way(ok):
     rate = {"coverage": {"0.9": {"covered": 181, "accept": [168, 190], "ok": True}}, "rank_ok": ok,
             "rank_chi2_p": 0.4 if ok else 1e-4}
     table = {"n_replications": 200, "ok": ok, "rank_p_min": 0.002, "n_checks": 16, "family_alpha": 0.05,
-             "parameters": {"mu0": row, "rho": row}, "quantities": {"rate_at_truth": rate}}
-    line = summary._sbc_line(table, summary.SBC)
+             "parameters": {"mu0": row, "rho": row}, "quantities": {"rate_at_truth": rate},
+             "settings": _current_correction_settings()}
+    line = summary._sbc_line(table, summary.SBC, REPO)
     assert f"**{'calibrated' if ok else 'not calibrated'}**" in line
     assert f"μ0 {cov['0.9']['covered']}, ρ {cov['0.9']['covered']} of 200 (accepted 168–190" in line
     # the failing checks are named, the data-informed quantity's among them
@@ -129,8 +152,9 @@ def test_power_line_flags_a_defect_below_the_target_either_way(rejected):
         return {"what": what, "data_informed": {"rejected": got}, "parameters_only": {"rejected": alone}}
 
     table = {"n_studies": 20, "reps_per_study": 100, "reject_target": 0.8, "family_alpha": 0.05,
-             "pipelines": {"correct": pipe("the shipped pipeline", 1, 0), "ratio_too_smooth": pipe("too smooth", rejected, 2)}}
-    line = summary._power_line({"tables": {"8": table}}, summary.SBC_POWER)
+             "pipelines": {"correct": pipe("the shipped pipeline", 1, 0), "ratio_too_smooth": pipe("too smooth", rejected, 2)},
+             "settings": _current_correction_settings()}
+    line = summary._power_line({"tables": {"8": table}}, summary.SBC_POWER, REPO)
     assert "With 8 pairs, rejected: the correct pipeline 1 of 20 (about 1 expected)" in line
     assert f"too smooth {rejected} of 20{', below the target' if rejected < 16 else ''} (parameters alone 2)" in line
 

@@ -13,7 +13,7 @@ The replications run one after the other in this process (one core).
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, replace
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -158,7 +158,8 @@ def test_the_committed_column_sbc_is_its_replications():
     committed = json.loads((sbc.HERE / "sbc_column.json").read_text())
     assert reps and all("at_truth" in r and set(sbc.QUANTITIES) <= set(r["ranks"]) for r in reps), \
         "replications_column.jsonl predates the data-informed quantities: regenerate it"
-    assert committed["settings"] == asdict(sbc.settings_for("column"))
+    # of this layout: only the re-measured constant correction may have moved on since (the README says so)
+    assert set(sbc.moved_settings(committed["settings"])) <= set(sbc.REMEASURED_SETTINGS)
     table = sbc.verdict(reps)
     assert committed["n_replications"] == len(reps) and committed["ok"] == table["ok"]
     for group in ("parameters", "quantities"):
@@ -194,7 +195,10 @@ def test_the_committed_replications_are_what_the_code_gives_now():
     # stream moved and neither committed study could be rerun or resumed as it was made
     from studies.sbc import pairs_sweep
 
-    st = power.settings()
+    # with the settings the studies record (the experiment file's correction may have been re-measured since)
+    tables = json.loads((sbc.HERE / "power.json").read_text())["tables"]
+    st = sbc.recorded_settings(tables[str(power.K_PAIRS)]["settings"])
+    assert all(sbc.recorded_settings(t["settings"]) == st for t in tables.values())
     X, sur0 = power.study_campaign(0, st)
     committed = {4: power.load(power.RESULTS)[1]}
     k8 = power.load(power.results_path(8))

@@ -221,7 +221,7 @@ def _measured_density_line(chk: dict, path: Path) -> str:
             f"({'reproduced' if chk['reproduces'] else 'not reproduced'}; reproduced within {th['reach_z']:g} sd).")
 
 
-def _sbc_line(table: dict, path: Path) -> str:
+def _sbc_line(table: dict, path: Path, root: Path = Path(".")) -> str:
     """The simulation-based calibration of the shipped layout (studies.sbc, two-sided binomial and rank checks):
     the parameters' coverage, and each data-informed quantity's checks that failed (or that all passed)."""
     n = table["n_replications"]
@@ -236,15 +236,16 @@ def _sbc_line(table: dict, path: Path) -> str:
         failed += [f"the {100 * float(level):g} % coverage of {label} ({c['covered']} of {n}, accepted "
                    f"{c['accept'][0]}–{c['accept'][1]})" for level, c in q["coverage"].items() if not c["ok"]]
     checks = (f"failing: {'; '.join(failed)}" if failed else "every check passing")
+    moved = _moved_clause(table["settings"], root)
     return (f"- The pipeline in this layout (ρ exact, the pairs' ratio model), by simulation-based calibration on a "
             f"cheap simulator whose fine twin makes the pairs and the measurement ({n} replications, `{path}`): "
             f"**{'calibrated' if table['ok'] else 'not calibrated'}**, {checks}; the parameters' 90 % intervals held "
             f"the truth in {held} of {n} (accepted {lo}–{hi}; {table['n_checks']} two-sided checks at family level "
             f"{table['family_alpha']:g}, coverage at 50, 90, 95 % and rank histograms of the parameters and of the "
-            f"data-informed quantities, too narrow and too wide both failing).")
+            f"data-informed quantities, too narrow and too wide both failing){moved}.")
 
 
-def _power_line(power: dict, path: Path) -> str:
+def _power_line(power: dict, path: Path, root: Path = Path(".")) -> str:
     """The SBC's power table (studies.sbc.power): per pair count, how many repeated studies rejected the correct
     pipeline and each deliberately wrong one, against the target share, beside ranking the parameters alone."""
     parts = []
@@ -262,7 +263,24 @@ def _power_line(power: dict, path: Path) -> str:
     first = next(iter(power["tables"].values()))
     return (f"- The SBC's power (`{path}`, {first['n_studies']} studies of {first['reps_per_study']} replications a "
             f"pipeline; a wrong pipeline should be rejected in ≥ {100 * first['reject_target']:g} % of studies, the "
-            f"correct one at the family level {first['family_alpha']:g}). " + ". ".join(parts) + ".")
+            f"correct one at the family level {first['family_alpha']:g}). " + ". ".join(parts)
+            + _moved_clause(first["settings"], root) + ".")
+
+
+def _moved_clause(recorded: dict, root: Path = Path(".")) -> str:
+    """'' when a committed SBC study was run with the constant correction the experiment file holds now (the
+    study's settings ``factor`` and ``factor_sigma``, which studies.sbc takes from it), else what has moved on
+    since, so a rerun is due (studies.sbc.sbc.REMEASURED_SETTINGS; any other change fails its test)."""
+    from bayescal.experiment.config import load_experiment
+
+    c = load_experiment(root / EXPERIMENT).correction
+    moved = [(what, recorded[key], now) for key, what, now in (("factor", "constant factor", c.factor),
+                                                                ("factor_sigma", "constant factor's sigma", c.sigma))
+             if recorded[key] != now]
+    if not moved:
+        return ""
+    return (" (run with " + ", ".join(f"the {what} {then:g}" for what, then, _ in moved)
+            + "; the experiment file now holds " + ", ".join(f"{now:g}" for _, _, now in moved) + ": a rerun is due)")
 
 
 def _plan_line(plan: dict, path: Path) -> str:
@@ -338,8 +356,8 @@ def committed_paragraph(root: Path = Path(".")) -> str:
     if fidelity.get("paper_set"):
         lines.append(_paper_set_line(fidelity["paper_set"], FIDELITY))
     lines.append(_measured_density_line(read(MEASURED_DENSITY)["prior_data_check"], MEASURED_DENSITY))
-    lines.append(_sbc_line(read(SBC), SBC))
-    lines.append(_power_line(read(SBC_POWER), SBC_POWER))
+    lines.append(_sbc_line(read(SBC), SBC, root))
+    lines.append(_power_line(read(SBC_POWER), SBC_POWER, root))
     lines.append(_plan_line(read(PLAN), PLAN))
     if (root / JOINT_GAIN).exists():
         lines.append(_joint_gain_line(read(JOINT_GAIN), read(PLAN), root))

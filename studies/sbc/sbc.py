@@ -370,6 +370,26 @@ def settings_for(layout: str) -> SBCSettings:
     return SBCSettings.column() if layout == "column" else SBCSettings()
 
 
+# The settings a committed study may differ in from its layout's current ones without being another study: the
+# constant correction the fidelity study re-measures (a new factor or sigma in the experiment file). A committed
+# study is replayed with the settings it records, and the README says when these have moved on (a rerun is due);
+# any other difference means the study is not of this layout at all.
+REMEASURED_SETTINGS = ("factor", "factor_sigma")
+
+
+def recorded_settings(recorded: dict) -> SBCSettings:
+    """The SBCSettings a committed study records (its JSON's ``settings``, less the descriptive keys)."""
+    names = SBCSettings.__dataclass_fields__
+    return SBCSettings(**{k: v for k, v in recorded.items() if k in names})
+
+
+def moved_settings(recorded: dict, layout: str = "column") -> dict:
+    """{field: (recorded, current)} where a committed study's settings differ from the layout's current ones."""
+    now = asdict(settings_for(layout))
+    then = asdict(recorded_settings(recorded))
+    return {k: (then[k], now[k]) for k in now if then[k] != now[k]}
+
+
 def run(reps: int, workers: int, layout: str = "silo") -> int:
     """Run the layout's replications not yet in its file (appended one JSON line each as they finish)."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
