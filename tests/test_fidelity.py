@@ -104,7 +104,7 @@ def test_beverloo_size_factor_is_the_fits_at_35_mm_and_its_k_derivative_holds():
 def test_recompute_experiment_carries_the_studys_pairs():
     # experiments/proppant_column_pairs.csv is what `python -m studies.fidelity pairs` writes from the committed
     # runs (a pair done later and not exported, or a rate edited by hand, fails here), and the experiment
-    # trains its ratio on it over the two frictions
+    # trains its ratio on it over the two frictions and the density, the study's ratio model's fields
     from bayescal.experiment.config import load_experiment
     from studies.fidelity import export, study
 
@@ -115,8 +115,24 @@ def test_recompute_experiment_carries_the_studys_pairs():
     expected = export.pairs_csv(export.pairs_rows(doc, committed, exp), exp.names)
     assert (REPO / "experiments" / "proppant_column_pairs.csv").read_text() == expected
     loaded = load_experiment(column)
-    assert loaded.correction.over == ["mu0", "mur"] and loaded.correction.paired.file == "proppant_column_pairs.csv"
+    assert loaded.correction.over == ["mu0", "mur", "rho"] and loaded.correction.paired.file == "proppant_column_pairs.csv"
     assert loaded.correction.paired.n == expected.count("\n") - 2  # a comment line, the header, one row a pair
+    export.check_over(doc, column, exp)
+
+
+def test_pairs_refuses_an_experiment_whose_ratio_is_over_other_fields(tmp_path):
+    # the CSV's groups are the points of the study's ratio model (frictions and density): an experiment whose
+    # ratio model is over the frictions alone would group the density twin with its base: refused, naming both
+    from studies.fidelity import export, study
+
+    doc, _ = study.load_study()
+    column = REPO / "experiments" / "proppant_column.toml"
+    text = column.read_text().replace('over = ["mu0", "mur", "rho"]', 'over = ["mu0", "mur"]')
+    other = tmp_path / "proppant_column.toml"
+    other.write_text(text)  # check_over reads only its [correction] over
+    with pytest.raises(SystemExit, match=r"\[correction\] over is \['particle_particle.static_friction', "
+                                         r"'particle_particle.rolling_friction'\] as DEM fields, .*ratio_box\) is over .*density"):
+        export.check_over(doc, other, export.load_for_pairs(column))
 
 
 def test_correction_enters_the_likelihood_mean_and_variance():
@@ -461,6 +477,41 @@ def test_a_pair_repeating_frictions_at_another_density_is_compared_and_held_out_
         (rows["p00"]["fields"][mu], rows["p00"]["fields"][mur])}
 
 
+def test_a_ratio_model_over_the_density_holds_a_density_twin_out_on_its_own(tmp_path, monkeypatch):
+    # issue 27 (p10): once the ratio was found to move with the density, the model is over it too
+    # (ratio_box). The twin at rho 3000 is then a point of its own: its own group (held out alone, so the
+    # pair at rho 2000 trains the refit that predicts it), still compared with its twin by frictions_only
+    from studies.fidelity import analyse, study
+
+    doc, runs = _pairs_study(tmp_path, monkeypatch, 0.0, 0.0)
+    mu, mur, rho = "particle_particle.static_friction", "particle_particle.rolling_friction", "particles.density_kg_m3"
+    doc["point_sets"]["pairs"]["ratio_box"] = {mu: [0.05, 0.8], mur: [0.0, 0.1], rho: [1500.0, 5500.0]}
+    with pytest.raises(SystemExit, match=r"run pairs_fine_emptying-p00-d3-s1 does not set particles.density_kg_m3, "
+                                         r"a field of the ratio model"):
+        analyse.paired_runs(doc, runs)
+    for r in runs:
+        r.overrides.setdefault(rho, 2000.0)
+    twin = {r.name: r for r in runs}
+    for name in ("pairs_design-p00-d3-s1", "pairs_fine_emptying-p00-d3-s1"):
+        base = twin[name]
+        summary = json.loads((base.folder / "summary.json").read_text())
+        run = study.Run(name.replace("p00", "p08"), base.series, "a", 0.003, 1, {**base.overrides, rho: 3000.0}, "p08")
+        run.folder.mkdir(parents=True)
+        run.folder.joinpath("summary.json").write_text(json.dumps({**summary, "rate_kg_s": summary["rate_kg_s"] * 1.5}))
+        runs.append(run)
+    pairs = analyse.paired_runs(doc, runs)
+    assert pairs["fields"] == [mu, mur, rho]
+    rows = {r["point"]: r for r in pairs["fine"]["pairs_fine_emptying"]}
+    assert (rows["p08"]["group"], rows["p08"]["twin_of"]) == ("p08", "p00") and rows["p08"]["fields"][rho] == 3000.0
+    (group,) = pairs["frictions_only"]
+    assert group["group"] == "p00" and [c["point"] for c in group["changed"]] == ["p08"] and group["same"]["verdict"]
+    held = {r["point"]: r for r in analyse.held_out_pairs(doc, pairs)["rows"]}
+    assert held["p08"]["predicted"] != pytest.approx(held["p00"]["predicted"], rel=1e-6)
+    del doc["point_sets"]["pairs"]["ratio_box"][mur]
+    with pytest.raises(SystemExit, match="ratio_box lacks particle_particle.rolling_friction, a field of its box"):
+        analyse.paired_runs(doc, runs)
+
+
 def test_runs_table_keeps_a_point_set_series_points_apart():
     # two points of one series, the first with two seeds: two rows, each the mean over its own seeds only
     # (one row over both points would average different parameters: 0.35 here, no rate of either)
@@ -796,3 +847,17 @@ def test_next_pair_goes_where_the_posterior_needs_the_ratio():
     c = np.array([[0.45, 0.05]])
     var = gp.latent_covariance(c, c)[0, 0]
     assert var == pytest.approx(gp.predict_transformed(c)[1][0] ** 2, rel=1e-9)
+
+
+def test_a_ridge_candidate_takes_the_posteriors_density_at_its_friction():
+    # with rho in the ratio model a pair point's twin goes where the posterior is: draws on a ridge
+    # rho = 1500 + 1000 mu0 (+- 20 kg/m3) put the twin of mu0 0.5 at ~2000 and of 0.05 at ~1550, each the median
+    # of the RIDGE_NEIGHBOURS draws nearest in mu0 (200 of 2000 span +- 0.04 in mu0, i.e. +- 40 kg/m3 of ridge)
+    from studies.fidelity.next_pair import RIDGE_NEIGHBOURS, ridge_value
+
+    rng = np.random.default_rng(3)
+    mu0 = rng.uniform(0.05, 0.8, 2000)
+    draws = np.column_stack([mu0, rng.uniform(0, 0.1, 2000), 1500 + 1000 * mu0 + 20 * rng.standard_normal(2000)])
+    assert RIDGE_NEIGHBOURS < draws.shape[0]
+    assert ridge_value(draws, np.array([0.5, 0.05, 9999.0]), 2) == pytest.approx(2000.0, abs=10.0)
+    assert ridge_value(draws, np.array([0.05, 0.05, 9999.0]), 2) == pytest.approx(1550.0 + 20.0, abs=15.0)

@@ -107,20 +107,30 @@ def _current_correction_settings() -> dict:
     from bayescal.reporting import summary
 
     c = load_experiment(REPO / summary.EXPERIMENT).correction
-    return {"factor": c.factor, "factor_sigma": c.sigma}
+    return {"factor": c.factor, "factor_sigma": c.sigma, "ratio_over": list(c.over)}
 
 
-@pytest.mark.parametrize("moved", [False, True])
+@pytest.mark.parametrize("moved", [None, "factor_sigma", "ratio_over", "no ratio_over"])
 def test_an_sbc_run_with_an_earlier_correction_is_said_to_be_due_for_a_rerun(moved):
+    # a study records the correction it ran with; one recorded before ratio_over was a setting was over the
+    # two frictions, so against today's experiment (over the density too) it is due as well
     from bayescal.reporting import summary
 
     settings = _current_correction_settings()
-    if moved:
+    if moved == "factor_sigma":
         settings["factor_sigma"] = settings["factor_sigma"] / 2
+    elif moved == "ratio_over":
+        settings["ratio_over"] = ["mu0"]
+    elif moved == "no ratio_over":
+        del settings["ratio_over"]
     clause = summary._moved_clause(settings, REPO)
-    assert (clause == "") == (not moved)
-    if moved:
+    assert (clause == "") == (moved is None)
+    if moved == "factor_sigma":
         assert f"the constant factor's sigma {settings['factor_sigma']:g}" in clause and "a rerun is due" in clause
+    if moved == "ratio_over":
+        assert "the ratio model over μ0;" in clause and "now holds μ0, μr, ρ: a rerun is due" in clause
+    if moved == "no ratio_over":
+        assert "the ratio model over μ0, μr;" in clause
 
 
 @pytest.mark.parametrize("ok", [True, False])

@@ -136,7 +136,10 @@ def test_the_power_study_rejects_a_defect_and_accepts_the_correct_pipeline():
     # first and reject the second. In the committed power study's replications, disjoint blocks of 40 reject
     # this defect in 40 of 40; the correct pipeline, itself off at low mu0 on this simulator (power.md), in 7 of
     # 40: this seeded study is one it accepts, so a change of seeds or draws may need another look at that half
-    st = replace(power.settings(), is_draws=5000, gp_restarts=1)
+    # at the committed power table's settings (the blocks quoted above are its; the experiment has moved on to a
+    # ratio over the density too, which 4 pairs at one density cannot fit)
+    recorded = json.loads((sbc.HERE / "power.json").read_text())["tables"][str(power.K_PAIRS)]["settings"]
+    st = replace(sbc.recorded_settings(recorded), is_draws=5000, gp_restarts=1)
     X, sur0 = power.study_campaign(0, st)
     recs = [power.replicate(0, k, st, X, sur0, only=("correct", POWER_TEST_DEFECT)) for k in range(POWER_TEST_REPS)]
     assert set(recs[0]["u"]) == {"correct", POWER_TEST_DEFECT}

@@ -37,7 +37,8 @@ JOINT_GAIN = Path("results/proppant_column_heap/gain.json")
 JOINT_ANALYSIS = Path("results/proppant_column_heap/analysis/proppant_column/analysis.json")
 JOINT_VALIDATION = Path("results/proppant_column_heap/validation/joint_validation.json")
 HEAP_EXPERIMENT = Path("experiments/proppant_heap.toml")
-FIELD_SYMBOL = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
+FIELD_SYMBOL = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr",
+                "particles.density_kg_m3": "ρ", "particle_particle.restitution": "Cr"}
 START, END = "<!-- result:start -->", "<!-- result:end -->"
 SYMBOL = {"mu0": "μ0", "mur": "μr", "rho": "ρ", "cr": "Cr"}
 NAME = {"mu0": "static friction", "mur": "rolling friction", "rho": "density", "cr": "restitution"}
@@ -268,19 +269,24 @@ def _power_line(power: dict, path: Path, root: Path = Path(".")) -> str:
 
 
 def _moved_clause(recorded: dict, root: Path = Path(".")) -> str:
-    """'' when a committed SBC study was run with the constant correction the experiment file holds now (the
-    study's settings ``factor`` and ``factor_sigma``, which studies.sbc takes from it), else what has moved on
-    since, so a rerun is due (studies.sbc.sbc.REMEASURED_SETTINGS; any other change fails its test)."""
+    """'' when a committed SBC study was run with the correction the experiment file holds now (the study's
+    settings ``factor``, ``factor_sigma`` and ``ratio_over``, which studies.sbc takes from it; a study without
+    ``ratio_over`` was over the two frictions), else what has moved on since, so a rerun is due
+    (studies.sbc.sbc.REMEASURED_SETTINGS; any other change fails its test)."""
     from bayescal.experiment.config import load_experiment
 
+    def text(value) -> str:
+        return ", ".join(SYMBOL.get(n, n) for n in value) if isinstance(value, (list, tuple)) else f"{value:g}"
+
     c = load_experiment(root / EXPERIMENT).correction
-    moved = [(what, recorded[key], now) for key, what, now in (("factor", "constant factor", c.factor),
-                                                                ("factor_sigma", "constant factor's sigma", c.sigma))
-             if recorded[key] != now]
+    over_then = list(recorded.get("ratio_over") or ("mu0", "mur"))
+    moved = [(what, then, now) for what, then, now in (
+        ("constant factor", recorded["factor"], c.factor), ("constant factor's sigma", recorded["factor_sigma"], c.sigma),
+        ("ratio model over", over_then, list(c.over or []))) if then != now]
     if not moved:
         return ""
-    return (" (run with " + ", ".join(f"the {what} {then:g}" for what, then, _ in moved)
-            + "; the experiment file now holds " + ", ".join(f"{now:g}" for _, _, now in moved) + ": a rerun is due)")
+    return (" (run with " + ", ".join(f"the {what} {text(then)}" for what, then, _ in moved)
+            + "; the experiment file now holds " + ", ".join(text(now) for _, _, now in moved) + ": a rerun is due)")
 
 
 def _plan_line(plan: dict, path: Path) -> str:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from bayescal.experiment.paired_runs import GROUP, RATES, STDERRS
 from dem import atomic
-from studies.fidelity.pairs import PAIRS_DESIGN, PAIRS_FINE_MODEL, paired_runs
+from studies.fidelity.pairs import PAIRS_DESIGN, PAIRS_FINE_MODEL, paired_runs, ratio_box
 from studies.fidelity.study import run_config
 
 IGNORED_FIELDS = ("run.seed",)  # a pair's design run has its own seed; every other field must agree
@@ -72,6 +72,22 @@ def pairs_csv(rows: list[dict], names: list[str]) -> str:
     return buf.getvalue()
 
 
+def check_over(doc: dict, path: str | Path, experiment) -> None:
+    """The experiment's ``[correction] over`` must name the parameters of the study's ratio model
+    (``ratio_box``): the CSV's groups are its points, and a model over other fields would be fitted on pairs
+    grouped for another."""
+    import tomllib
+
+    with open(path, "rb") as fh:
+        over = tomllib.load(fh).get("correction", {}).get("over")
+    fields = {spec.name: spec.dem_field for spec in experiment.parameters}
+    want = list(ratio_box(doc))
+    have = [fields.get(n, n) for n in (over if over is not None else fields)]
+    if sorted(have) != sorted(want):
+        raise SystemExit(f"studies.fidelity pairs: --experiment {path}: [correction] over is {have} as DEM fields, the "
+                         f"study's ratio model (point_sets.pairs.ratio_box) is over {want}; make them the same")
+
+
 def load_for_pairs(path: str | Path):
     """The experiment without the pairs of its correction: the file this command writes may be the one its
     ``[correction] paired_runs`` names, and need not exist yet (everything else is checked as usual)."""
@@ -93,6 +109,7 @@ def load_for_pairs(path: str | Path):
 
 def cmd_pairs(doc: dict, runs: list, args) -> int:
     experiment = load_for_pairs(args.experiment)
+    check_over(doc, args.experiment, experiment)
     out = Path(args.out)
     if not out.parent.is_dir():
         raise SystemExit(f"studies.fidelity pairs: --out {out}: folder {out.parent} does not exist")

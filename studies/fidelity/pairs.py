@@ -64,13 +64,29 @@ def _quotient(num: float, num_se: float, den: float, den_se: float) -> tuple[flo
     return q, q * math.hypot(num_se / num, den_se / den)
 
 
+def ratio_box(doc: dict) -> dict:
+    """The fields the ratio model is over and their boxes: ``[point_sets.PAIRS_POINTS] ratio_box``, default
+    the point set's own ``box``. The pairs' points are drawn over ``box`` (the frictions); a field the ratio
+    was found to depend on besides (the density, issue 27: p10) joins the model here, with the experiment
+    parameter's box, without moving the drawn points. Every pair run must set each of its fields."""
+    ps = doc["point_sets"][PAIRS_POINTS]
+    box = ps.get("ratio_box", ps["box"])
+    missing = [f for f in ps["box"] if f not in box]
+    if missing:
+        raise SystemExit(f"study.toml: point_sets.{PAIRS_POINTS}.ratio_box lacks {missing[0]}, a field of its box "
+                         "(the ratio model is over the box's fields and any it adds)")
+    return {f: [float(v) for v in box[f]] for f in box}
+
+
 def paired_runs(doc: dict, runs: list) -> dict:
     """Per fine series of PAIRS_FINE, the pairs at the points of [point_sets.PAIRS_POINTS]: the point's
-    fields, both runs' rates and errors, and the ratio fine/design with its standard error (the two runs'
-    relative errors in quadrature)."""
+    values of the ratio model's fields (:func:`ratio_box`) and of the drawn ones (``frictions``), both runs'
+    rates and errors, and the ratio fine/design with its standard error (the two runs' relative errors in
+    quadrature)."""
     if PAIRS_POINTS not in doc.get("point_sets", {}) or PAIRS_DESIGN not in doc["series"]:
         return {}
-    fields = list(doc["point_sets"][PAIRS_POINTS]["box"])
+    fields = list(ratio_box(doc))
+    drawn = list(doc["point_sets"][PAIRS_POINTS]["box"])
     design = {r.point: (r, s) for r, s in done_runs(runs, PAIRS_DESIGN)}
     out: dict = {"fields": fields, "design_series": PAIRS_DESIGN, "fine": {}}
     for fine in PAIRS_FINE:
@@ -82,7 +98,12 @@ def paired_runs(doc: dict, runs: list) -> dict:
             wd, wf = sd["rate_kg_s"], s["rate_kg_s"]
             ed, ef = sd["rate_stderr_kg_s"], s["rate_stderr_kg_s"]
             ratio, ratio_se = _quotient(wf, ef, wd, ed)
-            rows.append({"point": r.point, "fields": {f: r.overrides[f] for f in fields}, "design_run": rd.name,
+            unset = [f for f in fields if f not in r.overrides]
+            if unset:
+                raise SystemExit(f"study.toml: run {r.name} does not set {unset[0]}, a field of the ratio model "
+                                 f"(point_sets.{PAIRS_POINTS}.ratio_box): give it in the series' set or the point")
+            rows.append({"point": r.point, "fields": {f: r.overrides[f] for f in fields},
+                         "frictions": {f: r.overrides[f] for f in drawn}, "design_run": rd.name,
                          "fine_run": r.name, "design_rate_kg_s": wd, "design_se_kg_s": ed, "fine_rate_kg_s": wf,
                          "fine_se_kg_s": ef, "ratio": ratio, "ratio_se": ratio_se, "design_overrides": rd.overrides})
         out["fine"][fine] = _grouped(sorted(rows, key=lambda x: x["point"]))
@@ -106,26 +127,30 @@ def paired_runs(doc: dict, runs: list) -> dict:
 
 
 def _grouped(rows: list[dict]) -> list[dict]:
-    """Each row with its ``group``, the first point at the same pair fields, and its ``changes`` against that
-    point's design run (the fields it sets otherwise, seed aside): a pair that repeats another's frictions at
-    another density or restitution is held out with it and compared with it."""
-    bases: dict = {}
+    """Each row with its ``group``, the first point at the same values of the ratio model's fields (the
+    pairs a held-out refit leaves out together: a repeat there must not predict its twin), its ``twin_of``,
+    the first point at the same frictions, and its ``changes`` against that point's design run (the fields it
+    sets otherwise, seed aside): a pair repeating another's frictions at another density or restitution is
+    compared with it (:func:`frictions_only`)."""
+    groups: dict = {}
+    twins: dict = {}
     for row in rows:
         overrides = row.pop("design_overrides")
-        base_point, base_overrides = bases.setdefault(tuple(sorted(row["fields"].items())), (row["point"], overrides))
-        row["group"] = base_point
-        row["changes"] = {k: v for k, v in overrides.items() if k != "run.seed" and base_overrides.get(k) != v}
+        row["group"] = groups.setdefault(tuple(sorted(row["fields"].items())), row["point"])
+        twin, twin_overrides = twins.setdefault(tuple(sorted(row["frictions"].items())), (row["point"], overrides))
+        row["twin_of"] = twin
+        row["changes"] = {k: v for k, v in overrides.items() if k != "run.seed" and twin_overrides.get(k) != v}
     return rows
 
 
 def frictions_only(rows: list[dict]) -> list[dict]:
-    """Does the ratio depend on the pair fields only? Per group of pairs at the same pair fields (one at the
-    pairs' own density and restitution, the others each changing one, ``changes``): whether their ratios are one
-    value (:func:`same_ratio`), and each changed pair's ratio minus the group's own with its z (the two
-    standard errors in quadrature)."""
+    """Does the ratio depend on the frictions only? Per set of pairs at the same frictions (``twin_of``: one
+    at the pairs' own density and restitution, the others each changing one, ``changes``): whether their ratios
+    are one value (:func:`same_ratio`), and each changed pair's ratio minus the set's own with its z (the two
+    standard errors in quadrature). A field found to matter joins the ratio model (:func:`ratio_box`)."""
     out = []
-    for group in sorted({r["group"] for r in rows}):
-        members = [r for r in rows if r["group"] == group]
+    for group in sorted({r["twin_of"] for r in rows}):
+        members = [r for r in rows if r["twin_of"] == group]
         base = next((r for r in members if not r["changes"]), None)
         if len(members) < 2 or base is None:
             continue
@@ -133,7 +158,7 @@ def frictions_only(rows: list[dict]) -> list[dict]:
                   "minus_base": r["ratio"] - base["ratio"],
                   "z": (r["ratio"] - base["ratio"]) / math.hypot(r["ratio_se"], base["ratio_se"])}
                  for r in members if r is not base]
-        out.append({"group": group, "fields": base["fields"], "base_ratio": base["ratio"],
+        out.append({"group": group, "fields": base["frictions"], "base_ratio": base["ratio"],
                     "base_ratio_se": base["ratio_se"], "changed": diffs, "same": same_ratio(members)})
     return out
 
@@ -168,7 +193,7 @@ def _ratio_model(doc: dict, fields: list[str], rows: list[dict], min_pairs: int 
     ``min_pairs``: a refit without a held-out pair)."""
     from bayescal.emulator.correction import RATIO_RESTARTS, RATIO_SEED, RatioCorrection
 
-    box = doc["point_sets"][PAIRS_POINTS]["box"]
+    box = ratio_box(doc)
     rc = RatioCorrection([box[f][0] for f in fields], [box[f][1] for f in fields], fields,
                          n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
     return rc.fit([[p["fields"][f] for f in fields] for p in rows], [p["design_rate_kg_s"] for p in rows],
@@ -179,9 +204,8 @@ def _ratio_model(doc: dict, fields: list[str], rows: list[dict], min_pairs: int 
 
 def held_out_pairs(doc: dict, pairs: dict) -> dict:
     """Each PAIRS_FINE_MODEL pair against the ratio model *refitted* on the others, every hyperparameter
-    again (RatioCorrection.cross_validate, issue 27 item 1; the pairs of one group, at the same pair fields,
-    left out together: a repeat at another density must not predict its twin): per pair the measured ratio, the prediction with
-    its 95 % band and z; ``holds`` when every |z| <= HELD_OUT_Z_MAX. A refit needs min_refit_pairs pairs (one
+    again (RatioCorrection.cross_validate, issue 27 item 1; the pairs of one group, at the same values of the
+    ratio model's fields, left out together): per pair the measured ratio, the prediction with its 95 % band and z; ``holds`` when every |z| <= HELD_OUT_Z_MAX. A refit needs min_refit_pairs pairs (one
     fewer than the likelihood's model: a plane through the pair fields), so a model at its minimum can be
     checked at all."""
     from bayescal.emulator.correction import HELD_OUT_Z_MAX, held_out_holds

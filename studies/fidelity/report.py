@@ -145,7 +145,8 @@ def markdown(res: dict) -> str:
     return "\n".join(lines)
 
 
-FIELD_LABELS = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr"}
+FIELD_LABELS = {"particle_particle.static_friction": "μ0", "particle_particle.rolling_friction": "μr",
+                "particles.density_kg_m3": "ρ", "particle_particle.restitution": "Cr"}
 
 
 def bed_text(models: list[dict]) -> str:
@@ -219,7 +220,7 @@ def _pairs_markdown(pairs: dict, e2e: dict, lin: list[dict]) -> list[str]:
         lines += ["", f"Held out ({held['method']}: each {PAIRS_FINE_MODEL} pair against the ratio model refitted on "
                       "the others, every hyperparameter again, same kernel, bounds and noise floor; a refit needs "
                       f"{held['min_refit_pairs']} pairs, one below the {held['model_min_pairs']} of the model the "
-                      "likelihood uses, the fewest that fix a trend along both pair fields): "
+                      "likelihood uses, the fewest that fix a trend along every field of the ratio model): "
                       f"{held['n_inside']} of {held['n']} inside the 95 % band; the check {verdict} "
                       f"(|z| ≤ {held['z_max']:g} at every pair).", "",
                   "| point | parameters | fine / design | predicted from the others | 95 % band | z | inside |",

@@ -257,7 +257,9 @@ def by_truth(records: list[dict], pipeline: str, names: list[str], param: str = 
 
 def pair_labels(points: np.ndarray) -> list[str]:
     """The fidelity study's name (p00, p01, ...) of each pair point: the point of studies/fidelity/study.toml's
-    ``pairs`` set whose every field is the row's value of the parameter with that dem_field ("?" for none)."""
+    ``pairs`` set whose every field is the row's value of the parameter with that dem_field, the one naming the
+    most fields where several do (p10 repeats p08's frictions at another density: a row at rho 3000 is p10's)
+    ("?" for none)."""
     import tomllib
 
     from studies.fidelity.study import STUDY, point_set
@@ -268,9 +270,9 @@ def pair_labels(points: np.ndarray) -> list[str]:
         candidates = point_set(tomllib.load(fh), "pairs", "studies.sbc power")
     out = []
     for row in np.atleast_2d(points):
-        hit = [f"p{i:02d}" for i, c in enumerate(candidates)
+        hit = [(-len(c), i) for i, c in enumerate(candidates)
                if all(f in column and abs(row[column[f]] - v) < 1e-9 for f, v in c.items())]
-        out.append(hit[0] if hit else "?")
+        out.append(f"p{min(hit)[1]:02d}" if hit else "?")
     return out
 
 

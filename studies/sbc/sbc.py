@@ -95,6 +95,9 @@ class SBCSettings:
     factor_sigma: float = 0.024
     sigma_meas_kg_s: float = 0.02
     is_draws: int = 20000  # prior draws of the importance sampler (power study, and its check here)
+    # the parameters the column layout's ratio model is over (its experiment's [correction] over); none for a
+    # constant correction. Studies made before the field existed used ("mu0", "mur") (recorded_settings)
+    ratio_over: tuple | None = None
 
     @classmethod
     def column(cls, **kw) -> "SBCSettings":
@@ -106,7 +109,7 @@ class SBCSettings:
                     walkers=fit.walkers, block_steps=fit.block_steps, max_steps=fit.max_steps,
                     autocorr_multiple=float(fit.autocorr_multiple), gp_restarts=fit.gp_restarts,
                     ensembles=fit.ensembles, factor=float(c.factor), factor_sigma=float(c.sigma),
-                    sigma_meas_kg_s=float(exp.measurement.sigma_eff_kg_s))
+                    sigma_meas_kg_s=float(exp.measurement.sigma_eff_kg_s), ratio_over=tuple(c.over))
         return cls(**{**base, **kw})
 
     @classmethod
@@ -144,7 +147,8 @@ def experiment(settings: SBCSettings):
     exp = _load(settings.layout)
     if settings.layout == "silo":
         return replace(exp, correction=Correction(factor=settings.factor, sigma=settings.factor_sigma))
-    return replace(exp, correction=replace(exp.correction, factor=settings.factor, sigma=settings.factor_sigma))
+    return replace(exp, correction=replace(exp.correction, factor=settings.factor, sigma=settings.factor_sigma,
+                                           over=list(settings.ratio_over)))
 
 
 def design_rates(exp, X, layout: str) -> np.ndarray:
@@ -374,13 +378,20 @@ def settings_for(layout: str) -> SBCSettings:
 # constant correction the fidelity study re-measures (a new factor or sigma in the experiment file). A committed
 # study is replayed with the settings it records, and the README says when these have moved on (a rerun is due);
 # any other difference means the study is not of this layout at all.
-REMEASURED_SETTINGS = ("factor", "factor_sigma")
+# and the fields the ratio model is over (the fidelity study found the density to matter: issue 27, p10).
+REMEASURED_SETTINGS = ("factor", "factor_sigma", "ratio_over")
+# what a column study recorded before ratio_over was a setting: the ratio model over the two frictions
+RATIO_OVER_BEFORE = ("mu0", "mur")
 
 
 def recorded_settings(recorded: dict) -> SBCSettings:
-    """The SBCSettings a committed study records (its JSON's ``settings``, less the descriptive keys)."""
+    """The SBCSettings a committed study records (its JSON's ``settings``, less the descriptive keys; a
+    column study without ``ratio_over`` was over RATIO_OVER_BEFORE)."""
     names = SBCSettings.__dataclass_fields__
-    return SBCSettings(**{k: v for k, v in recorded.items() if k in names})
+    kw = {k: v for k, v in recorded.items() if k in names}
+    if kw.get("layout") == "column":
+        kw["ratio_over"] = tuple(kw.get("ratio_over") or RATIO_OVER_BEFORE)
+    return SBCSettings(**kw)
 
 
 def moved_settings(recorded: dict, layout: str = "column") -> dict:
