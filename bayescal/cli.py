@@ -247,6 +247,8 @@ def cmd_design(a: argparse.Namespace) -> int:
                             f"summarise a campaign)")
     exp = load_experiment(a.target)
     out = a.out or exp.store_path()
+    if a.out:
+        exp = exp.storing_in(out)  # its checkpoints beside the store it writes, not the [design] store's
     check_before_running(a.workers, a.threads_per_run, a.scheduler)
     if a.refine:
         return _refine(a, exp, out)

@@ -9,7 +9,7 @@ import copy
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -132,6 +132,11 @@ class ObservableSpec(ObservableTable):
     def axis_label(self) -> str:
         lab = self.label or self.name
         return f"{lab} ({self.unit})" if self.unit else f"{lab} (-)"
+
+
+def checkpoints_beside(store: Path) -> Path:
+    """The checkpoint folder of a campaign store without ``[dem] checkpoint_dir``: STORE.checkpoints."""
+    return store.with_name(store.name + ".checkpoints")
 
 
 @dataclass(frozen=True)
@@ -344,7 +349,14 @@ class Experiment:
         if self.dem_checkpoint_dir is not None:
             return Path(self.dem_checkpoint_dir)
         store = self.store_path()
-        return None if store is None else store.with_name(store.name + ".checkpoints")
+        return None if store is None else checkpoints_beside(store)
+
+    def storing_in(self, store: Path) -> "Experiment":
+        """This experiment with its campaign stored at ``store`` (``bayescal design --out``): checkpoints not
+        given a folder of their own go beside that store, not beside ``[design] store``'s."""
+        if self.dem_checkpoint_every_s is None or self.dem_checkpoint_dir is not None:
+            return self
+        return replace(self, dem_checkpoint_dir=str(checkpoints_beside(Path(store))))
 
     def store_path(self) -> Path | None:
         """The default campaign store of this experiment (``[design] store``), if it has a file."""

@@ -43,7 +43,7 @@ class DemTable:
         "unset: no checkpoints"))] = None
     checkpoint_dir: Annotated[Text | None, Field(description=(
         "folder of those checkpoints, relative to the experiment file (every worker must reach it: on a "
-        "cluster a shared file system); unset: beside the design store, STORE.checkpoints"))] = None
+        "cluster a shared file system); unset: beside the store `design` writes (its --out, else [design] store), STORE.checkpoints"))] = None
 
 
 SimulatorName = Annotated[Text, schema.rule(re.compile(r"[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?").fullmatch,

@@ -193,6 +193,13 @@ def test_checkpoint_settings_are_the_dems_and_not_the_campaigns_identity(tmp_pat
     assert ckpt.config_hash() == plain.config_hash()  # the same runs, with or without checkpoints
     # what a store or a posterior keeps says nothing of where this machine writes
     assert set(ckpt.to_dict()["dem"]) == {"overrides"} and experiment_from_dict(ckpt.to_dict()).checkpoint_dir() is None
+    # `design --out OTHER` stores the campaign elsewhere: checkpoints without a folder of their own follow it,
+    # one given in the file stays where it is
+    beside = in_folder("e", "checkpoint_every_s = 0.02")
+    assert beside.checkpoint_dir() == tmp_path / "e" / "tiny.sqlite.checkpoints"
+    assert beside.storing_in(tmp_path / "x" / "other.sqlite").checkpoint_dir() == tmp_path / "x" / "other.sqlite.checkpoints"
+    assert ckpt.storing_in(tmp_path / "x" / "other.sqlite").checkpoint_dir() == tmp_path / "b" / "ckpts"
+    assert plain.storing_in(tmp_path / "x" / "other.sqlite").checkpoint_dir() is None
     with pytest.raises(ExperimentConfigError, match="dem.checkpoint_dir.*needs dem.checkpoint_every_s"):
         in_folder("c", 'checkpoint_dir = "x"')
     with pytest.raises(ExperimentConfigError, match="dem.checkpoint_every_s"):
