@@ -169,19 +169,21 @@ def test_power_line_flags_a_defect_below_the_target_either_way(rejected):
     assert f"too smooth {rejected} of 20{', below the target' if rejected < 16 else ''} (parameters alone 2)" in line
 
 
-@pytest.mark.parametrize("same", [True, False])
-def test_the_shipped_posterior_is_said_to_match_its_experiment_file_or_not(same):
+@pytest.mark.parametrize("moved", [None, "sigma", "over"])
+def test_the_shipped_posterior_is_said_to_match_its_experiment_file_or_not(moved):
     # the analysis record's correction against experiments/proppant_column.toml as it stands: equal, or moved on
+    # (a re-measured sigma; a ratio model over fewer parameters), naming only what moved
     from bayescal.experiment.config import load_experiment
     from bayescal.reporting import summary
 
     c = load_experiment(REPO / summary.EXPERIMENT).correction
-    rec = {"factor": c.factor, "sigma": c.sigma if same else c.sigma / 2, "pairs_sha256": c.paired.sha256,
-           "n_pairs": len(c.paired.theta)}
+    rec = {"factor": c.factor, "sigma": c.sigma / 2 if moved == "sigma" else c.sigma, "pairs_sha256": c.paired.sha256,
+           "n_pairs": len(c.paired.theta), "over": ["mu0", "mur"] if moved == "over" else list(c.over)}
     line = summary._experiment_now_line({"measurement": {"correction": rec}}, REPO)
-    assert ("as it stands" in line) == same and ("has moved on" in line) == (not same)
-    if not same:
-        assert f"(was {c.factor:g} ± {50 * c.sigma:.1f} %)" in line and "paired runs" not in line
+    assert ("as it stands" in line) == (moved is None) and ("has moved on" in line) == (moved is not None)
+    assert "paired runs" not in line or moved is None
+    assert (f"(was {c.factor:g} ± {50 * c.sigma:.1f} %)" in line) == (moved == "sigma")
+    assert ("the ratio model over μ0, μr, ρ (was μ0, μr)" in line) == (moved == "over")
 
 
 def test_the_readmes_sentence_after_the_results_is_what_the_verdicts_say():

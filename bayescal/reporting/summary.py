@@ -115,16 +115,19 @@ def _only_given_head(name: str, v: dict, verdict: dict, unit: str) -> str:
 
 def _experiment_now_line(analysis: dict, root: Path) -> str:
     """Whether the shipped posterior's correction (its analysis.json record) is the experiment file's as it stands:
-    the constant factor, its sigma and the paired runs (by their file's sha256). A file that has moved on (new
-    pairs, a re-measured factor) is said, with what it now holds, until the posterior is recomputed."""
+    the constant factor, its sigma, the paired runs (by their file's sha256) and the parameters the ratio model is
+    over. A file that has moved on (new pairs, a re-measured factor, another ratio model) is said, with what it
+    now holds, until the posterior is recomputed."""
     from bayescal.experiment.config import load_experiment
 
     rec = analysis["measurement"].get("correction") or {}
     c = load_experiment(root / EXPERIMENT).correction
     paired = c.paired
-    now = {"factor": c.factor, "sigma": c.sigma, "pairs": None if paired is None else paired.sha256}
+    now = {"factor": c.factor, "sigma": c.sigma, "pairs": None if paired is None else paired.sha256,
+           "over": None if paired is None else list(c.over or [])}
     then = {"factor": rec.get("factor", analysis["measurement"].get("correction_factor")),
-            "sigma": rec.get("sigma", analysis["measurement"].get("correction_sigma")), "pairs": rec.get("pairs_sha256")}
+            "sigma": rec.get("sigma", analysis["measurement"].get("correction_sigma")), "pairs": rec.get("pairs_sha256"),
+            "over": rec.get("over")}
     if now == then:
         return f"- The shipped posterior is fitted on `{EXPERIMENT}` as it stands (its correction and paired runs)."
     moved = []
@@ -133,7 +136,11 @@ def _experiment_now_line(analysis: dict, root: Path) -> str:
                      f"{100 * then['sigma']:.1f} %)")
     if now["pairs"] != then["pairs"]:
         moved.append(f"{0 if paired is None else len(paired.theta)} paired runs (was {rec.get('n_pairs', 0)})")
-    return (f"- `{EXPERIMENT}` has moved on since the shipped posterior was fitted: it now holds " + " and ".join(moved)
+    if now["over"] != then["over"]:
+        moved.append("the ratio model over " + ", ".join(SYMBOL.get(n, n) for n in now["over"] or [])
+                     + " (was " + (", ".join(SYMBOL.get(n, n) for n in then["over"] or []) or "none") + ")")
+    listed = moved[0] if len(moved) == 1 else ", ".join(moved[:-1]) + " and " + moved[-1]
+    return (f"- `{EXPERIMENT}` has moved on since the shipped posterior was fitted: it now holds " + listed
             + "; the posterior, its analysis and validation above are the earlier file's until they are recomputed "
               "(`results/proppant_column/README.md` lists the commands).")
 
