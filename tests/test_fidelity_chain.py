@@ -71,11 +71,12 @@ def test_chain_series_writes_members_off_the_pairs_and_chain_check_judges_them_e
     out = tmp_path / "chain"
     rc, pending = _check(out)
     assert rc == 0 and pending["verdict"]["consistent"] is None and pending["verdict"]["n_pending"] == 3
-    lift = pending["lift_factor"]
+    lift = pending["lift_factor"]  # the constant part of f at each member
+    assert len(lift) == 3
 
     def write_runs(z, scale=1.0):
-        for r, row, zi in zip(members, pending["rows"], z):
-            rate = scale * (row["predicted_kg_s"] + zi * row["predicted_sd_kg_s"]) / lift
+        for r, row, zi, li in zip(members, pending["rows"], z, lift):
+            rate = scale * (row["predicted_kg_s"] + zi * row["predicted_sd_kg_s"]) / li
             r.folder.mkdir(parents=True, exist_ok=True)
             (r.folder / "summary.json").write_text(json.dumps({"status": "ok", "rate_kg_s": rate,
                                                                "rate_stderr_kg_s": 0.0005}))
@@ -100,3 +101,29 @@ def test_chain_series_refuses_a_bad_request_in_one_line(chain_study):
             _series(**kw)
         assert needle in str(e.value) and "\n" not in str(e.value)
     assert chain_study.read_text() == before
+
+
+def test_the_chain_lifts_each_member_by_the_factor_at_its_friction(tmp_path):
+    # with [correction.factor_by] (the shipped column's) the constant part of f depends on mu0: a 3 mm run is
+    # lifted to the measurement's scale by the factor at its own member (a knot, a midpoint, beyond the end);
+    # with one constant factor, by that number
+    import tomllib
+
+    from bayescal.experiment.config import load_experiment
+    from studies.fidelity.chain import lift_factors
+
+    column = REPO / "experiments" / "proppant_column.toml"
+    by = tomllib.loads(column.read_text())["correction"]["factor_by"]
+    exp = load_experiment(column, resolve_dem=False)
+    theta = [[by["at"][0], 0.01, 2000.0, 0.5], [(by["at"][0] + by["at"][1]) / 2, 0.01, 2000.0, 0.5],
+             [0.8, 0.05, 2500.0, 0.5]]
+    np.testing.assert_allclose(lift_factors(exp, theta), [by["factor"][0], (by["factor"][0] + by["factor"][1]) / 2,
+                                                          by["factor"][-1]], rtol=1e-12)
+    text = column.read_text()
+    start, end = text.index("\n[correction.factor_by]\n"), text.index("\n# ---- design ----")
+    text = text[:start] + text[end:]
+    text = text.replace('paired_runs = "proppant_column_pairs.csv"',
+                        f'factor = 1.242\nsigma = 0.018\npaired_runs = "{REPO / "experiments" / "proppant_column_pairs.csv"}"')
+    (tmp_path / "constant.toml").write_text(text)
+    np.testing.assert_allclose(lift_factors(load_experiment(tmp_path / "constant.toml", resolve_dem=False), theta),
+                               1.242, rtol=1e-12)

@@ -107,28 +107,31 @@ def _current_correction_settings() -> dict:
     from bayescal.reporting import summary
 
     c = load_experiment(REPO / summary.EXPERIMENT).correction
-    return {"factor": c.factor, "factor_sigma": c.sigma, "ratio_over": list(c.over)}
+    by = c.factor_by
+    return {"factor": c.factor, "factor_sigma": c.sigma, "ratio_over": list(c.over),
+            "factor_by": None if by is None else [by.parameter, list(by.at), list(by.factor), list(by.sigma)]}
 
 
-@pytest.mark.parametrize("moved", [None, "factor_sigma", "ratio_over", "no ratio_over"])
+@pytest.mark.parametrize("moved", [None, "constant factor", "ratio_over", "no ratio_over"])
 def test_an_sbc_run_with_an_earlier_correction_is_said_to_be_due_for_a_rerun(moved):
-    # a study records the correction it ran with; one recorded before ratio_over was a setting was over the
-    # two frictions, so against today's experiment (over the density too) it is due as well
+    # a study records the correction it ran with: a constant factor where the file now has one by mu0, a ratio
+    # model over other parameters, or (recorded before ratio_over was a setting) over the two frictions
     from bayescal.reporting import summary
 
     settings = _current_correction_settings()
-    if moved == "factor_sigma":
-        settings["factor_sigma"] = settings["factor_sigma"] / 2
+    assert settings["factor_by"] is not None  # the shipped file's factor is by mu0 (2026-12-25)
+    if moved == "constant factor":
+        settings.update(factor=1.242, factor_sigma=0.01, factor_by=None)
     elif moved == "ratio_over":
         settings["ratio_over"] = ["mu0"]
     elif moved == "no ratio_over":
         del settings["ratio_over"]
     clause = summary._moved_clause(settings, REPO)
     assert (clause == "") == (moved is None)
-    if moved == "factor_sigma":
-        assert f"the constant factor's sigma {settings['factor_sigma']:g}" in clause and "a rerun is due" in clause
+    assert ("run with the constant factor 1.242 ± 1.0 %; the experiment file now holds the factor by μ0 (1.205, "
+            "1.242, 1.236 at 0.05, 0.3, 0.6): a rerun is due" in clause) == (moved == "constant factor")
     if moved == "ratio_over":
-        assert "the ratio model over μ0;" in clause and "now holds μ0, μr, ρ: a rerun is due" in clause
+        assert "the ratio model over μ0;" in clause and "now holds the ratio model over μ0, μr, ρ: a rerun is due" in clause
     if moved == "no ratio_over":
         assert "the ratio model over μ0, μr;" in clause
 
@@ -169,20 +172,24 @@ def test_power_line_flags_a_defect_below_the_target_either_way(rejected):
     assert f"too smooth {rejected} of 20{', below the target' if rejected < 16 else ''} (parameters alone 2)" in line
 
 
-@pytest.mark.parametrize("moved", [None, "sigma", "over"])
+@pytest.mark.parametrize("moved", [None, "constant", "over"])
 def test_the_shipped_posterior_is_said_to_match_its_experiment_file_or_not(moved):
     # the analysis record's correction against experiments/proppant_column.toml as it stands: equal, or moved on
-    # (a re-measured sigma; a ratio model over fewer parameters), naming only what moved
+    # (one constant factor where the file has one by mu0; a ratio model over fewer parameters), naming only what moved
     from bayescal.experiment.config import load_experiment
     from bayescal.reporting import summary
 
     c = load_experiment(REPO / summary.EXPERIMENT).correction
-    rec = {"factor": c.factor, "sigma": c.sigma / 2 if moved == "sigma" else c.sigma, "pairs_sha256": c.paired.sha256,
-           "n_pairs": len(c.paired.theta), "over": ["mu0", "mur"] if moved == "over" else list(c.over)}
+    by = c.factor_by
+    curve = {"parameter": by.parameter, "at": list(by.at), "factor": list(by.factor), "sigma": list(by.sigma)}
+    rec = {"pairs_sha256": c.paired.sha256, "n_pairs": len(c.paired.theta),
+           "over": ["mu0", "mur"] if moved == "over" else list(c.over)}
+    rec.update({"factor": 1.242, "sigma": 0.018} if moved == "constant" else {"factor_by": curve})
     line = summary._experiment_now_line({"measurement": {"correction": rec}}, REPO)
     assert ("as it stands" in line) == (moved is None) and ("has moved on" in line) == (moved is not None)
     assert "paired runs" not in line or moved is None
-    assert (f"(was {c.factor:g} ± {50 * c.sigma:.1f} %)" in line) == (moved == "sigma")
+    assert ("the factor by μ0 (1.205 ± 1.0 % at 0.05, 1.242 ± 1.0 % at 0.3, 1.236 ± 1.2 % at 0.6) (was constant "
+            "factor 1.242 ± 1.8 %)" in line) == (moved == "constant")
     assert ("the ratio model over μ0, μr, ρ (was μ0, μr)" in line) == (moved == "over")
 
 

@@ -13,7 +13,7 @@ The replications run one after the other in this process (one core).
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -316,3 +316,29 @@ def test_the_pairs_sweep_keeps_the_points_its_replications_were_made_at(tmp_path
     monkeypatch.setattr(pairs_sweep, "pair_points", lambda _exp: moved)
     assert np.array_equal(pairs_sweep.sweep_points(exp), first)
     assert "move both files aside" in capsys.readouterr().out
+
+
+def test_a_factor_by_mu0_enters_the_sbcs_truth_and_its_defects_at_each_mu0():
+    # the shipped column's constant part is a curve in mu0 ([correction.factor_by]): the SBC's settings carry
+    # it, the truth's measurement takes the factor at its own mu0, the biased pipeline is 5 % above the correct
+    # one everywhere and "ratio ignored" keeps the curve alone
+    from bayescal.emulator.correction import correction_for
+
+    st = sbc.SBCSettings.column()
+    name, at, factor, sigma = st.factor_by
+    assert name == "mu0" and st.factor is None and st.factor_sigma is None
+    exp = sbc.experiment(st)
+    truth = np.array([0.5 * (at[0] + at[1]), 0.05, 2000.0, 0.5])
+    assert sbc.constant_factor(st, exp, truth) == pytest.approx(
+        (0.5 * (factor[0] + factor[1]), 0.5 * (sigma[0] + sigma[1])), rel=1e-12)
+    assert sbc.recorded_settings(json.loads(json.dumps(asdict(st)))) == st  # back from a study's JSON
+    ratio = correction_for(exp)
+    pipes = power.pipeline_corrections(ratio)
+    theta = np.array([[0.05, 0.02, 1800.0, 0.5], [0.45, 0.05, 2400.0, 0.3], [0.8, 0.09, 2500.0, 0.7]])
+    f, s = pipes["correct"].predict(theta)
+    fb, sb = pipes["factor_biased"].predict(theta)
+    np.testing.assert_allclose(fb, power.FACTOR_BIAS * f, rtol=1e-12)
+    np.testing.assert_allclose(sb, s, rtol=1e-12)
+    fi, si = pipes["ratio_ignored"].predict(theta)
+    np.testing.assert_allclose(fi, np.interp(theta[:, 0], at, factor), rtol=1e-12)
+    np.testing.assert_allclose(si, np.interp(theta[:, 0], at, sigma), rtol=1e-12)

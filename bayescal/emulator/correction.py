@@ -25,6 +25,7 @@ it from the same pairs gets the same model); :func:`correction_record` is what t
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,17 +45,41 @@ RATIO_SEED = 0  # its random_state: the same pairs give the same model in every 
 HELD_OUT_Z_MAX = 2.5
 
 
+@dataclass(frozen=True)
+class FactorBy:
+    """The constant factor along one parameter (``[correction.factor_by]``, hashable): the factor and its
+    relative sd at increasing values ``at`` of ``parameter``."""
+
+    parameter: str
+    at: tuple
+    factor: tuple
+    sigma: tuple
+
+    @classmethod
+    def of(cls, table: Any) -> "FactorBy":
+        return cls(table.parameter, tuple(map(float, table.at)), tuple(map(float, table.factor)),
+                   tuple(map(float, table.sigma)))
+
+
 class RatioCorrection:
     """GP model of the fine-to-design rate ratio over the box ``[lows, highs]`` (see module doc)."""
 
     def __init__(self, lows: Any, highs: Any, names: list[str], over: list[str] | None = None,
-                 n_restarts_optimizer: int = 4, random_state: int = 0, factor: float = 1.0,
-                 factor_sigma: float = 0.0):
+                 n_restarts_optimizer: int = 4, random_state: int = 0, factor: float | None = 1.0,
+                 factor_sigma: float | None = 0.0, factor_by: Any = None):
         self.names = list(names)
         # a constant factor the ratio is multiplied by (the parts of the correction the pairs do not cover),
-        # with its relative sd: f(theta) = factor r(theta), relative sd sqrt(s_r^2 + factor_sigma^2)
-        self.factor = float(factor)
-        self.factor_sigma = float(factor_sigma)
+        # with its relative sd: f(theta) = factor r(theta), relative sd sqrt(s_r^2 + factor_sigma^2). Or, with
+        # factor_by (a FactorBy: [correction.factor_by]), that factor and sd interpolated along one parameter
+        self.factor_by = None if factor_by is None else FactorBy.of(factor_by)
+        if factor_by is None:
+            self.factor, self.factor_sigma = float(factor), float(factor_sigma)
+        else:
+            if factor_by.parameter not in self.names:
+                raise SurrogateError(f"correction factor_by names {factor_by.parameter!r}, which is not a parameter "
+                                     f"({', '.join(self.names)})")
+            self.factor = self.factor_sigma = None
+            self._by = self.names.index(factor_by.parameter)
         self.over = list(over) if over is not None else list(self.names)
         self.pairs = None  # the experiment's PairedRuns when built by correction_for (provenance)
         self._cv = None
@@ -101,11 +126,23 @@ class RatioCorrection:
         self._cv = None
         return self
 
+    def constant_at(self, X: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The constant part of f and its relative sd at each row: ``factor`` and ``factor_sigma``, or with
+        ``factor_by`` both linear between its values (np.interp: the end values beyond them)."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if self.factor_by is None:
+            return np.full(X.shape[0], self.factor), np.full(X.shape[0], self.factor_sigma)
+        c, x = self.factor_by, X[:, self._by]
+        return np.interp(x, c.at, c.factor), np.interp(x, c.at, c.sigma)
+
     def predict(self, X: Any) -> tuple[np.ndarray, np.ndarray]:
-        """The factor f(theta) = factor x r(theta) (r: mean of the log-normal ratio) and its relative sd at
-        each row, the ratio's latent sd and factor_sigma added in quadrature."""
-        mean, sd = self.gp.predict(np.atleast_2d(np.asarray(X, dtype=float))[:, self._idx], return_std=True)
-        return self.factor * mean, np.hypot(sd / mean, self.factor_sigma)
+        """The factor f(theta) = factor x r(theta) (r: mean of the log-normal ratio; ``factor`` at theta,
+        :meth:`constant_at`) and its relative sd at each row, the ratio's latent sd and the factor's added in
+        quadrature."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        mean, sd = self.gp.predict(X[:, self._idx], return_std=True)
+        factor, factor_sd = self.constant_at(X)
+        return factor * mean, np.hypot(sd / mean, factor_sd)
 
     def cross_validate(self) -> CVReport:
         """Held-out check of the ratio: each pair (or group of pairs) against the model *refitted without it*,
@@ -167,17 +204,18 @@ def correction_for(experiment: Any) -> Any:
     pairs = getattr(c, "paired", None)
     if pairs is None:
         return c
+    by = None if getattr(c, "factor_by", None) is None else FactorBy.of(c.factor_by)
     return _fitted_ratio(tuple(experiment.names), tuple(float(v) for v in experiment.lows),
                          tuple(float(v) for v in experiment.highs), None if c.over is None else tuple(c.over), pairs,
-                         float(c.factor), float(c.sigma))
+                         None if by is not None else float(c.factor), None if by is not None else float(c.sigma), by)
 
 
 @functools.lru_cache(maxsize=16)
-def _fitted_ratio(names: tuple, lows: tuple, highs: tuple, over: tuple | None, pairs: Any, factor: float,
-                  factor_sigma: float) -> RatioCorrection:
+def _fitted_ratio(names: tuple, lows: tuple, highs: tuple, over: tuple | None, pairs: Any, factor: float | None,
+                  factor_sigma: float | None, factor_by: Any) -> RatioCorrection:
     rc = RatioCorrection(lows, highs, list(names), over=None if over is None else list(over),
                          n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED, factor=factor,
-                         factor_sigma=factor_sigma)
+                         factor_sigma=factor_sigma, factor_by=factor_by)
     X, w_design, w_fine, groups = pairs.arrays()
     se_design, se_fine = pairs.stderr_arrays()
     try:
@@ -198,8 +236,11 @@ def correction_record(correction: Any) -> dict[str, Any]:
     cv = correction.cross_validate()
     d = cv.as_dict()
     pairs = getattr(correction, "pairs", None)
-    return {"kind": "ratio", "model": correction.describe(), "over": list(correction.over),
-            "factor": correction.factor, "sigma": correction.factor_sigma,
+    by = correction.factor_by
+    constant = ({"factor": correction.factor, "sigma": correction.factor_sigma} if by is None else
+                {"factor_by": {"parameter": by.parameter, "at": list(by.at), "factor": list(by.factor),
+                               "sigma": list(by.sigma)}})
+    return {"kind": "ratio", "model": correction.describe(), "over": list(correction.over), **constant,
             "n_pairs": int(correction.gp.y_.size),
             "pairs_file": None if pairs is None else pairs.file,
             "pairs_sha256": None if pairs is None else pairs.sha256,
@@ -218,10 +259,18 @@ def correction_text(record: dict[str, Any]) -> str:
     cv = record["cross_validation"]
     src = (f"{record['pairs_file']}, sha256 {str(record['pairs_sha256'])[:12]}" if record.get("pairs_file")
            else "given inline")
-    const = ("" if record.get("factor", 1.0) == 1.0 and record.get("sigma", 0.0) == 0.0 else
+    const = (f" times {factor_by_text(record['factor_by'])}" if record.get("factor_by") else
+             "" if record.get("factor", 1.0) == 1.0 and record.get("sigma", 0.0) == 0.0 else
              f" times factor {record['factor']:g} ± {100 * record['sigma']:.1f} %")
     return (f"parameter-dependent factor f(theta) over {', '.join(record['over'])} from {record['n_pairs']} paired "
             f"runs ({src}){const}: {record['model']}; {cv['method']} check: {100 * cv['coverage95']:.0f} % of the "
             f"held-out pairs inside the 95 % band, RMSE {cv['rmse_ratio']:.3g} (ratio)"
             + ("" if "holds" not in cv else f"; {'holds' if cv['holds'] else 'FAILS'} (|z| <= {cv['z_max']:g} at "
                f"every pair, largest {max(abs(z) for z in cv['z']):.2f})"))
+
+
+def factor_by_text(by: dict) -> str:
+    """A factor curve (a record's ``factor_by``) in one clause: its values, linear in between."""
+    points = ", ".join(f"{f:g} ± {100 * sd:.1f} % at {by['parameter']} {a:g}"
+                       for a, f, sd in zip(by["at"], by["factor"], by["sigma"]))
+    return f"a factor by {by['parameter']} ({points}; linear between, the end values beyond)"

@@ -27,8 +27,8 @@ from bayescal.experiment.paired_runs import pairs_from_columns, read_paired_runs
 from bayescal.experiment.spec import (CorrectionSpec, Experiment, Measurement, ObservableSpec, ParameterSpec,
                                       ReferenceSet)
 from bayescal.experiment.tables import (BUILTIN_DEM, MIN_FIT_STEPS, Correction, DemField, DemTable, DesignSpec,
-                                        Discrepancy, ExperimentFile, ExperimentTable, FitSettings, MeasurementTable,
-                                        ObservableTable, ParameterTable, SimulatorName, SimulatorTable)
+                                        Discrepancy, ExperimentFile, ExperimentTable, FactorCurve, FitSettings,
+                                        MeasurementTable, ObservableTable, ParameterTable, SimulatorName, SimulatorTable)
 from dem import schema
 from dem.schema import Number, Text
 
@@ -84,7 +84,7 @@ def experiment_from_dict(doc: dict, base_dir: str | Path | None = None, source: 
                 f"correction.{key}", getattr(f.correction, key) if key == "paired_runs" else "{...}",
                 f"with measurement.quantity = {schema.fmt(measurement.quantity)} (paired runs are pairs of "
                 f"discharge rates; give a constant factor and sigma)"))
-    correction = _correction(f.correction, params, base)
+    correction = _correction(f.correction, params, base, doc.get("correction", {}))
     discrepancy = Discrepancy() if f.discrepancy is None else _discrepancy(f.discrepancy, doc["discrepancy"])
     design = f.design
     if base is not None and design.store is None:
@@ -319,14 +319,15 @@ def _rate_measurement(t: MeasurementTable, given: dict, base: Path | None) -> Me
                        repeat_fits=fm.fits)
 
 
-def _correction(t: Correction, params: list[ParameterSpec], base: Path | None) -> Correction:
+def _correction(t: Correction, params: list[ParameterSpec], base: Path | None, given: dict) -> Correction:
     """`t` itself for a constant factor; with paired runs (a file or inline), a :class:`CorrectionSpec` with
-    the pairs read and checked against the parameters."""
+    the pairs read and checked against the parameters (and its factor curve, :func:`_factor_curve`). ``given``:
+    the table as written."""
     if t.paired_runs is None and t.pairs is None:
-        for key in ("over", "pairs_file", "pairs_sha256"):
+        for key in ("over", "pairs_file", "pairs_sha256", "factor_by"):
             if getattr(t, key) is not None:
                 raise ExperimentConfigError(schema.not_allowed(
-                    f"correction.{key}", getattr(t, key),
+                    f"correction.{key}", "{...}" if key == "factor_by" else getattr(t, key),
                     "without paired_runs (it belongs to a parameter-dependent correction; drop it, or give the "
                     "paired runs)"))
         return t
@@ -356,8 +357,40 @@ def _correction(t: Correction, params: list[ParameterSpec], base: Path | None) -
         pairs = read_paired_runs(t.paired_runs, base, params, t.over)
     else:
         pairs = pairs_from_columns(t.pairs, params, t.over, file=t.pairs_file, sha256=t.pairs_sha256)
-    return CorrectionSpec(factor=t.factor, sigma=t.sigma, over=None if t.over is None else list(t.over),
-                          paired=pairs)
+    if t.factor_by is None:
+        return CorrectionSpec(factor=t.factor, sigma=t.sigma, over=None if t.over is None else list(t.over),
+                              paired=pairs)
+    return CorrectionSpec(factor=None, sigma=None, over=None if t.over is None else list(t.over), paired=pairs,
+                          factor_by=_factor_curve(t.factor_by, params, given))
+
+
+def _factor_curve(c: FactorCurve, params: list[ParameterSpec], given: dict) -> FactorCurve:
+    """``[correction.factor_by]`` checked: in place of ``factor`` and ``sigma`` (not given beside it), over a
+    parameter, its knots increasing and inside that parameter's box, a factor > 0 and a sigma >= 0 at each."""
+    for key in ("factor", "sigma"):
+        if key in given:
+            raise ExperimentConfigError(schema.not_allowed(
+                f"correction.{key}", given[key], "with correction.factor_by (which gives the factor and its sigma "
+                                                 "at each of its values): drop it"))
+    by = {p.name: p for p in params}
+    if c.parameter not in by:
+        raise _err("correction.factor_by.parameter", schema.unknown("parameter", c.parameter, list(by)))
+    spec = by[c.parameter]
+    if len(c.at) < 2 or any(b <= a for a, b in zip(c.at, c.at[1:])):
+        raise ExperimentConfigError(schema.out_of_range(
+            "correction.factor_by.at", c.at, "must be 2 or more values, increasing"))
+    if c.at[0] < spec.low or c.at[-1] > spec.high:
+        raise ExperimentConfigError(schema.out_of_range(
+            "correction.factor_by.at", c.at, f"must lie inside {c.parameter}'s box [{spec.low:g}, {spec.high:g}]"))
+    for key, ok, what in (("factor", lambda v: v > 0, "> 0"), ("sigma", lambda v: v >= 0, ">= 0")):
+        values = getattr(c, key)
+        if len(values) != len(c.at):
+            raise ExperimentConfigError(schema.out_of_range(
+                f"correction.factor_by.{key}", values, f"must give one value per value of `at` ({len(c.at)})"))
+        if not all(ok(v) for v in values):
+            raise ExperimentConfigError(schema.out_of_range(f"correction.factor_by.{key}", values,
+                                                            f"must be {what} at each value of `at`"))
+    return c
 
 
 def _discrepancy(t: Discrepancy, given: dict) -> Discrepancy:

@@ -10,10 +10,12 @@ dem, because it documents both files and dem does not import bayescal.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
 from bayescal.experiment.config import ExperimentFile
+from bayescal.experiment.tables import FactorCurve
 from dem import atomic
 from dem.config import HeapConfig, SiloConfig
 from dem.schema import reference_markdown, with_reference
@@ -28,12 +30,28 @@ def heap_section() -> str:
     return "### " + next(s for s in sections if s.startswith("`[heap]`"))
 
 
+@dataclasses.dataclass
+class _CorrectionTables:
+    """A root whose one section is [correction]'s sub-table, for its heading (the loader reads it as a field of
+    [correction])."""
+
+    factor_by: FactorCurve | None = None
+
+
+def experiment_page() -> str:
+    """The experiment file's tables, `[correction.factor_by]` right after `[correction]`."""
+    text = reference_markdown(ExperimentFile)
+    sub = reference_markdown(_CorrectionTables).replace("`[factor_by]`", "`[correction.factor_by]`")
+    head, mark, tail = text.partition("### `[discrepancy]`")
+    return head + sub + "\n" + mark + tail
+
+
 def generated() -> dict[Path, str]:
     """Each page's text with its reference tables regenerated from its schema (the DEM page: the silo's tables,
-    then the heap test's own)."""
-    extra = {DOCS / "dem-config.md": heap_section()}
-    return {page: with_reference(page.read_text(), reference_markdown(root) + extra.get(page, ""))
-            for page, root in PAGES.items()}
+    then the heap test's own; the experiment page: its tables with [correction]'s sub-table)."""
+    text = {DOCS / "dem-config.md": reference_markdown(SiloConfig) + heap_section(),
+            DOCS / "experiment-config.md": experiment_page()}
+    return {page: with_reference(page.read_text(), text[page]) for page in PAGES}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -314,8 +314,11 @@ class Experiment:
         if pairs is None:
             d["correction"] = {"factor": self.correction.factor, "sigma": self.correction.sigma}
         else:  # the rows themselves, so that a campaign store reads them back without the file
-            d["correction"] = {"factor": self.correction.factor, "sigma": self.correction.sigma,
-                               "pairs": pairs.columns(self.names)}
+            by = self.correction.factor_by
+            d["correction"] = ({"factor": self.correction.factor, "sigma": self.correction.sigma} if by is None else
+                               {"factor_by": {"parameter": by.parameter, "at": list(by.at), "factor": list(by.factor),
+                                              "sigma": list(by.sigma), "note": by.note}})
+            d["correction"]["pairs"] = pairs.columns(self.names)
             if self.correction.over is not None:
                 d["correction"]["over"] = list(self.correction.over)
             if pairs.file is not None:

@@ -157,6 +157,18 @@ class MeasurementTable:
 
 
 @table
+class FactorCurve:
+    """With paired runs, the constant factor as a function of one parameter, in place of `factor` ± `sigma`: the factor and its relative sd measured at a few values of the parameter (a grain-size
+    factor at several friction sets), linear between them and the end values beyond them."""
+
+    parameter: Annotated[Identifier, Field(description="the parameter NAME the factor depends on")]
+    at: Annotated[list[Number], Field(description="the values of it the factor was measured at: 2 or more, increasing")]
+    factor: Annotated[list[Number], Field(description="the factor at each of them (> 0)")]
+    sigma: Annotated[list[Number], Field(description="its relative standard uncertainty at each (>= 0)")]
+    note: Annotated[Text, Field(description="where the values come from")] = ""
+
+
+@table
 class Correction:
     """Model-to-experiment correction of the rate: the measured rate is compared with `factor` times the
     model rate. Or, with paired runs (`paired_runs`: both fidelities at the same parameter sets; see
@@ -187,6 +199,9 @@ class Correction:
         "with `pairs`: the CSV they were read from (a record, not read)"))] = None
     pairs_sha256: Annotated[Text | None, Field(description=(
         "with `pairs`: the sha256 of that CSV's bytes (a record)"))] = None
+    factor_by: Annotated[FactorCurve | None, Field(description=(
+        "with paired runs: the constant factor as a function of one parameter instead of `factor` and `sigma` "
+        "(which are then not given); `[correction.factor_by]` below"))] = None
 
 
 @table

@@ -52,6 +52,10 @@ def fold_shared(correction: Any, factor: float, rel_sigma: float) -> Any:
         return correction
     if hasattr(correction, "predict"):
         return SharedFactorCorrection(correction, factor, rel_sigma)
+    by = getattr(correction, "factor_by", None)
+    if by is not None:  # a factor along one parameter: the shared factor and sd at each of its values
+        return dataclasses.replace(correction, factor_by=dataclasses.replace(
+            by, factor=[f * factor for f in by.factor], sigma=[math.hypot(s, rel_sigma) for s in by.sigma]))
     return dataclasses.replace(correction, factor=correction.factor * factor,
                                sigma=math.hypot(correction.sigma, rel_sigma))
 
@@ -72,10 +76,8 @@ def member_experiment(config: JointConfig, key: str) -> Any:
     box = {p.name: p for p in config.experiment.parameters}
     params = tuple(dataclasses.replace(p, low=box[p.name].low, high=box[p.name].high) for p in exp.parameters)
     factor, sigma = shared_fold(config, key)
-    corr = exp.correction
-    if factor != 1.0 or sigma > 0.0:
-        corr = dataclasses.replace(corr, factor=corr.factor * factor, sigma=math.hypot(corr.sigma, sigma))
-    return dataclasses.replace(exp, parameters=params, correction=corr, fit=config.experiment.fit)
+    return dataclasses.replace(exp, parameters=params, correction=fold_shared(exp.correction, factor, sigma),
+                               fit=config.experiment.fit)
 
 
 def condition_last(mean: np.ndarray, C: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -123,17 +123,28 @@ def _experiment_now_line(analysis: dict, root: Path) -> str:
     rec = analysis["measurement"].get("correction") or {}
     c = load_experiment(root / EXPERIMENT).correction
     paired = c.paired
+    by = getattr(c, "factor_by", None)
     now = {"factor": c.factor, "sigma": c.sigma, "pairs": None if paired is None else paired.sha256,
-           "over": None if paired is None else list(c.over or [])}
+           "over": None if paired is None else list(c.over or []),
+           "factor_by": None if by is None else {"parameter": by.parameter, "at": list(by.at),
+                                                  "factor": list(by.factor), "sigma": list(by.sigma)}}
     then = {"factor": rec.get("factor", analysis["measurement"].get("correction_factor")),
             "sigma": rec.get("sigma", analysis["measurement"].get("correction_sigma")), "pairs": rec.get("pairs_sha256"),
-            "over": rec.get("over")}
+            "over": rec.get("over"), "factor_by": rec.get("factor_by")}
     if now == then:
         return f"- The shipped posterior is fitted on `{EXPERIMENT}` as it stands (its correction and paired runs)."
+
+    def factor_text(d: dict) -> str:
+        if d["factor_by"]:
+            b = d["factor_by"]
+            return (f"the factor by {SYMBOL.get(b['parameter'], b['parameter'])} ("
+                    + ", ".join(f"{f:g} ± {100 * sd:.1f} % at {a:g}" for a, f, sd in zip(b["at"], b["factor"], b["sigma"]))
+                    + ")")
+        return f"the constant factor {d['factor']:g} ± {100 * d['sigma']:.1f} %"
+
     moved = []
-    if (now["factor"], now["sigma"]) != (then["factor"], then["sigma"]):
-        moved.append(f"the constant factor {now['factor']:g} ± {100 * now['sigma']:.1f} % (was {then['factor']:g} ± "
-                     f"{100 * then['sigma']:.1f} %)")
+    if (now["factor"], now["sigma"], now["factor_by"]) != (then["factor"], then["sigma"], then["factor_by"]):
+        moved.append(f"{factor_text(now)} (was {factor_text(then)[4:]})")
     if now["pairs"] != then["pairs"]:
         moved.append(f"{0 if paired is None else len(paired.theta)} paired runs (was {rec.get('n_pairs', 0)})")
     if now["over"] != then["over"]:
@@ -277,23 +288,37 @@ def _power_line(power: dict, path: Path, root: Path = Path(".")) -> str:
 
 def _moved_clause(recorded: dict, root: Path = Path(".")) -> str:
     """'' when a committed SBC study was run with the correction the experiment file holds now (the study's
-    settings ``factor``, ``factor_sigma`` and ``ratio_over``, which studies.sbc takes from it; a study without
-    ``ratio_over`` was over the two frictions), else what has moved on since, so a rerun is due
-    (studies.sbc.sbc.REMEASURED_SETTINGS; any other change fails its test)."""
+    settings ``factor`` and ``factor_sigma`` or ``factor_by``, and ``ratio_over``, which studies.sbc takes from
+    it; a study without ``ratio_over`` was over the two frictions), else what has moved on since, so a rerun is
+    due (studies.sbc.sbc.REMEASURED_SETTINGS; any other change fails its test)."""
     from bayescal.experiment.config import load_experiment
 
-    def text(value) -> str:
-        return ", ".join(SYMBOL.get(n, n) for n in value) if isinstance(value, (list, tuple)) else f"{value:g}"
+    def factor_text(factor, sigma, by) -> str:
+        if by:
+            name, at, values, _ = by
+            return (f"the factor by {SYMBOL.get(name, name)} (" + ", ".join(f"{v:g}" for v in values) + " at "
+                    + ", ".join(f"{a:g}" for a in at) + ")")
+        return f"the constant factor {factor:g} ± {100 * sigma:.1f} %"
+
+    def over_text(over) -> str:
+        return "the ratio model over " + ", ".join(SYMBOL.get(n, n) for n in over)
 
     c = load_experiment(root / EXPERIMENT).correction
-    over_then = list(recorded.get("ratio_over") or ("mu0", "mur"))
-    moved = [(what, then, now) for what, then, now in (
-        ("constant factor", recorded["factor"], c.factor), ("constant factor's sigma", recorded["factor_sigma"], c.sigma),
-        ("ratio model over", over_then, list(c.over or []))) if then != now]
+    by = c.factor_by
+    now_by = None if by is None else [by.parameter, list(by.at), list(by.factor), list(by.sigma)]
+    then_by = recorded.get("factor_by")
+    then_by = None if then_by is None else [then_by[0], *(list(v) for v in then_by[1:])]
+    moved = []
+    if (recorded["factor"], recorded["factor_sigma"], then_by) != (c.factor, c.sigma, now_by):
+        moved.append((factor_text(recorded["factor"], recorded["factor_sigma"], then_by),
+                      factor_text(c.factor, c.sigma, now_by)))
+    over_then, over_now = list(recorded.get("ratio_over") or ("mu0", "mur")), list(c.over or [])
+    if over_then != over_now:
+        moved.append((over_text(over_then), over_text(over_now)))
     if not moved:
         return ""
-    return (" (run with " + ", ".join(f"the {what} {text(then)}" for what, then, _ in moved)
-            + "; the experiment file now holds " + ", ".join(text(now) for _, _, now in moved) + ": a rerun is due)")
+    return (" (run with " + ", ".join(then for then, _ in moved) + "; the experiment file now holds "
+            + ", ".join(now for _, now in moved) + ": a rerun is due)")
 
 
 def _plan_line(plan: dict, path: Path) -> str:

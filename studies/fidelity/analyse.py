@@ -161,6 +161,8 @@ def analyse(doc: dict, runs: list) -> int:
         results["correction_beside_pairs"] = _combined_factor(factors, ("size", "stiffness"))
         if {"size", "stiffness"} <= set(factors) and "edem_modified" in fits:
             results["correction_beside_pairs_other_outlets"] = _other_outlets(factors, fits)
+        if {"size", "stiffness"} <= set(factors) and len(fits) >= 2:
+            results["correction_beside_pairs_by_mu0"] = _factor_by_mu0(doc, factors, fits)
 
     results["emptying_linearity"] = lin
 
@@ -224,6 +226,27 @@ def _other_outlets(factors: dict, fits: dict) -> dict:
         out[f"{d * 1e3:g} mm"] = _combined_factor({"size": size, "stiffness": factors["stiffness"]}, ("size", "stiffness")) | {
             "size": size, "assumes": "the stiffness factor and the pairs' ratio model as measured at the 35 mm outlet"}
     return out
+
+
+def _factor_by_mu0(doc: dict, factors: dict, fits: dict) -> dict:
+    """The constant part beside the pairs (size x stiffness) at each friction set's mu0, for an experiment's
+    ``[correction.factor_by]`` (in place of one constant whose sigma holds the spread between the sets): per set
+    its own Beverloo size factor with its fit sd and the size factor's form error (measured at the EDEM set
+    against the direct 1 mm run, taken as the same relative error at every set), times the stiffness factor
+    with its sd (the same at the two sets it was measured at). Sorted by mu0; the sets differ in mu_r too
+    (0.01 at mu0 0.3, 0.05 at the ends), which the curve over mu0 alone does not separate."""
+    size, stiff = factors["size"], factors["stiffness"]
+    form_rel = size.get("sd_form", 0.0) / size["value"]
+    rows = []
+    for name, fit in fits.items():
+        mu0 = float(doc["sets"][name]["particle_particle.static_friction"])
+        rel = math.sqrt((fit["size_factor_sd"] / fit["size_factor"]) ** 2 + form_rel ** 2
+                        + (stiff["sd"] / stiff["value"]) ** 2)
+        rows.append({"set": name, "mu0": mu0, "factor": fit["size_factor"] * stiff["value"], "sigma": rel})
+    rows.sort(key=lambda r: r["mu0"])
+    return {"parameter": "mu0", "at": [r["mu0"] for r in rows], "factor": [r["factor"] for r in rows],
+            "sigma": [r["sigma"] for r in rows], "sets": [r["set"] for r in rows],
+            "from": "per set: Beverloo size factor (fit sd and the EDEM set's form error) x the stiffness factor"}
 
 
 def _combined_factor(factors: dict, keys: tuple) -> dict:

@@ -73,6 +73,22 @@ def _posterior(path: str):
         raise SystemExit(f"studies.fidelity: --posterior {path}: {e}") from None
 
 
+def lift_factors(experiment, theta) -> np.ndarray:
+    """The constant part of f (grain size x stiffness) at each row of theta: what lifts a 3 mm run to the
+    measurement's scale. The experiment's ``factor``, or its ``[correction.factor_by]`` at each member."""
+    from bayescal.emulator.correction import correction_for
+
+    corr = correction_for(experiment)
+    theta = np.atleast_2d(np.asarray(theta, dtype=float))
+    if hasattr(corr, "constant_at"):
+        return corr.constant_at(theta)[0]
+    return np.full(theta.shape[0], float(experiment.correction.factor))
+
+
+def _lift_text(lift: np.ndarray) -> str:
+    return f"{lift[0]:g}" if np.all(lift == lift[0]) else "by member (" + ", ".join(f"{v:.4g}" for v in lift) + ")"
+
+
 def member_rows(experiment, members: list[dict]) -> list[list[float]]:
     """The members' parameters in the experiment's order, rounded as a point set rounds them
     (:func:`studies.fidelity.study.point_set`): the values the runs get and the predictions are made at."""
@@ -86,17 +102,17 @@ def block_text(doc: dict, experiment, members: list[dict], predictions: list[dic
     from bayescal.diagnostics.chain import PAIR_DISTANCE_MIN
 
     fine = doc["series"][PAIRS_FINE_MODEL]
-    lift = float(experiment.correction.factor)
+    lift = lift_factors(experiment, member_rows(experiment, members))
     lines = [BLOCK_START,
              f"# {len(members)} posterior members along {members[0]['along']} (quantiles "
              + ", ".join(f"{m['quantile']:.2f}" for m in members) + "), each the draw of the 95 % region nearest",
              f"# the quantile and none within {PAIR_DISTANCE_MIN:g} of a pair point (unit box of the ratio's "
              "parameters); the chain's prediction f mu at the", f"# measurement's scale, and over the constant "
-             f"factor {lift:g} what the 3 mm run should give:"]
+             f"factor {_lift_text(lift)} what the 3 mm run should give:"]
     for k, (m, p) in enumerate(zip(members, predictions)):
         rej = m["rejected"]
         lines.append(f"#   p{k:02d}: f mu = {p['predicted_kg_s']:.4f} +- {p['predicted_sd_kg_s']:.4f} kg/s (run "
-                     f"~{p['predicted_kg_s'] / lift:.4f}), nearest pair {m['nearest_pair']} at "
+                     f"~{p['predicted_kg_s'] / lift[k]:.4f}), nearest pair {m['nearest_pair']} at "
                      f"{m['distance_to_pair']:.2f}"
                      + (f"; {rej['n']} nearer draw(s) rejected, within the distance of {', '.join(rej['pairs'])}"
                         if rej["n"] else ""))
@@ -214,18 +230,18 @@ def cmd_chain_check(doc: dict, runs: list, args) -> int:
     bundle = _posterior(args.posterior)
     exp = bundle.experiment
     theta, labels, names, rates = member_rates(doc, runs, exp)
-    lift = float(exp.correction.factor)  # the constant part of f: grain size x stiffness (module doc)
+    lift = lift_factors(exp, theta)  # the constant part of f: grain size x stiffness (module doc)
     result = chain_check(posterior_model(bundle), theta, lift * rates["rate_kg_s"], lift * rates["stderr_kg_s"], labels)
     for row, n in zip(result["rows"], names):
         row["runs"] = n
     result.update(series=CHAIN_SERIES, fine_model=PAIRS_FINE_MODEL, posterior=str(args.posterior),
-                  lift_factor=lift, seed_relative_sd=rates["seed_relative_sd"], seed_dof=rates["seed_dof"],
+                  lift_factor=[float(v) for v in lift], seed_relative_sd=rates["seed_relative_sd"], seed_dof=rates["seed_dof"],
                   note=("runs of the paper's procedure at 3 mm, their rates and seed scatter times the experiment's "
-                        f"constant correction factor {lift:g} (grain size x stiffness; its mean cancels, so this check "
+                        f"constant correction factor {_lift_text(lift)} (grain size x stiffness; its mean cancels, so this check "
                         "is conditional on it, its sd stays in the variance); f and s_f at each member as in the "
                         "likelihood; emulator-only check: `bayescal validate`"))
     text = chain_text(result, exp.names) + (f"\n\nRuns of {CHAIN_SERIES} (the model of {PAIRS_FINE_MODEL}) times "
-                                            f"{lift:g}; seed scatter pooled: relative sd "
+                                            f"{_lift_text(lift)}; seed scatter pooled: relative sd "
                                             + ("-" if rates["seed_relative_sd"] is None else
                                                f"{rates['seed_relative_sd']:.4f} on {rates['seed_dof']} dof") + ".")
     out.mkdir(parents=True, exist_ok=True)

@@ -100,7 +100,7 @@ def load_for_pairs(path: str | Path):
     try:
         with open(path, "rb") as fh:
             doc = tomllib.load(fh)
-        for key in ("paired_runs", "pairs", "pairs_file", "pairs_sha256", "over"):
+        for key in ("paired_runs", "pairs", "pairs_file", "pairs_sha256", "over", "factor_by"):
             doc.get("correction", {}).pop(key, None)
         return experiment_from_dict(doc, base_dir=path.resolve().parent, source=str(path))
     except (OSError, tomllib.TOMLDecodeError, ExperimentConfigError) as e:

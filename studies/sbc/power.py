@@ -45,7 +45,7 @@ from __future__ import annotations
 import copy
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -115,18 +115,39 @@ def too_smooth(ratio):
     return out
 
 
+class ConstantPart:
+    """A ratio correction's constant part alone (its factor curve; the ratio r(theta) ignored)."""
+
+    def __init__(self, ratio):
+        self.ratio = ratio
+
+    def predict(self, theta):
+        return self.ratio.constant_at(theta)
+
+
+def pipeline_corrections(ratio) -> dict:
+    """The correction of each pipeline of :data:`PIPELINES` from the shipped ratio model ``ratio``."""
+    from bayescal.experiment.config import Correction
+
+    biased = copy.copy(ratio)
+    if ratio.factor_by is None:
+        biased.factor = FACTOR_BIAS * ratio.factor
+        ignored = Correction(factor=ratio.factor, sigma=ratio.factor_sigma)
+    else:  # a factor along one parameter: biased at each of its values; ignoring the ratio keeps the curve
+        biased.factor_by = replace(ratio.factor_by, factor=tuple(FACTOR_BIAS * f for f in ratio.factor_by.factor))
+        ignored = ConstantPart(ratio)
+    return {"correct": ratio, "ratio_ignored": ignored, "factor_biased": biased, "sigma_halved": ratio,
+            "ratio_too_smooth": too_smooth(ratio)}
+
+
 def pipelines(exp, sur, y: float, sigma_kg_s: float) -> dict:
     """The posterior of each pipeline of :data:`PIPELINES` on one replication's data."""
     from bayescal.emulator.correction import correction_for
-    from bayescal.experiment.config import Correction
     from bayescal.inference.posterior import PosteriorModel
 
-    ratio = correction_for(exp)  # what `bayescal fit` builds from the experiment's (here: the twin's) pairs
-    biased = copy.copy(ratio)
-    biased.factor = FACTOR_BIAS * ratio.factor
     meas = measurement(y, sigma_kg_s)
-    corrections = {"correct": ratio, "ratio_ignored": Correction(factor=ratio.factor, sigma=ratio.factor_sigma),
-                   "factor_biased": biased, "sigma_halved": ratio, "ratio_too_smooth": too_smooth(ratio)}
+    # correction_for: what `bayescal fit` builds from the experiment's (here: the twin's) pairs
+    corrections = pipeline_corrections(correction_for(exp))
     return {name: PosteriorModel(exp, sur, correction=c,
                                  measurement=measurement(y, SIGMA_SCALE * sigma_kg_s) if name == "sigma_halved" else meas)
             for name, c in corrections.items()}

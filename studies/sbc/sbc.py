@@ -91,13 +91,16 @@ class SBCSettings:
     gp_restarts: int = 4
     ensembles: int = 1
     rank_draws: int = 99  # L: ranks take the values 0..L
-    factor: float = 1.365  # correction f and its relative sd s_f, as in experiments/proppant_silo.toml
-    factor_sigma: float = 0.024
+    factor: float | None = 1.365  # correction f and its relative sd s_f, as in experiments/proppant_silo.toml
+    factor_sigma: float | None = 0.024
     sigma_meas_kg_s: float = 0.02
     is_draws: int = 20000  # prior draws of the importance sampler (power study, and its check here)
     # the parameters the column layout's ratio model is over (its experiment's [correction] over); none for a
     # constant correction. Studies made before the field existed used ("mu0", "mur") (recorded_settings)
     ratio_over: tuple | None = None
+    # the column layout's factor along one parameter ([correction.factor_by]) in place of factor and factor_sigma
+    # (then None): (parameter, at, factor, sigma), tuples
+    factor_by: tuple | None = None
 
     @classmethod
     def column(cls, **kw) -> "SBCSettings":
@@ -105,11 +108,16 @@ class SBCSettings:
         sigma and [fit] settings (walkers, steps, autocorrelation target, GP restarts, 4 ensembles)."""
         exp = _load("column")
         fit, d, c = exp.fit, exp.design, exp.correction
+        by = c.factor_by
+        constant = (dict(factor=float(c.factor), factor_sigma=float(c.sigma)) if by is None else
+                    dict(factor=None, factor_sigma=None, factor_by=(by.parameter, tuple(map(float, by.at)),
+                                                                    tuple(map(float, by.factor)),
+                                                                    tuple(map(float, by.sigma)))))
         base = dict(layout="column", design_points=d.n, replicated_points=d.replicated_points, replicates=d.replicates,
                     walkers=fit.walkers, block_steps=fit.block_steps, max_steps=fit.max_steps,
                     autocorr_multiple=float(fit.autocorr_multiple), gp_restarts=fit.gp_restarts,
-                    ensembles=fit.ensembles, factor=float(c.factor), factor_sigma=float(c.sigma),
-                    sigma_meas_kg_s=float(exp.measurement.sigma_eff_kg_s), ratio_over=tuple(c.over))
+                    ensembles=fit.ensembles, sigma_meas_kg_s=float(exp.measurement.sigma_eff_kg_s),
+                    ratio_over=tuple(c.over), **constant)
         return cls(**{**base, **kw})
 
     @classmethod
@@ -143,12 +151,25 @@ def experiment(settings: SBCSettings):
     """The layout's experiment (four parameters and boxes) with the SBC's constant correction; for the
     column layout its pairs are still the committed file's (:func:`simulate` puts the fine twin's in)."""
     from bayescal.experiment.config import Correction
+    from bayescal.experiment.tables import FactorCurve
 
     exp = _load(settings.layout)
     if settings.layout == "silo":
         return replace(exp, correction=Correction(factor=settings.factor, sigma=settings.factor_sigma))
+    by = settings.factor_by
+    curve = None if by is None else FactorCurve(parameter=by[0], at=list(by[1]), factor=list(by[2]), sigma=list(by[3]))
     return replace(exp, correction=replace(exp.correction, factor=settings.factor, sigma=settings.factor_sigma,
-                                           over=list(settings.ratio_over)))
+                                           over=list(settings.ratio_over), factor_by=curve))
+
+
+def constant_factor(settings: SBCSettings, exp, theta: np.ndarray) -> tuple[float, float]:
+    """The constant part of the correction and its relative sd at one theta: the settings' factor, or their
+    factor_by at theta's value of its parameter (linear between its values, as the likelihood's)."""
+    if settings.factor_by is None:
+        return float(settings.factor), float(settings.factor_sigma)
+    name, at, factor, sigma = settings.factor_by
+    x = float(np.asarray(theta, dtype=float)[list(exp.names).index(name)])
+    return float(np.interp(x, at, factor)), float(np.interp(x, at, sigma))
 
 
 def design_rates(exp, X, layout: str) -> np.ndarray:
@@ -190,8 +211,8 @@ def simulate(settings: SBCSettings, rng: np.random.Generator, X: np.ndarray | No
     if settings.layout == "column":  # the measurement comes from the fine twin; the pairs are the twin's
         g *= float(simulator.ratio(exp, truth)[0])
         exp = replace(exp, correction=replace(exp.correction, paired=simulator.twin_pairs(exp, rng)))
-    y = settings.factor * g * (1 + settings.factor_sigma * rng.standard_normal()) \
-        + settings.sigma_meas_kg_s * rng.standard_normal()
+    factor, factor_sigma = constant_factor(settings, exp, truth)
+    y = factor * g * (1 + factor_sigma * rng.standard_normal()) + settings.sigma_meas_kg_s * rng.standard_normal()
     X = design_points(exp, settings, rng) if X is None else X
     rates = design_rates(exp, X, settings.layout) * (1 + simulator.DESIGN_NOISE * rng.standard_normal(len(X)))
     n = settings.design_points
@@ -379,7 +400,7 @@ def settings_for(layout: str) -> SBCSettings:
 # study is replayed with the settings it records, and the README says when these have moved on (a rerun is due);
 # any other difference means the study is not of this layout at all.
 # and the fields the ratio model is over (the fidelity study found the density to matter: issue 27, p10).
-REMEASURED_SETTINGS = ("factor", "factor_sigma", "ratio_over")
+REMEASURED_SETTINGS = ("factor", "factor_sigma", "ratio_over", "factor_by")
 # what a column study recorded before ratio_over was a setting: the ratio model over the two frictions
 RATIO_OVER_BEFORE = ("mu0", "mur")
 
@@ -391,6 +412,9 @@ def recorded_settings(recorded: dict) -> SBCSettings:
     kw = {k: v for k, v in recorded.items() if k in names}
     if kw.get("layout") == "column":
         kw["ratio_over"] = tuple(kw.get("ratio_over") or RATIO_OVER_BEFORE)
+        if kw.get("factor_by") is not None:  # JSON lists back to the tuples the settings hold
+            name, *lists = kw["factor_by"]
+            kw["factor_by"] = (name, *(tuple(v) for v in lists))
     return SBCSettings(**kw)
 
 

@@ -90,6 +90,27 @@ BAD = [
      ['correction.over = ["mu0"] is not allowed without paired_runs']),
     ("file and inline", GOOD, 'paired_runs = "pairs.csv"\npairs = {mu0 = [0.1]}',
      ["correction.pairs: not allowed with paired_runs"]),
+    ("factor_by without paired runs", None,
+     "[correction.factor_by]\nparameter = \"mu0\"\nat = [0.1, 0.5]\nfactor = [1.2, 1.25]\nsigma = [0.01, 0.01]",
+     ['correction.factor_by = "{...}" is not allowed without paired_runs']),
+    ("factor beside factor_by", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu0"]\nfactor = 1.2\n'
+     "[correction.factor_by]\nparameter = \"mu0\"\nat = [0.1, 0.5]\nfactor = [1.2, 1.25]\nsigma = [0.01, 0.01]",
+     ["correction.factor = 1.2 is not allowed with correction.factor_by", "drop it"]),
+    ("factor_by over no parameter", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu0"]\n'
+     "[correction.factor_by]\nparameter = \"mu1\"\nat = [0.1, 0.5]\nfactor = [1.2, 1.25]\nsigma = [0.01, 0.01]",
+     ["correction.factor_by.parameter: unknown parameter mu1: did you mean mu0?"]),
+    ("factor_by knots not increasing", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu0"]\n'
+     "[correction.factor_by]\nparameter = \"mu0\"\nat = [0.5, 0.1]\nfactor = [1.2, 1.25]\nsigma = [0.01, 0.01]",
+     ["correction.factor_by.at = [0.5, 0.1] is out of range: must be 2 or more values, increasing"]),
+    ("factor_by knot outside the box", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu0"]\n'
+     "[correction.factor_by]\nparameter = \"mu0\"\nat = [0.1, 0.9]\nfactor = [1.2, 1.25]\nsigma = [0.01, 0.01]",
+     ["correction.factor_by.at = [0.1, 0.9]", "must lie inside mu0's box [0.05, 0.8]"]),
+    ("factor_by values short", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu0"]\n'
+     "[correction.factor_by]\nparameter = \"mu0\"\nat = [0.1, 0.5]\nfactor = [1.2]\nsigma = [0.01, 0.01]",
+     ["correction.factor_by.factor = [1.2]", "one value per value of `at` (2)"]),
+    ("factor_by negative sigma", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu0"]\n'
+     "[correction.factor_by]\nparameter = \"mu0\"\nat = [0.1, 0.5]\nfactor = [1.2, 1.25]\nsigma = [0.01, -0.01]",
+     ["correction.factor_by.sigma = [0.01, -0.01]", "must be >= 0 at each value of `at`"]),
     ("uneven inline columns", None,
      "pairs = {mu0 = [0.1, 0.4, 0.7], rho = [2000.0, 3000.0], design_rate_kg_s = [0.4, 0.5, 0.6], "
      "fine_rate_kg_s = [0.5, 0.6, 0.7]}",
@@ -382,3 +403,37 @@ def test_analysis_and_report_say_which_correction(fitted, tmp_path):
     paras = [b.text for b in _experiment_section(ctx) if isinstance(b, Para)]
     text = " ".join(" ".join(map(str, t)) if isinstance(t, list) else str(t) for t in paras)
     assert "**Model correction.** Parameter-dependent" in text and "from 8 paired runs (pairs.csv, sha256" in text
+
+
+def test_a_factor_by_a_parameter_is_linear_between_its_values_and_flat_beyond(tmp_path):
+    # [correction.factor_by]: the grain-size factor measured at three friction sets (issue 27: 1.208 at mu0
+    # 0.05, 1.245 at 0.3, 1.239 at 0.6) in place of one constant. f(theta) = factor(mu0) r(theta) exactly, its sd
+    # the interpolated sd and the ratio's in quadrature; the record keeps the curve and the store reads it back
+    from bayescal.emulator.correction import correction_for, correction_record, correction_text
+
+    by = "[correction.factor_by]\nparameter = \"mu0\"\nat = [0.05, 0.3, 0.6]\nfactor = [1.208, 1.245, 1.239]\n" \
+         "sigma = [0.006, 0.004, 0.010]\nnote = \"size factor x stiffness, three friction sets\""
+    exp = load_experiment(write_case(tmp_path, GOOD, correction='paired_runs = "pairs.csv"\nover = ["mu0"]\n' + by))
+    assert exp.correction.factor is None and exp.correction.sigma is None
+    curved = correction_for(exp)
+    flat = correction_for(load_experiment(write_case(tmp_path, GOOD, name="flat.toml")))  # factor 1, sigma 0
+    theta = np.array([[0.05, 3000.0], [0.175, 3000.0], [0.45, 2000.0], [0.8, 2000.0]])
+    f, s = curved.predict(theta)
+    f1, s1 = flat.predict(theta)
+    want = np.array([1.208, (1.208 + 1.245) / 2, (1.245 + 1.239) / 2, 1.239])  # knot, midpoints, beyond the end
+    want_sd = np.array([0.006, 0.005, 0.007, 0.010])
+    np.testing.assert_allclose(f, want * f1, rtol=1e-12)
+    np.testing.assert_allclose(s, np.hypot(s1, want_sd), rtol=1e-12)
+    rec = correction_record(curved)
+    assert rec["factor_by"] == {"parameter": "mu0", "at": [0.05, 0.3, 0.6], "factor": [1.208, 1.245, 1.239],
+                                "sigma": [0.006, 0.004, 0.01]} and "factor" not in rec
+    assert "a factor by mu0 (1.208 ± 0.6 % at mu0 0.05, 1.245 ± 0.4 % at mu0 0.3" in correction_text(rec)
+    back = experiment_from_dict(exp.to_dict())
+    assert back.correction.factor_by.factor == [1.208, 1.245, 1.239]
+    np.testing.assert_array_equal(correction_for(back).predict(theta)[0], f)
+    # a shared error folded in (a joint fit's member): at every value of the curve, not on a constant
+    from bayescal.joint.model import fold_shared
+
+    folded = fold_shared(exp.correction, 1.1, 0.02).factor_by
+    np.testing.assert_allclose(folded.factor, [1.1 * 1.208, 1.1 * 1.245, 1.1 * 1.239], rtol=1e-12)
+    np.testing.assert_allclose(folded.sigma, np.hypot([0.006, 0.004, 0.010], 0.02), rtol=1e-12)
