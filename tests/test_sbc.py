@@ -128,6 +128,13 @@ def test_the_column_simulator_is_not_the_surrogates_form():
     slope = lambda mu0: np.log(w(mu0, 0.2, 2000, 0.5) / w(mu0, 0.0, 2000, 0.5)) / 0.2
     assert slope(0.05) < 1.5 * slope(0.8) < 0
     assert simulator.fine_over_design(0.05, 0.25) - simulator.fine_over_design(0.05, 0.05) > 0.03
+    # and (with the density exponent the shipped layout's settings carry) a ratio that moves with rho as the
+    # real pair p10 did: 1.107 at rho 2000, 1.051 at 3000 for p08's frictions, within 0.005
+    e = sbc.SBCSettings.column().twin_density_exponent
+    assert e == simulator.R_RHO_EXPONENT < 0
+    r2000, r3000 = simulator.fine_over_design(0.05, 0.05, [2000.0, 3000.0], density_exponent=e)
+    assert r2000 == pytest.approx(1.11) and r3000 / r2000 == pytest.approx(1.051 / 1.107, rel=0.005)
+    assert simulator.fine_over_design(0.05, 0.05, 3000.0) == pytest.approx(1.11)  # exponent 0: the studies before it
 
 
 def test_the_power_study_rejects_a_defect_and_accepts_the_correct_pipeline():

@@ -101,11 +101,17 @@ class SBCSettings:
     # the column layout's factor along one parameter ([correction.factor_by]) in place of factor and factor_sigma
     # (then None): (parameter, at, factor, sigma), tuples
     factor_by: tuple | None = None
+    # the column layout's fine twin: its ratio's excess over the floor as (rho / 2000)^this (studies.sbc.simulator;
+    # 0 in the studies made before it, whose twin's ratio did not move with rho)
+    twin_density_exponent: float = 0.0
 
     @classmethod
     def column(cls, **kw) -> "SBCSettings":
         """The shipped layout: experiments/proppant_column.toml's design size, constant factor, measurement
-        sigma and [fit] settings (walkers, steps, autocorrelation target, GP restarts, 4 ensembles)."""
+        sigma and [fit] settings (walkers, steps, autocorrelation target, GP restarts, 4 ensembles), and the fine
+        twin's density exponent as the pairs measured it."""
+        from studies.sbc import simulator
+
         exp = _load("column")
         fit, d, c = exp.fit, exp.design, exp.correction
         by = c.factor_by
@@ -117,7 +123,7 @@ class SBCSettings:
                     walkers=fit.walkers, block_steps=fit.block_steps, max_steps=fit.max_steps,
                     autocorr_multiple=float(fit.autocorr_multiple), gp_restarts=fit.gp_restarts,
                     ensembles=fit.ensembles, sigma_meas_kg_s=float(exp.measurement.sigma_eff_kg_s),
-                    ratio_over=tuple(c.over), **constant)
+                    ratio_over=tuple(c.over), twin_density_exponent=simulator.R_RHO_EXPONENT, **constant)
         return cls(**{**base, **kw})
 
     @classmethod
@@ -209,8 +215,9 @@ def simulate(settings: SBCSettings, rng: np.random.Generator, X: np.ndarray | No
     truth = exp.sample_prior(1, rng)[0]
     g = float(design_rates(exp, truth, settings.layout)[0])
     if settings.layout == "column":  # the measurement comes from the fine twin; the pairs are the twin's
-        g *= float(simulator.ratio(exp, truth)[0])
-        exp = replace(exp, correction=replace(exp.correction, paired=simulator.twin_pairs(exp, rng)))
+        g *= float(simulator.ratio(exp, truth, settings.twin_density_exponent)[0])
+        exp = replace(exp, correction=replace(exp.correction, paired=simulator.twin_pairs(
+            exp, rng, settings.twin_density_exponent)))
     factor, factor_sigma = constant_factor(settings, exp, truth)
     y = factor * g * (1 + factor_sigma * rng.standard_normal()) + settings.sigma_meas_kg_s * rng.standard_normal()
     X = design_points(exp, settings, rng) if X is None else X
@@ -400,7 +407,8 @@ def settings_for(layout: str) -> SBCSettings:
 # study is replayed with the settings it records, and the README says when these have moved on (a rerun is due);
 # any other difference means the study is not of this layout at all.
 # and the fields the ratio model is over (the fidelity study found the density to matter: issue 27, p10).
-REMEASURED_SETTINGS = ("factor", "factor_sigma", "ratio_over", "factor_by")
+# The fine twin's density exponent moved with it (the simulator follows what the pairs measured).
+REMEASURED_SETTINGS = ("factor", "factor_sigma", "ratio_over", "factor_by", "twin_density_exponent")
 # what a column study recorded before ratio_over was a setting: the ratio model over the two frictions
 RATIO_OVER_BEFORE = ("mu0", "mur")
 

@@ -20,7 +20,11 @@ The fine twin (the paper's procedure) is the design rate times :func:`fine_over_
     r(mu0, mur) = R_FLOOR + R_LOW exp(-(mu0 - 0.05) / R_MU0_SCALE) (1 + R_MUR (mur - 0.05)),
 
 concentrated at low mu0 like the real pairs (1.11 at mu0 0.05, mur 0.05; 1.005-1.012 from mu0 0.44 up, the
-real pairs 1.00-1.02) and, unlike the ratio model's assumptions, not flat in mur. Neither is a physical model.
+real pairs 1.00-1.02) and, unlike the ratio model's assumptions, not flat in mur. With a density exponent e
+(a study's setting ``twin_density_exponent``; 0 in the studies made before it), the excess over the floor
+scales as (rho / R_RHO_PAIRS)^e: the real pair repeated at rho 3000 (p10) has 1.051 against 1.107 at rho 2000,
+an excess halved by a bed 2/3 as high, e = ln(0.051 / 0.107) / ln 1.5 = R_RHO_EXPONENT. Neither is a physical
+model.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ A, B, MU0_SCALE = 0.723, 0.723, 0.15
 K_ROLL, K_ROLL_LOW, MU0_ROLL_SCALE = 1.5, 3.0, 0.2
 C_CR = 0.04
 R_FLOOR, R_LOW, R_MU0_SCALE, R_MUR = 1.005, 0.105, 0.10, 2.0
+R_RHO_PAIRS, R_RHO_EXPONENT = 2000.0, -1.83  # the pairs' density; the excess's exponent in rho (module doc)
 DESIGN_NOISE = 0.01  # relative run-to-run scatter of a design run (the shipped design model's: ~0.95 %)
 FINE_NOISE = 0.002  # and of a fine (paper's procedure) run
 
@@ -48,10 +53,12 @@ def design_rate_kg_s(mu0, mur, rho, cr):
     return beverloo_rate_kg_s(rho, OUTLET_M, GRAIN_M) * friction
 
 
-def fine_over_design(mu0, mur):
-    """The twin's fine/design ratio r(mu0, mur) (module doc)."""
-    mu0, mur = np.asarray(mu0, dtype=float), np.asarray(mur, dtype=float)
-    return R_FLOOR + R_LOW * np.exp(-(mu0 - 0.05) / R_MU0_SCALE) * (1.0 + R_MUR * (mur - 0.05))
+def fine_over_design(mu0, mur, rho=R_RHO_PAIRS, density_exponent: float = 0.0):
+    """The twin's fine/design ratio r(mu0, mur) (module doc), its excess over the floor times
+    (rho / R_RHO_PAIRS)^density_exponent."""
+    mu0, mur, rho = (np.asarray(v, dtype=float) for v in (mu0, mur, rho))
+    excess = R_LOW * np.exp(-(mu0 - 0.05) / R_MU0_SCALE) * (1.0 + R_MUR * (mur - 0.05))
+    return R_FLOOR + excess * (rho / R_RHO_PAIRS) ** density_exponent if density_exponent else R_FLOOR + excess
 
 
 def rates(exp, theta) -> np.ndarray:
@@ -60,18 +67,19 @@ def rates(exp, theta) -> np.ndarray:
     return design_rate_kg_s(*(theta[:, exp.names.index(n)] for n in ("mu0", "mur", "rho", "cr")))
 
 
-def ratio(exp, theta) -> np.ndarray:
+def ratio(exp, theta, density_exponent: float = 0.0) -> np.ndarray:
     """The twin's ratio at rows of theta."""
     theta = np.atleast_2d(np.asarray(theta, dtype=float))
-    return fine_over_design(theta[:, exp.names.index("mu0")], theta[:, exp.names.index("mur")])
+    return fine_over_design(*(theta[:, exp.names.index(n)] for n in ("mu0", "mur", "rho")),
+                            density_exponent=density_exponent)
 
 
-def twin_pairs(exp, rng: np.random.Generator):
+def twin_pairs(exp, rng: np.random.Generator, density_exponent: float = 0.0):
     """Paired runs of the stand-in and its fine twin at the experiment's own pair points, each with its
     scatter and that scatter as its standard error (as the real pairs carry theirs)."""
     paired = exp.correction.paired
     g = rates(exp, paired.theta)
-    fine = g * ratio(exp, paired.theta) * (1 + FINE_NOISE * rng.standard_normal(len(g)))
+    fine = g * ratio(exp, paired.theta, density_exponent) * (1 + FINE_NOISE * rng.standard_normal(len(g)))
     design = g * (1 + DESIGN_NOISE * rng.standard_normal(len(g)))
     return replace(paired, design_rate_kg_s=tuple(map(float, design)), fine_rate_kg_s=tuple(map(float, fine)),
                    design_stderr_kg_s=tuple(map(float, DESIGN_NOISE * design)),
