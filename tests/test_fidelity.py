@@ -151,6 +151,10 @@ def test_pairs_refuses_an_experiment_whose_ratio_is_over_other_fields(tmp_path):
     text = column.read_text().replace('over = ["mu0", "mur", "rho"]', 'over = ["mu0", "mur"]')
     other = tmp_path / "proppant_column.toml"
     other.write_text(text)  # check_over reads only its [correction] over
+    floorless = tmp_path / "floorless.toml"
+    floorless.write_text(column.read_text().replace("ratio_length_scale_min = 0.2", "ratio_length_scale_min = 0.1"))
+    with pytest.raises(SystemExit, match=r"ratio_length_scale_min is 0.1, the study's .* 0.2; make them the same"):
+        export.check_over(doc, floorless, export.load_for_pairs(column))
     with pytest.raises(SystemExit, match=r"\[correction\] over is \['particle_particle.static_friction', "
                                          r"'particle_particle.rolling_friction'\] as DEM fields, .*ratio_box\) is over .*density"):
         export.check_over(doc, other, export.load_for_pairs(column))

@@ -109,10 +109,11 @@ def _current_correction_settings() -> dict:
     c = load_experiment(REPO / summary.EXPERIMENT).correction
     by = c.factor_by
     return {"factor": c.factor, "factor_sigma": c.sigma, "ratio_over": list(c.over),
+            "ratio_length_scale_min": c.ratio_length_scale_min,
             "factor_by": None if by is None else [by.parameter, list(by.at), list(by.factor), list(by.sigma)]}
 
 
-@pytest.mark.parametrize("moved", [None, "constant factor", "ratio_over", "no ratio_over"])
+@pytest.mark.parametrize("moved", [None, "constant factor", "ratio_over", "no ratio_over", "no floor"])
 def test_an_sbc_run_with_an_earlier_correction_is_said_to_be_due_for_a_rerun(moved):
     # a study records the correction it ran with: a constant factor where the file now has one by mu0, a ratio
     # model over other parameters, or (recorded before ratio_over was a setting) over the two frictions
@@ -126,6 +127,8 @@ def test_an_sbc_run_with_an_earlier_correction_is_said_to_be_due_for_a_rerun(mov
         settings["ratio_over"] = ["mu0"]
     elif moved == "no ratio_over":
         del settings["ratio_over"]
+    elif moved == "no floor":
+        settings["ratio_length_scale_min"] = None
     clause = summary._moved_clause(settings, REPO)
     assert (clause == "") == (moved is None)
     assert ("run with the constant factor 1.242 ± 1.0 %; the experiment file now holds the factor by μ0 (1.205, "
@@ -134,6 +137,8 @@ def test_an_sbc_run_with_an_earlier_correction_is_said_to_be_due_for_a_rerun(mov
         assert "the ratio model over μ0;" in clause and "now holds the ratio model over μ0, μr, ρ: a rerun is due" in clause
     if moved == "no ratio_over":
         assert "the ratio model over μ0, μr;" in clause
+    if moved == "no floor":
+        assert "run with no length-scale floor; the experiment file now holds the ratio's length-scale floor 0.2" in clause
 
 
 @pytest.mark.parametrize("ok", [True, False])
@@ -183,7 +188,7 @@ def test_the_shipped_posterior_is_said_to_match_its_experiment_file_or_not(moved
     by = c.factor_by
     curve = {"parameter": by.parameter, "at": list(by.at), "factor": list(by.factor), "sigma": list(by.sigma)}
     rec = {"pairs_sha256": c.paired.sha256, "n_pairs": len(c.paired.theta),
-           "over": ["mu0", "mur"] if moved == "over" else list(c.over)}
+           "over": ["mu0", "mur"] if moved == "over" else list(c.over), "length_scale_min": c.ratio_length_scale_min}
     rec.update({"factor": 1.242, "sigma": 0.018} if moved == "constant" else {"factor_by": curve})
     line = summary._experiment_now_line({"measurement": {"correction": rec}}, REPO)
     assert ("as it stands" in line) == (moved is None) and ("has moved on" in line) == (moved is not None)

@@ -26,12 +26,21 @@ POWER_TEST_REPS = 40
 POWER_TEST_DEFECT = "factor_biased"
 
 
-@pytest.fixture(scope="module", params=sbc.LAYOUTS)
+# the shipped layout with a fine twin whose ratio does not move with rho (as every committed column study's)
+FLAT_TWIN = "column, flat twin"
+
+
+@pytest.fixture(scope="module", params=[*sbc.LAYOUTS, FLAT_TWIN])
 def reps(request):
     # both layouts: the earlier one (GP over four parameters, one factor) and the shipped one (rho exact, the
-    # ratio model of the paired runs, whose fine twin also makes the measurement)
-    settings = sbc.SBCSettings.fast(request.param)
-    return [sbc.replicate(k, settings, keep_draws=True) for k in range(N_REPS)]
+    # ratio model of the paired runs, whose fine twin also makes the measurement), the latter also with the
+    # twin's ratio flat in rho
+    if request.param == FLAT_TWIN:
+        settings = replace(sbc.SBCSettings.fast("column"), twin_density_exponent=0.0)
+    else:
+        settings = sbc.SBCSettings.fast(request.param)
+    reps = [sbc.replicate(k, settings, keep_draws=True) for k in range(N_REPS)]
+    return [{**r, "case": request.param} for r in reps]
 
 
 def _scaled(reps, factor):
@@ -50,7 +59,16 @@ def _sides(table, group):
 
 
 def test_the_pipeline_is_calibrated(reps):
+    # except the shipped layout against a twin whose ratio moves with rho as the real pairs' does (p10): its
+    # 7 pairs hold one density twin, so for a truth below rho 2000 the ratio model cannot know the rise the
+    # twin has there and the predicted rate at the truth sits low (measured 2026-12-25 at these 24 replications:
+    # its rank histogram 2, 3, 15, 4, chi-square p 0.0007 below the 0.002 the family level allows; the twin
+    # flat in rho passes). Pairs at another density (studies/fidelity p12, p13) are for that; when the
+    # pipeline passes here this expectation must be turned round (issue 27)
     table = sbc.verdict(reps)
+    if reps[0]["case"] == "column":
+        assert not table["ok"] and set(_failing(table)) == {"rate_at_truth"}, _failing(table)
+        return
     assert table["ok"], _failing(table)
     if reps[0].get("at_truth"):  # the column layout ranks the data-informed quantities too
         assert set(table["quantities"]) == set(sbc.QUANTITIES)

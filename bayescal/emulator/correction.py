@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from bayescal.emulator.surrogate import Z95, CVReport, RateSurrogate
+from bayescal.emulator.surrogate import LENGTH_SCALE_BOUNDS, Z95, CVReport, RateSurrogate
 from bayescal.errors import SurrogateError
 from bayescal.experiment.paired_runs import min_refit_pairs
 
@@ -66,7 +66,8 @@ class RatioCorrection:
 
     def __init__(self, lows: Any, highs: Any, names: list[str], over: list[str] | None = None,
                  n_restarts_optimizer: int = 4, random_state: int = 0, factor: float | None = 1.0,
-                 factor_sigma: float | None = 0.0, factor_by: Any = None):
+                 factor_sigma: float | None = 0.0, factor_by: Any = None,
+                 length_scale_min: float = LENGTH_SCALE_BOUNDS[0]):
         self.names = list(names)
         # a constant factor the ratio is multiplied by (the parts of the correction the pairs do not cover),
         # with its relative sd: f(theta) = factor r(theta), relative sd sqrt(s_r^2 + factor_sigma^2). Or, with
@@ -92,7 +93,7 @@ class RatioCorrection:
         # the ratio is positive and its error relative: a log-output GP on it (RateSurrogate's own model)
         self.gp = RateSurrogate(lows[self._idx], highs[self._idx], self.over,
                                 n_restarts_optimizer=n_restarts_optimizer, random_state=random_state, output="log",
-                                length_scale_max=RATIO_LENGTH_SCALE_MAX)
+                                length_scale_max=RATIO_LENGTH_SCALE_MAX, length_scale_min=length_scale_min)
 
     def fit(self, X: Any, design_rate_kg_s: Any, fine_rate_kg_s: Any, groups: Any = None,
             design_stderr_kg_s: Any = None, fine_stderr_kg_s: Any = None,
@@ -173,7 +174,8 @@ def held_out_refit(gp: RateSurrogate) -> CVReport:
         if np.count_nonzero(~out) < need:
             continue
         refit = RateSurrogate(gp.lows, gp.highs, gp.names, n_restarts_optimizer=gp.n_restarts_optimizer,
-                              random_state=gp.random_state, output="log", length_scale_max=gp.length_scale_max)
+                              random_state=gp.random_state, output="log", length_scale_max=gp.length_scale_max,
+                              length_scale_min=gp.length_scale_min)
         refit.fit(gp.X_[~out], gp.y_[~out], known_variance=gp.known_variance_[~out], min_runs=need)
         mg, sg = refit.predict_transformed(gp.X_[out], include_noise=True)
         m[out], s[out] = mg, np.sqrt(sg**2 + gp.known_variance_[out])
@@ -205,17 +207,19 @@ def correction_for(experiment: Any) -> Any:
     if pairs is None:
         return c
     by = None if getattr(c, "factor_by", None) is None else FactorBy.of(c.factor_by)
+    floor = getattr(c, "ratio_length_scale_min", None)
     return _fitted_ratio(tuple(experiment.names), tuple(float(v) for v in experiment.lows),
                          tuple(float(v) for v in experiment.highs), None if c.over is None else tuple(c.over), pairs,
-                         None if by is not None else float(c.factor), None if by is not None else float(c.sigma), by)
+                         None if by is not None else float(c.factor), None if by is not None else float(c.sigma), by,
+                         LENGTH_SCALE_BOUNDS[0] if floor is None else float(floor))
 
 
 @functools.lru_cache(maxsize=16)
 def _fitted_ratio(names: tuple, lows: tuple, highs: tuple, over: tuple | None, pairs: Any, factor: float | None,
-                  factor_sigma: float | None, factor_by: Any) -> RatioCorrection:
+                  factor_sigma: float | None, factor_by: Any, length_scale_min: float) -> RatioCorrection:
     rc = RatioCorrection(lows, highs, list(names), over=None if over is None else list(over),
                          n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED, factor=factor,
-                         factor_sigma=factor_sigma, factor_by=factor_by)
+                         factor_sigma=factor_sigma, factor_by=factor_by, length_scale_min=length_scale_min)
     X, w_design, w_fine, groups = pairs.arrays()
     se_design, se_fine = pairs.stderr_arrays()
     try:
@@ -240,6 +244,8 @@ def correction_record(correction: Any) -> dict[str, Any]:
     constant = ({"factor": correction.factor, "sigma": correction.factor_sigma} if by is None else
                 {"factor_by": {"parameter": by.parameter, "at": list(by.at), "factor": list(by.factor),
                                "sigma": list(by.sigma)}})
+    floor = correction.gp.length_scale_min
+    constant.update({} if floor == LENGTH_SCALE_BOUNDS[0] else {"length_scale_min": floor})
     return {"kind": "ratio", "model": correction.describe(), "over": list(correction.over), **constant,
             "n_pairs": int(correction.gp.y_.size),
             "pairs_file": None if pairs is None else pairs.file,
@@ -259,11 +265,12 @@ def correction_text(record: dict[str, Any]) -> str:
     cv = record["cross_validation"]
     src = (f"{record['pairs_file']}, sha256 {str(record['pairs_sha256'])[:12]}" if record.get("pairs_file")
            else "given inline")
+    floor = f", its length scales >= {record['length_scale_min']:g} (unit box)" if record.get("length_scale_min") else ""
     const = (f" times {factor_by_text(record['factor_by'])}" if record.get("factor_by") else
              "" if record.get("factor", 1.0) == 1.0 and record.get("sigma", 0.0) == 0.0 else
              f" times factor {record['factor']:g} ± {100 * record['sigma']:.1f} %")
     return (f"parameter-dependent factor f(theta) over {', '.join(record['over'])} from {record['n_pairs']} paired "
-            f"runs ({src}){const}: {record['model']}; {cv['method']} check: {100 * cv['coverage95']:.0f} % of the "
+            f"runs ({src}){const}: {record['model']}{floor}; {cv['method']} check: {100 * cv['coverage95']:.0f} % of the "
             f"held-out pairs inside the 95 % band, RMSE {cv['rmse_ratio']:.3g} (ratio)"
             + ("" if "holds" not in cv else f"; {'holds' if cv['holds'] else 'FAILS'} (|z| <= {cv['z_max']:g} at "
                f"every pair, largest {max(abs(z) for z in cv['z']):.2f})"))

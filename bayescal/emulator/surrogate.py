@@ -107,7 +107,8 @@ class RateSurrogate:
 
     def __init__(self, lows: Any, highs: Any, names: list[str] | None = None, n_restarts_optimizer: int = 4,
                  random_state: int = 0, output: str = "log", nu: float = 2.5,
-                 exact_powers: dict[str, float] | None = None, length_scale_max: float = LENGTH_SCALE_BOUNDS[1]):
+                 exact_powers: dict[str, float] | None = None, length_scale_max: float = LENGTH_SCALE_BOUNDS[1],
+                 length_scale_min: float = LENGTH_SCALE_BOUNDS[0]):
         self.lows = np.asarray(lows, dtype=float)
         self.highs = np.asarray(highs, dtype=float)
         if self.lows.shape != self.highs.shape or np.any(self.highs <= self.lows):
@@ -123,6 +124,10 @@ class RateSurrogate:
             raise SurrogateError(f"length_scale_max must be in ({LENGTH_SCALE_BOUNDS[0]:g}, "
                                  f"{LENGTH_SCALE_BOUNDS[1]:g}] (unit box), not {length_scale_max!r}")
         self.length_scale_max = float(length_scale_max)
+        if not LENGTH_SCALE_BOUNDS[0] <= length_scale_min < self.length_scale_max:
+            raise SurrogateError(f"length_scale_min must be in [{LENGTH_SCALE_BOUNDS[0]:g}, length_scale_max "
+                                 f"{self.length_scale_max:g}) (unit box), not {length_scale_min!r}")
+        self.length_scale_min = float(length_scale_min)
         self.exact_powers = {str(k): float(v) for k, v in (exact_powers or {}).items()}
         unknown = sorted(set(self.exact_powers) - set(self.names))
         if unknown:
@@ -201,8 +206,8 @@ class RateSurrogate:
         # given in that space too
         t_std = float(np.std(t)) or 1.0  # sklearn's own scale (1 for a constant target, as sklearn does)
         kernel = (ConstantKernel(1.0, (1e-3, 1e3))
-                  * Matern(length_scale=np.full(d, min(0.5, self.length_scale_max)),
-                           length_scale_bounds=(LENGTH_SCALE_BOUNDS[0], self.length_scale_max), nu=self.nu)
+                  * Matern(length_scale=np.full(d, min(max(0.5, self.length_scale_min), self.length_scale_max)),
+                           length_scale_bounds=(self.length_scale_min, self.length_scale_max), nu=self.nu)
                   + WhiteKernel(1e-3, (1e-9, 1.0)))
         gp = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts_optimizer,
                                       random_state=self.random_state, alpha=1e-10 + known / t_std**2)
@@ -230,8 +235,12 @@ class RateSurrogate:
         elif flat:
             notes.append(f"length scale of {', '.join(flat)} at its upper bound: the rate varies smoothly (about "
                          f"linearly, or not at all) along {'it' if len(flat) == 1 else 'them'}")
-        short = [n for n, l in zip(self.gp_names, self.length_scales_) if l <= 1.01 * LENGTH_SCALE_BOUNDS[0]]
-        if short:
+        short = [n for n, l in zip(self.gp_names, self.length_scales_) if l <= 1.01 * self.length_scale_min]
+        if short and self.length_scale_min > LENGTH_SCALE_BOUNDS[0]:
+            notes.append(f"length scale of {', '.join(short)} at its floor {self.length_scale_min:g}: the runs would "
+                         f"allow a faster variation along {'it' if len(short) == 1 else 'them'} than the floor lets "
+                         f"the fit take")
+        elif short:
             notes.append(f"length scale of {', '.join(short)} at its lower bound: the design is too coarse for "
                          f"how fast the rate varies with {'it' if len(short) == 1 else 'them'}")
         if self.noise_ <= 1.01e-9:
@@ -388,6 +397,7 @@ class RateSurrogate:
                 "training_hash": self.training_hash_, "names": self.names, "lows": self.lows.tolist(),
                 "highs": self.highs.tolist(), "output": self.output, "output_used": self.output_, "nu": self.nu,
                 "exact_powers": self.exact_powers, "length_scale_max": self.length_scale_max,
+                "length_scale_min": self.length_scale_min,
                 "n_restarts_optimizer": self.n_restarts_optimizer, "random_state": self.random_state,
                 "X": self.X_.tolist(), "y": self.y_.tolist(),
                 "groups": None if self.groups_ is None else self.groups_.tolist(),
@@ -412,7 +422,8 @@ class RateSurrogate:
         sur = cls(d["lows"], d["highs"], d["names"], n_restarts_optimizer=d["n_restarts_optimizer"],
                   random_state=d["random_state"], output=d["output"], nu=d["nu"],
                   exact_powers=d.get("exact_powers"),  # absent in files written before exact powers
-                  length_scale_max=d.get("length_scale_max", LENGTH_SCALE_BOUNDS[1]))  # and before the cap
+                  length_scale_max=d.get("length_scale_max", LENGTH_SCALE_BOUNDS[1]),  # and before the cap
+                  length_scale_min=d.get("length_scale_min", LENGTH_SCALE_BOUNDS[0]))  # and before the floor
         sur.output_ = d["output_used"]
         sur.X_ = np.asarray(d["X"], dtype=float)
         sur.y_ = np.asarray(d["y"], dtype=float)

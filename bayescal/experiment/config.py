@@ -324,7 +324,7 @@ def _correction(t: Correction, params: list[ParameterSpec], base: Path | None, g
     the pairs read and checked against the parameters (and its factor curve, :func:`_factor_curve`). ``given``:
     the table as written."""
     if t.paired_runs is None and t.pairs is None:
-        for key in ("over", "pairs_file", "pairs_sha256", "factor_by"):
+        for key in ("over", "pairs_file", "pairs_sha256", "factor_by", "ratio_length_scale_min"):
             if getattr(t, key) is not None:
                 raise ExperimentConfigError(schema.not_allowed(
                     f"correction.{key}", "{...}" if key == "factor_by" else getattr(t, key),
@@ -357,11 +357,11 @@ def _correction(t: Correction, params: list[ParameterSpec], base: Path | None, g
         pairs = read_paired_runs(t.paired_runs, base, params, t.over)
     else:
         pairs = pairs_from_columns(t.pairs, params, t.over, file=t.pairs_file, sha256=t.pairs_sha256)
+    common = dict(over=None if t.over is None else list(t.over), paired=pairs,
+                  ratio_length_scale_min=t.ratio_length_scale_min)
     if t.factor_by is None:
-        return CorrectionSpec(factor=t.factor, sigma=t.sigma, over=None if t.over is None else list(t.over),
-                              paired=pairs)
-    return CorrectionSpec(factor=None, sigma=None, over=None if t.over is None else list(t.over), paired=pairs,
-                          factor_by=_factor_curve(t.factor_by, params, given))
+        return CorrectionSpec(factor=t.factor, sigma=t.sigma, **common)
+    return CorrectionSpec(factor=None, sigma=None, factor_by=_factor_curve(t.factor_by, params, given), **common)
 
 
 def _factor_curve(c: FactorCurve, params: list[ParameterSpec], given: dict) -> FactorCurve:

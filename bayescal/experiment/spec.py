@@ -319,6 +319,8 @@ class Experiment:
                                {"factor_by": {"parameter": by.parameter, "at": list(by.at), "factor": list(by.factor),
                                               "sigma": list(by.sigma), "note": by.note}})
             d["correction"]["pairs"] = pairs.columns(self.names)
+            if self.correction.ratio_length_scale_min is not None:
+                d["correction"]["ratio_length_scale_min"] = self.correction.ratio_length_scale_min
             if self.correction.over is not None:
                 d["correction"]["over"] = list(self.correction.over)
             if pairs.file is not None:

@@ -199,6 +199,10 @@ class Correction:
         "with `pairs`: the CSV they were read from (a record, not read)"))] = None
     pairs_sha256: Annotated[Text | None, Field(description=(
         "with `pairs`: the sha256 of that CSV's bytes (a record)"))] = None
+    ratio_length_scale_min: Annotated[Number | None, Field(gt=0, lt=2, description=(
+        "with paired runs: the shortest length scale the ratio model may take, in the unit box of its parameters "
+        "(a floor under the marginal likelihood's choice: with a handful of pairs it can put a length scale at a few "
+        "% of the box to fit one pair, which then says nothing about the next); unset: the optimiser's 0.02"))] = None
     factor_by: Annotated[FactorCurve | None, Field(description=(
         "with paired runs: the constant factor as a function of one parameter instead of `factor` and `sigma` "
         "(which are then not given); `[correction.factor_by]` below"))] = None

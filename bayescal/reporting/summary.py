@@ -127,10 +127,11 @@ def _experiment_now_line(analysis: dict, root: Path) -> str:
     now = {"factor": c.factor, "sigma": c.sigma, "pairs": None if paired is None else paired.sha256,
            "over": None if paired is None else list(c.over or []),
            "factor_by": None if by is None else {"parameter": by.parameter, "at": list(by.at),
-                                                  "factor": list(by.factor), "sigma": list(by.sigma)}}
+                                                  "factor": list(by.factor), "sigma": list(by.sigma)},
+           "floor": getattr(c, "ratio_length_scale_min", None)}
     then = {"factor": rec.get("factor", analysis["measurement"].get("correction_factor")),
             "sigma": rec.get("sigma", analysis["measurement"].get("correction_sigma")), "pairs": rec.get("pairs_sha256"),
-            "over": rec.get("over"), "factor_by": rec.get("factor_by")}
+            "over": rec.get("over"), "factor_by": rec.get("factor_by"), "floor": rec.get("length_scale_min")}
     if now == then:
         return f"- The shipped posterior is fitted on `{EXPERIMENT}` as it stands (its correction and paired runs)."
 
@@ -147,6 +148,10 @@ def _experiment_now_line(analysis: dict, root: Path) -> str:
         moved.append(f"{factor_text(now)} (was {factor_text(then)[4:]})")
     if now["pairs"] != then["pairs"]:
         moved.append(f"{0 if paired is None else len(paired.theta)} paired runs (was {rec.get('n_pairs', 0)})")
+    if now["floor"] != then["floor"]:
+        moved.append("no length-scale floor" if now["floor"] is None else
+                     f"the ratio's length-scale floor {now['floor']:g} (was "
+                     + ("none" if then["floor"] is None else f"{then['floor']:g}") + ")")
     if now["over"] != then["over"]:
         moved.append("the ratio model over " + ", ".join(SYMBOL.get(n, n) for n in now["over"] or [])
                      + " (was " + (", ".join(SYMBOL.get(n, n) for n in then["over"] or []) or "none") + ")")
@@ -288,8 +293,8 @@ def _power_line(power: dict, path: Path, root: Path = Path(".")) -> str:
 
 def _moved_clause(recorded: dict, root: Path = Path(".")) -> str:
     """'' when a committed SBC study was run with the correction the experiment file holds now (the study's
-    settings ``factor`` and ``factor_sigma`` or ``factor_by``, and ``ratio_over``, which studies.sbc takes from
-    it; a study without ``ratio_over`` was over the two frictions), else what has moved on since, so a rerun is
+    settings ``factor`` and ``factor_sigma`` or ``factor_by``, ``ratio_over`` and ``ratio_length_scale_min``, which
+    studies.sbc takes from it; a study without ``ratio_over`` was over the two frictions, without a floor), else what has moved on since, so a rerun is
     due (studies.sbc.sbc.REMEASURED_SETTINGS; any other change fails its test)."""
     from bayescal.experiment.config import load_experiment
 
@@ -315,6 +320,10 @@ def _moved_clause(recorded: dict, root: Path = Path(".")) -> str:
     over_then, over_now = list(recorded.get("ratio_over") or ("mu0", "mur")), list(c.over or [])
     if over_then != over_now:
         moved.append((over_text(over_then), over_text(over_now)))
+    floor_then, floor_now = recorded.get("ratio_length_scale_min"), c.ratio_length_scale_min
+    if floor_then != floor_now:
+        moved.append(tuple("no length-scale floor" if v is None else f"the ratio's length-scale floor {v:g}"
+                           for v in (floor_then, floor_now)))
     if not moved:
         return ""
     return (" (run with " + ", ".join(then for then, _ in moved) + "; the experiment file now holds "

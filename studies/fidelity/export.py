@@ -19,7 +19,7 @@ from pathlib import Path
 
 from bayescal.experiment.paired_runs import GROUP, RATES, STDERRS
 from dem import atomic
-from studies.fidelity.pairs import PAIRS_DESIGN, PAIRS_FINE_MODEL, paired_runs, ratio_box
+from studies.fidelity.pairs import PAIRS_DESIGN, PAIRS_FINE_MODEL, paired_runs, ratio_box, ratio_length_scale_min
 from studies.fidelity.study import run_config
 
 IGNORED_FIELDS = ("run.seed",)  # a pair's design run has its own seed; every other field must agree
@@ -79,13 +79,21 @@ def check_over(doc: dict, path: str | Path, experiment) -> None:
     import tomllib
 
     with open(path, "rb") as fh:
-        over = tomllib.load(fh).get("correction", {}).get("over")
+        correction = tomllib.load(fh).get("correction", {})
+    over = correction.get("over")
     fields = {spec.name: spec.dem_field for spec in experiment.parameters}
     want = list(ratio_box(doc))
     have = [fields.get(n, n) for n in (over if over is not None else fields)]
     if sorted(have) != sorted(want):
         raise SystemExit(f"studies.fidelity pairs: --experiment {path}: [correction] over is {have} as DEM fields, the "
                          f"study's ratio model (point_sets.pairs.ratio_box) is over {want}; make them the same")
+    from bayescal.emulator.surrogate import LENGTH_SCALE_BOUNDS
+
+    floor = float(correction.get("ratio_length_scale_min", LENGTH_SCALE_BOUNDS[0]))
+    if floor != ratio_length_scale_min(doc):
+        raise SystemExit(f"studies.fidelity pairs: --experiment {path}: [correction] ratio_length_scale_min is "
+                         f"{floor:g}, the study's (point_sets.pairs.ratio_length_scale_min) {ratio_length_scale_min(doc):g}; "
+                         "make them the same")
 
 
 def load_for_pairs(path: str | Path):
@@ -100,7 +108,7 @@ def load_for_pairs(path: str | Path):
     try:
         with open(path, "rb") as fh:
             doc = tomllib.load(fh)
-        for key in ("paired_runs", "pairs", "pairs_file", "pairs_sha256", "over", "factor_by"):
+        for key in ("paired_runs", "pairs", "pairs_file", "pairs_sha256", "over", "factor_by", "ratio_length_scale_min"):
             doc.get("correction", {}).pop(key, None)
         return experiment_from_dict(doc, base_dir=path.resolve().parent, source=str(path))
     except (OSError, tomllib.TOMLDecodeError, ExperimentConfigError) as e:

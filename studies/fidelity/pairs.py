@@ -78,6 +78,14 @@ def ratio_box(doc: dict) -> dict:
     return {f: [float(v) for v in box[f]] for f in box}
 
 
+def ratio_length_scale_min(doc: dict) -> float:
+    """The ratio model's length-scale floor (unit box): ``[point_sets.PAIRS_POINTS] ratio_length_scale_min``, the
+    experiment's ``[correction] ratio_length_scale_min`` (checked equal by ``pairs``); unset: the optimiser's."""
+    from bayescal.emulator.surrogate import LENGTH_SCALE_BOUNDS
+
+    return float(doc["point_sets"][PAIRS_POINTS].get("ratio_length_scale_min", LENGTH_SCALE_BOUNDS[0]))
+
+
 def paired_runs(doc: dict, runs: list) -> dict:
     """Per fine series of PAIRS_FINE, the pairs at the points of [point_sets.PAIRS_POINTS]: the point's
     values of the ratio model's fields (:func:`ratio_box`) and of the drawn ones (``frictions``), both runs'
@@ -195,7 +203,8 @@ def _ratio_model(doc: dict, fields: list[str], rows: list[dict], min_pairs: int 
 
     box = ratio_box(doc)
     rc = RatioCorrection([box[f][0] for f in fields], [box[f][1] for f in fields], fields,
-                         n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED)
+                         n_restarts_optimizer=RATIO_RESTARTS, random_state=RATIO_SEED,
+                         length_scale_min=ratio_length_scale_min(doc))
     return rc.fit([[p["fields"][f] for f in fields] for p in rows], [p["design_rate_kg_s"] for p in rows],
                   [p["fine_rate_kg_s"] for p in rows], groups=[p.get("group", p["point"]) for p in rows],
                   design_stderr_kg_s=[p["design_se_kg_s"] for p in rows],

@@ -104,6 +104,9 @@ class SBCSettings:
     # the column layout's fine twin: its ratio's excess over the floor as (rho / 2000)^this (studies.sbc.simulator;
     # 0 in the studies made before it, whose twin's ratio did not move with rho)
     twin_density_exponent: float = 0.0
+    # the column layout's ratio model's length-scale floor ([correction] ratio_length_scale_min; None: the
+    # optimiser's bound, as in the studies made before it)
+    ratio_length_scale_min: float | None = None
 
     @classmethod
     def column(cls, **kw) -> "SBCSettings":
@@ -123,7 +126,8 @@ class SBCSettings:
                     walkers=fit.walkers, block_steps=fit.block_steps, max_steps=fit.max_steps,
                     autocorr_multiple=float(fit.autocorr_multiple), gp_restarts=fit.gp_restarts,
                     ensembles=fit.ensembles, sigma_meas_kg_s=float(exp.measurement.sigma_eff_kg_s),
-                    ratio_over=tuple(c.over), twin_density_exponent=simulator.R_RHO_EXPONENT, **constant)
+                    ratio_over=tuple(c.over), twin_density_exponent=simulator.R_RHO_EXPONENT,
+                    ratio_length_scale_min=c.ratio_length_scale_min, **constant)
         return cls(**{**base, **kw})
 
     @classmethod
@@ -165,7 +169,8 @@ def experiment(settings: SBCSettings):
     by = settings.factor_by
     curve = None if by is None else FactorCurve(parameter=by[0], at=list(by[1]), factor=list(by[2]), sigma=list(by[3]))
     return replace(exp, correction=replace(exp.correction, factor=settings.factor, sigma=settings.factor_sigma,
-                                           over=list(settings.ratio_over), factor_by=curve))
+                                           over=list(settings.ratio_over), factor_by=curve,
+                                           ratio_length_scale_min=settings.ratio_length_scale_min))
 
 
 def constant_factor(settings: SBCSettings, exp, theta: np.ndarray) -> tuple[float, float]:
@@ -408,7 +413,8 @@ def settings_for(layout: str) -> SBCSettings:
 # any other difference means the study is not of this layout at all.
 # and the fields the ratio model is over (the fidelity study found the density to matter: issue 27, p10).
 # The fine twin's density exponent moved with it (the simulator follows what the pairs measured).
-REMEASURED_SETTINGS = ("factor", "factor_sigma", "ratio_over", "factor_by", "twin_density_exponent")
+REMEASURED_SETTINGS = ("factor", "factor_sigma", "ratio_over", "factor_by", "twin_density_exponent",
+                       "ratio_length_scale_min")
 # what a column study recorded before ratio_over was a setting: the ratio model over the two frictions
 RATIO_OVER_BEFORE = ("mu0", "mur")
 

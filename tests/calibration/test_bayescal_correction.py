@@ -180,3 +180,39 @@ def test_pair_errors_are_both_or_neither():
     with pytest.raises(SurrogateError, match="one of each per pair"):
         RatioCorrection(LOW, HIGH, NAMES, over=OVER).fit(X, wd, wf, design_stderr_kg_s=0.01 * wd[:-1],
                                                          fine_stderr_kg_s=0.01 * wf)
+
+
+def test_a_length_scale_floor_keeps_a_held_out_refit_from_a_density_step():
+    # the fidelity study's layout (issue 27): its 7 pair points (p10 at rho 3000 beside p08 at 2000) and p13 at
+    # p08's frictions at rho 1750, on the SBC stand-in's truth (ratio concentrated at low mu0, its excess ~
+    # rho^-1.83, studies.sbc.simulator), 0.3 % / 0.9 % errors, 6 noise draws. Held out, a pair at p08's frictions
+    # is predicted from its density twins; without a floor the refit can put the density's length scale at
+    # 0.02 of the box (a step no bed height makes) and miss. The check (|z| <= 2.5 at every pair) holds in at
+    # least 3 of the 6 draws with the floor 0.2 and in at most 1 without it, and in none without p13 (two
+    # densities: the one held out is an extrapolation). Measured 2026-12-25: 3, 1 and 0 of 6.
+    from bayescal.emulator.correction import HELD_OUT_Z_MAX
+    from studies.sbc.simulator import design_rate_kg_s, fine_over_design
+
+    points = np.array([[0.6286, 0.0106, 2000], [0.1976, 0.038, 2000], [0.4414, 0.0583, 2000], [0.3475, 0.0133, 2000],
+                       [0.05, 0.05, 2000], [0.8, 0.05, 2000], [0.05, 0.05, 3000], [0.05, 0.05, 1750]], dtype=float)
+    passes = {"floor": 0, "no floor": 0, "floor, no p13": 0}
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        g = design_rate_kg_s(points[:, 0], points[:, 1], points[:, 2], 0.5)
+        wf = g * fine_over_design(*points.T, density_exponent=-1.83) * (1 + 0.003 * rng.standard_normal(8))
+        wd = g * (1 + 0.009 * rng.standard_normal(8))
+        for case, floor, n in (("floor", 0.2, 8), ("no floor", 0.02, 8), ("floor, no p13", 0.2, 7)):
+            rc = RatioCorrection([0.05, 0.0, 1500.0], [0.8, 0.1, 5500.0], ["mu0", "mur", "rho"], length_scale_min=floor)
+            rc.fit(points[:n], wd[:n], wf[:n], design_stderr_kg_s=0.009 * wd[:n], fine_stderr_kg_s=0.003 * wf[:n])
+            assert np.all(rc.gp.length_scales_ >= floor * (1 - 1e-9))
+            passes[case] += bool(np.all(np.abs(rc.cross_validate().std_residuals) <= HELD_OUT_Z_MAX))
+    assert passes["floor"] >= 3 and passes["no floor"] <= 1 and passes["floor, no p13"] == 0, passes
+
+
+def test_a_length_scale_floor_is_checked_and_saved():
+    with pytest.raises(SurrogateError, match="length_scale_min must be in \\[0.02, length_scale_max 2\\)"):
+        RatioCorrection(LOW, HIGH, NAMES, over=OVER, length_scale_min=2.0)
+    X, wd, wf = paired_runs(8, 4)
+    rc = RatioCorrection(LOW, HIGH, NAMES, over=OVER, n_restarts_optimizer=1, length_scale_min=0.3).fit(X, wd, wf)
+    back = RateSurrogate.from_dict(json.loads(json.dumps(rc.gp.to_dict())))
+    assert back.length_scale_min == 0.3 and np.all(back.length_scales_ >= 0.3 * (1 - 1e-9))

@@ -111,6 +111,10 @@ BAD = [
     ("factor_by negative sigma", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu0"]\n'
      "[correction.factor_by]\nparameter = \"mu0\"\nat = [0.1, 0.5]\nfactor = [1.2, 1.25]\nsigma = [0.01, -0.01]",
      ["correction.factor_by.sigma = [0.01, -0.01]", "must be >= 0 at each value of `at`"]),
+    ("floor without paired runs", None, "factor = 1.2\nratio_length_scale_min = 0.2",
+     ["correction.ratio_length_scale_min = 0.2 is not allowed without paired_runs"]),
+    ("floor out of range", GOOD, 'paired_runs = "pairs.csv"\nover = ["mu0"]\nratio_length_scale_min = 3.0',
+     ["correction.ratio_length_scale_min = 3"]),
     ("uneven inline columns", None,
      "pairs = {mu0 = [0.1, 0.4, 0.7], rho = [2000.0, 3000.0], design_rate_kg_s = [0.4, 0.5, 0.6], "
      "fine_rate_kg_s = [0.5, 0.6, 0.7]}",
@@ -437,3 +441,17 @@ def test_a_factor_by_a_parameter_is_linear_between_its_values_and_flat_beyond(tm
     folded = fold_shared(exp.correction, 1.1, 0.02).factor_by
     np.testing.assert_allclose(folded.factor, [1.1 * 1.208, 1.1 * 1.245, 1.1 * 1.239], rtol=1e-12)
     np.testing.assert_allclose(folded.sigma, np.hypot([0.006, 0.004, 0.010], 0.02), rtol=1e-12)
+
+
+def test_the_ratio_models_length_scale_floor_comes_from_the_file_and_is_recorded(tmp_path):
+    from bayescal.emulator.correction import correction_for, correction_record, correction_text
+
+    exp = load_experiment(write_case(tmp_path, GOOD, correction='paired_runs = "pairs.csv"\nover = ["mu0"]\n'
+                                                                 "ratio_length_scale_min = 0.3"))
+    rc = correction_for(exp)
+    assert rc.gp.length_scale_min == 0.3 and rc.gp.length_scales_[0] >= 0.3 * (1 - 1e-9)
+    rec = correction_record(rc)
+    assert rec["length_scale_min"] == 0.3 and "its length scales >= 0.3 (unit box)" in correction_text(rec)
+    assert experiment_from_dict(exp.to_dict()).correction.ratio_length_scale_min == 0.3
+    assert "length_scale_min" not in correction_record(correction_for(load_experiment(
+        write_case(tmp_path, GOOD, name="plain.toml"))))
