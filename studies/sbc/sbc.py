@@ -41,10 +41,12 @@ Two layouts (``--layout``), each with its own files:
   form: log W linear in the frictions). Kept as it was run; its replications rank the parameters only;
 - ``column`` (replications_column.jsonl, sbc_column.md): the shipped experiments/proppant_column.toml, its
   layout in full: rho carried exactly (the design holds it at 2000 kg/m3 and spreads 24 points over the
-  other three), a correction r(mu0, mur) x factor whose r is the ratio model fitted to paired runs, the
+  other three), a correction r(theta) x factor whose r is the ratio model fitted to paired runs (over the
+  experiment's ``over``, with its length-scale floor; the factor its constant or its ``factor_by`` curve), the
   experiment's [fit] settings. The simulator is :mod:`studies.sbc.simulator` (log-rate saturating in mu0, an
   interaction of the frictions, W proportional to rho) with a fine twin whose ratio is concentrated at low mu0,
-  run at the committed pairs' points; the measurement is simulated from the fine twin: y = factor g(theta*)
+  run at the committed pairs' points (its ratio's excess over the floor moving with rho as the pairs measured,
+  ``twin_density_exponent``, in studies made from 2026-12-25 on); the measurement is simulated from the fine twin: y = factor g(theta*)
   r(theta*) (1 + s_f e1) + sigma_meas e2, so the ratio model's error, not only its band, is inside what is
   checked. Each replication also records the posterior CDF of the data-informed quantities at the truth
   under the power study's importance sampler (``is_u``) beside emcee's (``emcee_u``): the check that the
