@@ -521,3 +521,20 @@ def test_paper_set_gap_and_its_causes_say_either_way(tmp_path, monkeypatch, caus
     assert step["step_over_rayleigh"] == pytest.approx(3.0, abs=0.01)
     assert step["contact_time_s"] == pytest.approx(15.6e-6, abs=0.05e-6)
     assert "not run" not in "\n".join(paper_set.paper_set_markdown(res))
+
+
+def test_a_held_mass_that_does_not_fit_gets_a_taller_cylinder_and_no_other_run_changes():
+    # the paper's 1.7 kg at rho 1750 (pair p13) is 68 571 grains, which the pairs' 0.45 m cylinder cannot hold at
+    # the insertion packing (0.48 m needed): that run alone is raised to the next 0.05 m; every run that fits
+    # keeps 0.45 m (an empty wall above the fill changes nothing), so the done runs are the runs they were
+    from dem.config import ConfigError, with_overrides
+    from studies.fidelity import study
+
+    doc, runs = study.load_study()
+    held = [r for r in runs if "hold_mass_density_kg_m3" in doc["series"][r.series]]
+    heights = {r.name: study.run_config(doc, r).geometry.cylinder_height_m for r in held}
+    assert {n: h for n, h in heights.items() if h != 0.45} == {"pairs_fine_emptying-p13-d3-s1": 0.5}
+    p13 = next(r for r in held if r.name == "pairs_fine_emptying-p13-d3-s1")
+    assert p13.overrides["geometry.cylinder_height_m"] == 0.45 and p13.overrides["particles.count"] == 68571
+    with pytest.raises(ConfigError, match="cylinder_height_m = 0.45 is out of range: too short to hold the fill"):
+        with_overrides(study.base_config(doc), p13.overrides)

@@ -85,6 +85,25 @@ def mass_held_count(overrides: dict, density_kg_m3: float, series: str) -> int:
     return round(int(overrides["particles.count"]) * density_kg_m3 / float(overrides["particles.density_kg_m3"]))
 
 
+CYLINDER_STEP_M = 0.05  # a cylinder raised for a held mass is raised to the next multiple of this
+
+
+def cylinder_for_fill(doc: dict, overrides: dict) -> dict:
+    """``{}``, or a taller ``geometry.cylinder_height_m`` when a held mass does not fit the series' cylinder
+    (the paper's 1.7 kg of lighter grains is a taller bed: 68 571 grains at rho 1750 fill to 0.48 m at the
+    insertion packing, above the pairs' 0.45 m): the next CYLINDER_STEP_M above the fill's top. The cylinder
+    above the fill is empty wall, so a run that fits keeps its height and its numbers. Applied by
+    :func:`run_config` to the runs of a series with ``hold_mass_density_kg_m3``."""
+    from dem.config import fill_z_range_m, with_overrides
+
+    height = overrides.get("geometry.cylinder_height_m", base_config(doc).geometry.cylinder_height_m)
+    roomy = with_overrides(base_config(doc), {**overrides, "geometry.cylinder_height_m": 10.0})
+    top = fill_z_range_m(roomy)[1]
+    if top <= height:
+        return {}
+    return {"geometry.cylinder_height_m": round(CYLINDER_STEP_M * np.ceil(top / CYLINDER_STEP_M), 4)}
+
+
 def point_set(doc: dict, name: str, where: str) -> list[dict]:
     """The points of ``[point_sets.NAME]``: a seeded Latin hypercube of ``n`` points over ``box`` (dotted DEM
     fields and their [low, high]), then the ``extra`` points (values in the box's field order), then the
@@ -131,7 +150,10 @@ def base_config(doc: dict):
 def run_config(doc: dict, run: Run):
     from dem.config import with_overrides
 
-    return with_overrides(base_config(doc), run.overrides)
+    overrides = run.overrides
+    if "hold_mass_density_kg_m3" in doc["series"].get(run.series, {}):
+        overrides = {**overrides, **cylinder_for_fill(doc, overrides)}
+    return with_overrides(base_config(doc), overrides)
 
 
 def cost_estimate(doc: dict, run: Run) -> float:
