@@ -60,6 +60,11 @@ class FactorBy:
         return cls(table.parameter, tuple(map(float, table.at)), tuple(map(float, table.factor)),
                    tuple(map(float, table.sigma)))
 
+    def as_dict(self) -> dict[str, Any]:
+        """Its JSON form, as an output's correction record keeps it."""
+        return {"parameter": self.parameter, "at": list(self.at), "factor": list(self.factor),
+                "sigma": list(self.sigma)}
+
 
 class RatioCorrection:
     """GP model of the fine-to-design rate ratio over the box ``[lows, highs]`` (see module doc)."""
@@ -242,8 +247,7 @@ def correction_record(correction: Any) -> dict[str, Any]:
     pairs = getattr(correction, "pairs", None)
     by = correction.factor_by
     constant = ({"factor": correction.factor, "sigma": correction.factor_sigma} if by is None else
-                {"factor_by": {"parameter": by.parameter, "at": list(by.at), "factor": list(by.factor),
-                               "sigma": list(by.sigma)}})
+                {"factor_by": by.as_dict()})
     floor = correction.gp.length_scale_min
     constant.update({} if floor == LENGTH_SCALE_BOUNDS[0] else {"length_scale_min": floor})
     return {"kind": "ratio", "model": correction.describe(), "over": list(correction.over), **constant,

@@ -9,7 +9,7 @@ import copy
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -316,8 +316,7 @@ class Experiment:
         else:  # the rows themselves, so that a campaign store reads them back without the file
             by = self.correction.factor_by
             d["correction"] = ({"factor": self.correction.factor, "sigma": self.correction.sigma} if by is None else
-                               {"factor_by": {"parameter": by.parameter, "at": list(by.at), "factor": list(by.factor),
-                                              "sigma": list(by.sigma), "note": by.note}})
+                               {"factor_by": asdict(by)})
             d["correction"]["pairs"] = pairs.columns(self.names)
             if self.correction.ratio_length_scale_min is not None:
                 d["correction"]["ratio_length_scale_min"] = self.correction.ratio_length_scale_min

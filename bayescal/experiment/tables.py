@@ -43,7 +43,8 @@ class DemTable:
         "unset: no checkpoints"))] = None
     checkpoint_dir: Annotated[Text | None, Field(description=(
         "folder of those checkpoints, relative to the experiment file (every worker must reach it: on a "
-        "cluster a shared file system); unset: beside the store `design` writes (its --out, else [design] store), STORE.checkpoints"))] = None
+        "cluster a shared file system); unset: beside the store `design` writes (its --out, else [design] "
+        "store), STORE.checkpoints"))] = None
 
 
 SimulatorName = Annotated[Text, schema.rule(re.compile(r"[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?").fullmatch,
@@ -158,8 +159,9 @@ class MeasurementTable:
 
 @table
 class FactorCurve:
-    """With paired runs, the constant factor as a function of one parameter, in place of `factor` ± `sigma`: the factor and its relative sd measured at a few values of the parameter (a grain-size
-    factor at several friction sets), linear between them and the end values beyond them."""
+    """With paired runs, the constant factor as a function of one parameter, in place of `factor` ± `sigma`:
+    the factor and its relative sd measured at a few values of the parameter (a grain-size factor at several
+    friction sets), linear between them and the end values beyond them."""
 
     parameter: Annotated[Identifier, Field(description="the parameter NAME the factor depends on")]
     at: Annotated[list[Number], Field(description="the values of it the factor was measured at: 2 or more, increasing")]

@@ -118,6 +118,7 @@ def _experiment_now_line(analysis: dict, root: Path) -> str:
     the constant factor, its sigma, the paired runs (by their file's sha256) and the parameters the ratio model is
     over. A file that has moved on (new pairs, a re-measured factor, another ratio model) is said, with what it
     now holds, until the posterior is recomputed."""
+    from bayescal.emulator.correction import FactorBy
     from bayescal.experiment.config import load_experiment
 
     rec = analysis["measurement"].get("correction") or {}
@@ -126,8 +127,7 @@ def _experiment_now_line(analysis: dict, root: Path) -> str:
     by = getattr(c, "factor_by", None)
     now = {"factor": c.factor, "sigma": c.sigma, "pairs": None if paired is None else paired.sha256,
            "over": None if paired is None else list(c.over or []),
-           "factor_by": None if by is None else {"parameter": by.parameter, "at": list(by.at),
-                                                  "factor": list(by.factor), "sigma": list(by.sigma)},
+           "factor_by": None if by is None else FactorBy.of(by).as_dict(),
            "floor": getattr(c, "ratio_length_scale_min", None)}
     then = {"factor": rec.get("factor", analysis["measurement"].get("correction_factor")),
             "sigma": rec.get("sigma", analysis["measurement"].get("correction_sigma")), "pairs": rec.get("pairs_sha256"),
@@ -293,9 +293,10 @@ def _power_line(power: dict, path: Path, root: Path = Path(".")) -> str:
 
 def _moved_clause(recorded: dict, root: Path = Path(".")) -> str:
     """'' when a committed SBC study was run with the correction the experiment file holds now (the study's
-    settings ``factor`` and ``factor_sigma`` or ``factor_by``, ``ratio_over`` and ``ratio_length_scale_min``, which
-    studies.sbc takes from it; a study without ``ratio_over`` was over the two frictions, without a floor), else what has moved on since, so a rerun is
-    due (studies.sbc.sbc.REMEASURED_SETTINGS; any other change fails its test)."""
+    settings ``factor`` and ``factor_sigma`` or ``factor_by``, ``ratio_over`` and ``ratio_length_scale_min``,
+    which studies.sbc takes from it; a study without ``ratio_over`` was over the two frictions, without a
+    floor), else what has moved on since, so a rerun is due (studies.sbc.sbc.REMEASURED_SETTINGS; any other
+    change fails its test)."""
     from bayescal.experiment.config import load_experiment
 
     def factor_text(factor, sigma, by) -> str:

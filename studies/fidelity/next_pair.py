@@ -83,6 +83,8 @@ def ridge_candidates(doc: dict, runs: list, exp, ratio, draws: np.ndarray) -> di
     over drawn fields only. The other parameters are the point's design run's."""
     drawn = set(doc["point_sets"][PAIRS_POINTS]["box"])
     undrawn = [k for k, p in enumerate(exp.parameters) if p.name in ratio.over and p.dem_field not in drawn]
+    if not undrawn:
+        return {}
     out: dict[str, np.ndarray] = {}
     design = [(r, np.array([float(r.overrides.get(p.dem_field, np.nan)) for p in exp.parameters]))
               for r, _ in done_runs(runs, PAIRS_DESIGN) if r.point]
@@ -90,7 +92,7 @@ def ridge_candidates(doc: dict, runs: list, exp, ratio, draws: np.ndarray) -> di
     seen = set()
     for r, theta in design:
         frictions = tuple(theta[k] for k, p in enumerate(exp.parameters) if p.dem_field in drawn)
-        if not undrawn or frictions in seen:
+        if frictions in seen:
             continue
         seen.add(frictions)
         theta = theta.copy()

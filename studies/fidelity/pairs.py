@@ -214,7 +214,8 @@ def _ratio_model(doc: dict, fields: list[str], rows: list[dict], min_pairs: int 
 def held_out_pairs(doc: dict, pairs: dict) -> dict:
     """Each PAIRS_FINE_MODEL pair against the ratio model *refitted* on the others, every hyperparameter
     again (RatioCorrection.cross_validate, issue 27 item 1; the pairs of one group, at the same values of the
-    ratio model's fields, left out together): per pair the measured ratio, the prediction with its 95 % band and z; ``holds`` when every |z| <= HELD_OUT_Z_MAX. A refit needs min_refit_pairs pairs (one
+    ratio model's fields, left out together): per pair the measured ratio, the prediction with its 95 % band
+    and z; ``holds`` when every |z| <= HELD_OUT_Z_MAX. A refit needs min_refit_pairs pairs (one
     fewer than the likelihood's model: a plane through the pair fields), so a model at its minimum can be
     checked at all."""
     from bayescal.emulator.correction import HELD_OUT_Z_MAX, held_out_holds

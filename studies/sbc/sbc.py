@@ -46,9 +46,9 @@ Two layouts (``--layout``), each with its own files:
   experiment's [fit] settings. The simulator is :mod:`studies.sbc.simulator` (log-rate saturating in mu0, an
   interaction of the frictions, W proportional to rho) with a fine twin whose ratio is concentrated at low mu0,
   run at the committed pairs' points (its ratio's excess over the floor moving with rho as the pairs measured,
-  ``twin_density_exponent``, in studies made from 2026-12-25 on); the measurement is simulated from the fine twin: y = factor g(theta*)
-  r(theta*) (1 + s_f e1) + sigma_meas e2, so the ratio model's error, not only its band, is inside what is
-  checked. Each replication also records the posterior CDF of the data-informed quantities at the truth
+  ``twin_density_exponent``, in studies made from 2026-12-25 on); the measurement is simulated from the fine
+  twin: y = factor g(theta*) r(theta*) (1 + s_f e1) + sigma_meas e2, so the ratio model's error, not only its
+  band, is inside what is checked. Each replication also records the posterior CDF of the data-informed quantities at the truth
   under the power study's importance sampler (``is_u``) beside emcee's (``emcee_u``): the check that the
   cheaper sampler is faithful.
 """
@@ -56,7 +56,7 @@ Two layouts (``--layout``), each with its own files:
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, astuple, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -115,15 +115,13 @@ class SBCSettings:
         """The shipped layout: experiments/proppant_column.toml's design size, constant factor, measurement
         sigma and [fit] settings (walkers, steps, autocorrelation target, GP restarts, 4 ensembles), and the fine
         twin's density exponent as the pairs measured it."""
+        from bayescal.emulator.correction import FactorBy
         from studies.sbc import simulator
 
         exp = _load("column")
         fit, d, c = exp.fit, exp.design, exp.correction
-        by = c.factor_by
-        constant = (dict(factor=float(c.factor), factor_sigma=float(c.sigma)) if by is None else
-                    dict(factor=None, factor_sigma=None, factor_by=(by.parameter, tuple(map(float, by.at)),
-                                                                    tuple(map(float, by.factor)),
-                                                                    tuple(map(float, by.sigma)))))
+        constant = (dict(factor=float(c.factor), factor_sigma=float(c.sigma)) if c.factor_by is None else
+                    dict(factor=None, factor_sigma=None, factor_by=astuple(FactorBy.of(c.factor_by))))
         base = dict(layout="column", design_points=d.n, replicated_points=d.replicated_points, replicates=d.replicates,
                     walkers=fit.walkers, block_steps=fit.block_steps, max_steps=fit.max_steps,
                     autocorr_multiple=float(fit.autocorr_multiple), gp_restarts=fit.gp_restarts,

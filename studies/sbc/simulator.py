@@ -58,7 +58,7 @@ def fine_over_design(mu0, mur, rho=R_RHO_PAIRS, density_exponent: float = 0.0):
     (rho / R_RHO_PAIRS)^density_exponent."""
     mu0, mur, rho = (np.asarray(v, dtype=float) for v in (mu0, mur, rho))
     excess = R_LOW * np.exp(-(mu0 - 0.05) / R_MU0_SCALE) * (1.0 + R_MUR * (mur - 0.05))
-    return R_FLOOR + excess * (rho / R_RHO_PAIRS) ** density_exponent if density_exponent else R_FLOOR + excess
+    return R_FLOOR + excess * (rho / R_RHO_PAIRS) ** density_exponent
 
 
 def rates(exp, theta) -> np.ndarray:
